@@ -1,0 +1,184 @@
+"""End-to-end PENN rollout benchmark: safenav (Rust) against the torch-eager reference.
+
+Measures, in one process, Kim et al.'s ensemble (5 members, 20-40-80-120-40-6 ReLU,
+history 4) rolling out ``--samples`` x ``--horizon`` steps with every member and the
+JRD at every step, and reports medians, the speed-up over torch eager and the MLP
+GFLOP/s of each. Run: ``python benches/bench_penn.py --samples 1024 --horizon 30``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from safenav.dynamics import torch_reference
+from safenav.dynamics.penn import PENN
+
+
+@dataclass(frozen=True)
+class Timing:
+    name: str
+    median_ms: float
+
+
+def median_ms(function: Callable[[], object], *, repeats: int, warmup: int) -> float:
+    for _ in range(warmup):
+        function()
+    durations_ms = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        durations_ms.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(durations_ms)
+
+
+def mlp_flops(model: PENN, *, num_samples: int, horizon_steps: int) -> float:
+    """``2 * sum(in * out)`` per member per sample per step (bias/activation not counted)."""
+    per_member = sum(2 * layer.in_features * layer.out_features for layer in model.ensemble_layers)
+    return float(per_member * model.num_members * num_samples * horizon_steps)
+
+
+def parse_arguments() -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=1024, help="MPPI samples K")
+    parser.add_argument("--horizon", type=int, default=30, help="horizon steps T")
+    parser.add_argument("--repeats", type=int, default=20, help="timed repeats per case")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed calls per case")
+    parser.add_argument("--dt-secs", type=float, default=0.1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--torch-threads",
+        type=int,
+        default=None,
+        help="torch.set_num_threads for the eager reference (default: torch's default)",
+    )
+    return parser.parse_args()
+
+
+def main() -> None:
+    arguments = parse_arguments()
+    num_samples, horizon_steps = arguments.samples, arguments.horizon
+    if arguments.torch_threads is not None:
+        torch.set_num_threads(arguments.torch_threads)
+    torch.manual_seed(arguments.seed)
+    model = PENN()  # Kim et al.: 5 x 20-40-80-120-40-6 relu, history 4
+    model.eval()
+
+    rng = np.random.default_rng(arguments.seed)
+    start_state = np.array([0.0, 0.0, 0.0, 5.0, 0.0, 0.0], np.float32)
+    past_states = np.tile(start_state, (model.history_steps - 1, 1)).astype(np.float32)
+    past_actions = np.tile([0.0, 5.0], (model.history_steps - 1, 1)).astype(np.float32)
+    controls = (
+        rng.normal(0.0, 1.0, (num_samples, horizon_steps, 2)) * [0.3, 2.0] + [0.0, 5.0]
+    ).astype(np.float32)
+    controls_tensor = torch.from_numpy(controls)
+
+    def torch_eager() -> object:
+        with torch.inference_mode():
+            return torch_reference.rollout(
+                model,
+                start_state=start_state,
+                past_states=past_states,
+                past_actions=past_actions,
+                controls=controls_tensor,
+                dt_secs=arguments.dt_secs,
+            )
+
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+        f"{os.cpu_count()} CPUs; K={num_samples} T={horizon_steps} E={model.num_members}, "
+        f"median of {arguments.repeats} after {arguments.warmup} warm-up"
+    )
+    load_average = os.getloadavg()[0]
+    if load_average > 0.5:
+        # Other processes on the cores stall torch's OpenMP barriers far more than they
+        # slow a single thread: eager timings taken under load are inflated.
+        print(f"warning: 1-minute load average {load_average:.2f} before start")
+    timings = [
+        Timing(
+            "torch eager reference rollout",
+            median_ms(torch_eager, repeats=arguments.repeats, warmup=arguments.warmup),
+        )
+    ]
+
+    try:
+        import safenav
+
+        controller_class = safenav.Controller
+        config_class = safenav.ControllerConfig
+        wrapper_class = safenav.EnsembleDynamics
+    except (ImportError, AttributeError) as error:
+        print(f"skip safenav.Controller: not importable yet ({error})")
+    else:
+        try:
+            controller = controller_class(
+                wrapper_class.from_module(model),
+                config=config_class(
+                    num_samples=num_samples,
+                    horizon_steps=horizon_steps,
+                    dt_secs=arguments.dt_secs,
+                    seed=arguments.seed,
+                ),
+            )
+            timings.append(
+                Timing(
+                    "safenav.Controller.command (one MPPI iteration)",
+                    median_ms(
+                        lambda: controller.command(start_state),
+                        repeats=arguments.repeats,
+                        warmup=arguments.warmup,
+                    ),
+                )
+            )
+        except Exception as error:  # any failure: report it and keep the other rows
+            print(f"skip safenav.Controller: failed ({type(error).__name__}: {error})")
+
+    try:
+        from safenav import _core
+    except ImportError as error:
+        print(f"skip raw Rust rollout: safenav._core not built ({error})")
+    else:
+        if not hasattr(getattr(_core, "EnsembleDynamics", None), "rollout"):
+            print("skip raw Rust rollout: _core.EnsembleDynamics.rollout is not exposed")
+        else:
+            exported = model.export()
+            weights = exported.pop("weights")
+            biases = exported.pop("biases")
+            dynamics = _core.EnsembleDynamics(weights, biases, **exported)
+            timings.append(
+                Timing(
+                    "_core.EnsembleDynamics.rollout",
+                    median_ms(
+                        lambda: dynamics.rollout(
+                            start_state,
+                            past_states,
+                            past_actions,
+                            controls,
+                            dt_secs=arguments.dt_secs,
+                        ),
+                        repeats=arguments.repeats,
+                        warmup=arguments.warmup,
+                    ),
+                )
+            )
+
+    flops = mlp_flops(model, num_samples=num_samples, horizon_steps=horizon_steps)
+    baseline_ms = timings[0].median_ms
+    print(f"MLP work per rollout: {flops / 1e9:.3f} GFLOP")
+    print(f"{'case':<56} {'median ms':>10} {'speed-up':>9} {'GFLOP/s':>8}")
+    for timing in timings:
+        print(
+            f"{timing.name:<56} {timing.median_ms:>10.2f} "
+            f"{baseline_ms / timing.median_ms:>8.2f}x {flops / timing.median_ms / 1e6:>8.1f}"
+        )
+
+
+if __name__ == "__main__":
+    main()

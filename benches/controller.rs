@@ -1,0 +1,129 @@
+//! Criterion benches of one full MPPI command (sampling, rollout, cost, update).
+//!
+//! - `controller/kinematic_2048x100`: kinematic bicycle, 2048 samples x 100 steps
+//!   (Nav2's reference load), over a 200 x 200 costmap at 0.2 m with three layers,
+//!   the default one-point footprint and a reference path.
+//! - `controller/kinematic_2048x100_4wheels`: the same, sampling under the four wheels.
+//! - `controller/penn_1024x30_e5`: Kim et al.'s PENN (5 members, 20-40-80-120-40-6
+//!   ReLU, history 4), all members + JRD at every step, same map and path.
+//!
+//! Each runs with all cores and with one thread (`.../1_thread`) so the scaling is
+//! read off one run. `SAFENAV_BENCH_CHECKPOINT`, if set, is ignored here: the
+//! Python benchmark covers trained checkpoints.
+
+use std::hint::black_box;
+use std::sync::Arc;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use safenav_core::costmap::Costmap;
+use safenav_core::dynamics::{
+    Activation, Dynamics, EnsembleLayer, EnsembleModel, EnsembleSpec, KinematicBicycle, Propagation,
+};
+use safenav_core::mppi::config::WHEEL_FOOTPRINT_M;
+use safenav_core::mppi::{Controller, ControllerConfig, ReferencePath};
+
+/// Deterministic values in `[-scale, scale)` (xorshift; benches need no quality).
+fn fill(state: &mut u64, len: usize, scale: f32) -> Vec<f32> {
+    (0..len)
+        .map(|_| {
+            *state ^= *state << 13;
+            *state ^= *state >> 7;
+            *state ^= *state << 17;
+            ((*state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
+        })
+        .collect()
+}
+
+fn costmap() -> Costmap {
+    let (rows, cols) = (200, 200);
+    let mut rng = 42u64;
+    let stable: Vec<f32> = fill(&mut rng, rows * cols, 0.5).iter().map(|v| v + 0.5).collect();
+    let std: Vec<f32> = fill(&mut rng, rows * cols, 0.1).iter().map(|v| v + 0.1).collect();
+    let track: Vec<f32> = (0..rows * cols)
+        .map(|c| if (c % cols) > 120 && (c / cols) % 50 < 10 { 1.0 } else { 0.0 })
+        .collect();
+    Costmap::new(
+        &[("stable", &stable), ("stable_std", &std), ("track", &track)],
+        rows,
+        cols,
+        0.2,
+        [-20.0, -20.0],
+        1.0,
+    )
+    .expect("valid map")
+}
+
+fn kim_penn() -> EnsembleModel {
+    let widths = [20usize, 40, 80, 120, 40, 6];
+    let members = 5;
+    let mut rng = 7u64;
+    let layers = widths
+        .windows(2)
+        .map(|w| EnsembleLayer {
+            in_dim: w[0],
+            out_dim: w[1],
+            weight: fill(&mut rng, members * w[0] * w[1], (1.0 / w[0] as f32).sqrt()),
+            bias: fill(&mut rng, members * w[1], 0.05),
+        })
+        .collect();
+    let spec = EnsembleSpec {
+        num_members: members,
+        history_steps: 4,
+        activation: Activation::Relu,
+        input_mean: vec![0.0; 20],
+        input_std: [10.0, 5.0, 1.0, 1.0, 10.0].repeat(4),
+        output_mean: vec![0.0; 3],
+        output_std: vec![1.0, 0.5, 0.2],
+        log_std_min: -20.0,
+        log_std_max: 1.0,
+        propagation: Propagation::Mean,
+    };
+    EnsembleModel::new(spec, layers).expect("valid ensemble")
+}
+
+fn controller(
+    dynamics: Arc<dyn Dynamics>,
+    samples: usize,
+    horizon: usize,
+    threads: Option<usize>,
+    footprint_m: &[[f32; 2]],
+) -> Controller {
+    let config = ControllerConfig {
+        num_samples: samples,
+        horizon_steps: horizon,
+        num_threads: threads,
+        footprint_m: footprint_m.to_vec(),
+        ..ControllerConfig::default()
+    };
+    let mut ctrl = Controller::new(dynamics, config).expect("valid config");
+    ctrl.set_costmap(costmap());
+    let path: Vec<[f32; 2]> = (0..100).map(|i| [i as f32 - 10.0, 0.1 * i as f32]).collect();
+    ctrl.set_reference_path(Some(ReferencePath::new(&path).expect("valid path")));
+    ctrl
+}
+
+fn bench(c: &mut Criterion) {
+    let state = [0.0, 0.0, 0.0, 6.0, 0.0, 0.0];
+    let mut group = c.benchmark_group("controller");
+    group.sample_size(30);
+    let kinematic: Arc<dyn Dynamics> = Arc::new(KinematicBicycle::new(2.7, 0.6, 0.5).expect("valid"));
+    let penn: Arc<dyn Dynamics> = Arc::new(kim_penn());
+    let centre = ControllerConfig::default().footprint_m;
+    let cases = [
+        ("kinematic_2048x100", kinematic.clone(), 2048, 100, centre.as_slice()),
+        ("kinematic_2048x100_4wheels", kinematic, 2048, 100, WHEEL_FOOTPRINT_M.as_slice()),
+        ("penn_1024x30_e5", penn, 1024, 30, centre.as_slice()),
+    ];
+    for (name, dynamics, samples, horizon, footprint) in cases {
+        for (suffix, threads) in [("", None), ("/1_thread", Some(1))] {
+            let mut ctrl = controller(dynamics.clone(), samples, horizon, threads, footprint);
+            group.bench_function(format!("{name}{suffix}"), |b| {
+                b.iter(|| black_box(ctrl.command(black_box(&state)).expect("valid state")))
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,44 @@
+"""safenav: safe off-road navigation by minimising uncertainty in control and
+perception (Seo, Mun, Kim). MPPI over a PENN ensemble with a Jensen-Renyi
+disagreement term, on BEV traversability costmaps, with a Rust core."""
+
+from safenav._core import __version__
+from safenav.control import (
+    TERM_NAMES,
+    CommandInfo,
+    Controller,
+    ControllerConfig,
+    CostWeights,
+    Timings,
+)
+from safenav.costmap import LAYER_NAMES, Costmap
+from safenav.dynamics import EnsembleDynamics, KinematicBicycle, jensen_renyi_divergence
+from safenav.errors import (
+    CheckpointError,
+    ConfigError,
+    InvalidValueError,
+    SafenavError,
+    ShapeError,
+    SimulationError,
+)
+
+__all__ = [
+    "LAYER_NAMES",
+    "TERM_NAMES",
+    "CheckpointError",
+    "CommandInfo",
+    "ConfigError",
+    "Controller",
+    "ControllerConfig",
+    "CostWeights",
+    "Costmap",
+    "EnsembleDynamics",
+    "InvalidValueError",
+    "KinematicBicycle",
+    "SafenavError",
+    "ShapeError",
+    "SimulationError",
+    "Timings",
+    "__version__",
+    "jensen_renyi_divergence",
+]

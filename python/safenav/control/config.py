@@ -1,0 +1,96 @@
+"""Controller configuration: plain frozen dataclasses, validated in Rust."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Literal
+
+Mode = Literal["deploy", "explore"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class CostWeights:
+    """Weights of the running cost (paper eq. 2 and §III-B), each term reported
+    separately in `CommandInfo.term_costs`:
+
+    - `track`: per step, the `track` layer (unknown terrain); `track_lethal`: a
+      rollout touching a value >= it is infeasible (None: never).
+    - `stable`: per step, `stable + stable_std * stable_std_layer`.
+    - `speed`: per step, `(vx - target_speed_mps)^2`.
+    - `control`: diagonal of R in `0.5 v^T R v`; `noise`: gamma of the MPPI noise
+      term `gamma * U^T Sigma^-1 eps`.
+    - `disagreement`: w_D on the ensemble's JRD: rewarded in `"explore"` mode,
+      penalised in `"deploy"`, where `disagreement_reject` makes rollouts whose
+      max per-step JRD exceeds it infeasible.
+    - `path`: per step, squared distance to the reference path; `progress`: reward
+      per metre gained along it; `terminal`: final distance to its last point.
+    """
+
+    track: float = 1000.0
+    track_lethal: float | None = None
+    stable: float = 10.0
+    stable_std: float = 0.0
+    speed: float = 1.0
+    target_speed_mps: float = 8.33
+    control: tuple[float, float] = (0.0, 0.0)
+    noise: float = 0.0
+    disagreement: float = 0.0
+    disagreement_reject: float | None = None
+    path: float = 0.2
+    progress: float = 2.0
+    terminal: float = 0.0
+
+
+WHEEL_FOOTPRINT_M: tuple[tuple[float, float], ...] = (
+    (0.0, 0.8),
+    (0.0, -0.8),
+    (2.7, 0.8),
+    (2.7, -0.8),
+)
+"""The four wheels of a 2.7 m wheelbase, 1.6 m track car about its rear axle."""
+
+CENTRE_FOOTPRINT_M: tuple[tuple[float, float], ...] = ((1.35, 0.0),)
+"""The middle of a 2.7 m wheelbase: the default, one costmap lookup per step."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerConfig:
+    """MPPI settings (REFERENCE §2). Actions are `[steer_rad, speed_cmd_mps]`.
+
+    - `num_samples`, `horizon_steps`, `dt_secs`: K, T and the step of the rollouts.
+    - `seed`: noise is keyed by (seed, iteration, sample, step): same seed, same
+      commands for any `num_threads`.
+    - `temperature`: lambda of the softmin weights.
+    - `noise_std`: per-action sampling std.
+    - `action_min`, `action_max`: box limits; `action_rate_max`: limits per second.
+    - `pure_noise_fraction`: share of samples drawn as zero-mean noise.
+    - `smoothing`: Savitzky-Golay filter of the updated sequence.
+    - `num_threads`: None reads `SAFENAV_NUM_THREADS`, else all cores.
+    - `footprint_m`: body-frame points (from the rear axle, the state's reference)
+      where the costmap is sampled and averaged; `WHEEL_FOOTPRINT_M` samples under
+      the four wheels at about 3x the cost-pass time.
+    """
+
+    num_samples: int = 1024
+    horizon_steps: int = 30
+    dt_secs: float = 0.1
+    seed: int = 0
+    temperature: float = 1.0
+    noise_std: tuple[float, float] = (0.15, 1.5)
+    action_min: tuple[float, float] = (-0.5, 0.0)
+    action_max: tuple[float, float] = (0.5, 12.0)
+    action_rate_max: tuple[float, float] = (1.0, 4.0)
+    pure_noise_fraction: float = 0.0
+    smoothing: bool = False
+    num_threads: int | None = None
+    mode: Mode = "deploy"
+    footprint_m: tuple[tuple[float, float], ...] = CENTRE_FOOTPRINT_M
+    weights: CostWeights = field(default_factory=CostWeights)
+
+    def replace(self, **changes: Any) -> ControllerConfig:
+        """A copy with some fields changed."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (the form the Rust core parses)."""
+        return asdict(self)

@@ -1,0 +1,37 @@
+"""The safenav exception tree. Every error safenav raises on bad input is a
+`SafenavError`; the ones caused by a bad argument are also `ValueError`s."""
+
+from __future__ import annotations
+
+__all__ = [
+    "CheckpointError",
+    "ConfigError",
+    "InvalidValueError",
+    "SafenavError",
+    "ShapeError",
+    "SimulationError",
+]
+
+
+class SafenavError(Exception):
+    """Base of every error safenav raises deliberately."""
+
+
+class ConfigError(SafenavError, ValueError):
+    """An inconsistent or unknown configuration value (e.g. an unknown layer name)."""
+
+
+class ShapeError(SafenavError, ValueError):
+    """An array of the wrong shape, dtype or memory layout."""
+
+
+class InvalidValueError(SafenavError, ValueError):
+    """A value that is NaN, infinite or outside its valid range."""
+
+
+class CheckpointError(SafenavError):
+    """A checkpoint that cannot be read: truncated, corrupted or incompatible."""
+
+
+class SimulationError(SafenavError):
+    """The simulator could not continue (e.g. a physics blow-up)."""

@@ -1,0 +1,16 @@
+//! safenav-core: the pure-Rust core of safenav (no Python here).
+//!
+//! - [`mppi`]: the MPPI controller, parallel over samples with rayon.
+//! - [`dynamics`]: the models it rolls out (kinematic bicycle, PENN ensemble).
+//! - [`jrd`]: closed-form Jensen-Renyi divergence of an ensemble.
+//! - [`costmap`]: named BEV cost layers on one regular grid.
+
+pub mod costmap;
+pub mod dynamics;
+pub mod error;
+pub mod fastmath;
+pub mod jrd;
+pub mod mppi;
+pub mod rng;
+
+pub use error::{Error, Result};

@@ -1,0 +1,551 @@
+//! Model Predictive Path Integral control (Williams et al. 2017/2018), parallel over
+//! fixed-size chunks of samples with rayon. Per command: sample perturbed controls,
+//! roll them out through the dynamics, score them, and average them with softmin
+//! weights (REFERENCE §2).
+//!
+//! Determinism: noise is a pure function of (seed, iteration, sample, step), chunks
+//! have a fixed size, and every reduction runs in chunk order, so commands are
+//! bit-identical for any number of threads.
+
+pub mod config;
+mod cost;
+pub mod path;
+mod sampling;
+pub mod smoothing;
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+pub use config::{ControllerConfig, CostWeights, Mode};
+pub use path::ReferencePath;
+
+use crate::costmap::Costmap;
+use crate::dynamics::{Dynamics, RolloutChunk, RolloutStart, ACTION_DIM, STATE_DIM, STEER, VX};
+use crate::error::{ensure_finite, Error, Result};
+
+/// Samples per parallel work item. Fixed (not derived from the thread count) so
+/// that results do not depend on the thread count.
+pub const CHUNK_SAMPLES: usize = 64;
+
+/// The cost terms, in the order of `CommandInfo::term_costs`.
+pub const TERM_NAMES: [&str; 9] = [
+    "track",
+    "stable",
+    "speed",
+    "control",
+    "noise",
+    "disagreement",
+    "path",
+    "progress",
+    "terminal",
+];
+pub const NUM_TERMS: usize = TERM_NAMES.len();
+const TRACK: usize = 0;
+const STABLE: usize = 1;
+const SPEED: usize = 2;
+const CONTROL: usize = 3;
+const NOISE: usize = 4;
+const DISAGREEMENT: usize = 5;
+const PATH: usize = 6;
+const PROGRESS: usize = 7;
+const TERMINAL: usize = 8;
+
+/// Scratch of one chunk of samples, reused across commands (layouts: dynamics docs).
+struct ChunkBuffers {
+    num_samples: usize,
+    horizon_steps: usize,
+    first_sample: usize,
+    controls: Vec<f32>,
+    states: Vec<f32>,
+    disagreement: Vec<f32>,
+    /// `(2, n)` standard normals of the step being sampled.
+    noise: Vec<f32>,
+    /// `(NUM_TERMS, n)`.
+    terms: Vec<f32>,
+    cost: Vec<f32>,
+    feasible: Vec<bool>,
+    path_segment: Vec<usize>,
+    cost_scratch: cost::CostScratch,
+    /// Thread-seconds spent sampling, rolling out and scoring this chunk.
+    phase_secs: [f64; 3],
+}
+
+impl ChunkBuffers {
+    fn new(first_sample: usize, num_samples: usize, horizon_steps: usize) -> Self {
+        let n = num_samples;
+        Self {
+            num_samples: n,
+            horizon_steps,
+            first_sample,
+            controls: vec![0.0; horizon_steps * ACTION_DIM * n],
+            states: vec![0.0; (horizon_steps + 1) * STATE_DIM * n],
+            disagreement: vec![0.0; horizon_steps * n],
+            noise: vec![0.0; 2 * n],
+            terms: vec![0.0; NUM_TERMS * n],
+            cost: vec![0.0; n],
+            feasible: vec![true; n],
+            path_segment: vec![0; n],
+            cost_scratch: cost::CostScratch::new(n),
+            phase_secs: [0.0; 3],
+        }
+    }
+
+    fn rollout(
+        &mut self,
+        dynamics: &dyn Dynamics,
+        start: &RolloutStart,
+        dt_secs: f32,
+        seed: u64,
+        iteration: u64,
+    ) {
+        let mut view = RolloutChunk {
+            num_samples: self.num_samples,
+            horizon_steps: self.horizon_steps,
+            first_sample: self.first_sample,
+            iteration,
+            seed,
+            controls: &self.controls,
+            states: &mut self.states,
+            disagreement: &mut self.disagreement,
+        };
+        dynamics.rollout(start, dt_secs, &mut view);
+    }
+}
+
+/// Wall-clock and thread-time figures of one command, in seconds. Sampling, rollout
+/// and cost run fused per chunk in parallel, so they are summed thread-seconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timings {
+    pub sampling_secs: f64,
+    pub rollout_secs: f64,
+    pub cost_secs: f64,
+    pub update_secs: f64,
+    pub total_secs: f64,
+}
+
+/// Everything one `command` call produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CommandInfo {
+    pub iteration: u64,
+    /// `[steer_rad, speed_cmd_mps]` actually to apply.
+    pub command: [f32; ACTION_DIM],
+    /// False when no rollout was feasible; `command` is then the safe fallback
+    /// (hold steering, speed command 0) and the nominal sequence is not updated.
+    pub feasible: bool,
+    pub num_feasible: usize,
+    /// `(horizon, 2)`: the updated (smoothed, clamped) control sequence.
+    pub optimal_controls: Vec<[f32; ACTION_DIM]>,
+    /// `(horizon + 1, 6)`: its predicted trajectory, from the current state.
+    pub optimal_trajectory: Vec<[f32; STATE_DIM]>,
+    /// `(horizon,)`: the model's disagreement along it (zeros without an ensemble).
+    pub optimal_disagreement: Vec<f32>,
+    pub effective_sample_size: f32,
+    pub min_cost: f32,
+    /// Mean over feasible samples.
+    pub mean_cost: f32,
+    /// `-lambda log(eta / K) + rho`.
+    pub free_energy: f32,
+    /// Weighted (by the MPPI weights) mean of each term, in `TERM_NAMES` order.
+    pub term_costs: [f32; NUM_TERMS],
+    pub timings: Timings,
+}
+
+fn build_pool(num_threads: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(num_threads)
+        .thread_name(|i| format!("safenav-mppi-{i}"))
+        .build()
+        .map_err(|e| Error::config("num_threads", format!("cannot start worker threads: {e}")))
+}
+
+pub struct Controller {
+    config: ControllerConfig,
+    dynamics: Arc<dyn Dynamics>,
+    costmap: Costmap,
+    path: Option<ReferencePath>,
+    /// `(horizon, 2)` nominal sequence U; None before the first command.
+    nominal: Option<Vec<[f32; ACTION_DIM]>>,
+    iteration: u64,
+    last_command: [f32; ACTION_DIM],
+    /// Past (state, command) pairs, oldest first, for history models and smoothing.
+    history: VecDeque<([f32; STATE_DIM], [f32; ACTION_DIM])>,
+    chunks: Vec<ChunkBuffers>,
+    costs: Vec<f32>,
+    weights: Vec<f32>,
+    optimal: ChunkBuffers,
+    num_threads: usize,
+    pool: rayon::ThreadPool,
+    /// A forked child inherits no worker threads: rebuild the pool if the pid changed.
+    pool_pid: u32,
+}
+
+impl Controller {
+    pub fn new(dynamics: Arc<dyn Dynamics>, config: ControllerConfig) -> Result<Self> {
+        config.validate()?;
+        let num_threads = config.resolved_num_threads()?;
+        let k = config.num_samples;
+        let horizon = config.horizon_steps;
+        let chunks = (0..k)
+            .step_by(CHUNK_SAMPLES)
+            .map(|first| ChunkBuffers::new(first, CHUNK_SAMPLES.min(k - first), horizon))
+            .collect();
+        Ok(Self {
+            dynamics,
+            costmap: Costmap::default(),
+            path: None,
+            nominal: None,
+            iteration: 0,
+            last_command: [0.0; ACTION_DIM],
+            history: VecDeque::new(),
+            chunks,
+            costs: vec![0.0; k],
+            weights: vec![0.0; k],
+            optimal: ChunkBuffers::new(0, 1, horizon),
+            num_threads,
+            pool: build_pool(num_threads)?,
+            pool_pid: std::process::id(),
+            config,
+        })
+    }
+
+    pub fn config(&self) -> &ControllerConfig {
+        &self.config
+    }
+
+    pub fn num_threads(&self) -> usize {
+        self.num_threads
+    }
+
+    pub fn iteration(&self) -> u64 {
+        self.iteration
+    }
+
+    pub fn costmap(&self) -> &Costmap {
+        &self.costmap
+    }
+
+    /// Mutable access so a new map can be assigned in place every cycle.
+    pub fn costmap_mut(&mut self) -> &mut Costmap {
+        &mut self.costmap
+    }
+
+    pub fn set_costmap(&mut self, costmap: Costmap) {
+        self.costmap = costmap;
+    }
+
+    pub fn set_reference_path(&mut self, path: Option<ReferencePath>) {
+        self.path = path;
+    }
+
+    pub fn reference_path(&self) -> Option<&ReferencePath> {
+        self.path.as_ref()
+    }
+
+    /// Forgets the nominal sequence and the history (e.g. after a teleport).
+    pub fn reset(&mut self) {
+        self.nominal = None;
+        self.history.clear();
+        self.iteration = 0;
+        self.last_command = [0.0; ACTION_DIM];
+    }
+
+    fn clamp_action(&self, mut u: [f32; ACTION_DIM]) -> [f32; ACTION_DIM] {
+        for (a, value) in u.iter_mut().enumerate() {
+            *value = value.clamp(self.config.action_min[a], self.config.action_max[a]);
+        }
+        u
+    }
+
+    fn rollout_start(&self, state: &[f32; STATE_DIM]) -> RolloutStart {
+        let keep = self.dynamics.history_steps().saturating_sub(1);
+        let past = self
+            .history
+            .iter()
+            .skip(self.history.len().saturating_sub(keep));
+        let (past_states, past_actions) = past.map(|(s, a)| (*s, *a)).unzip();
+        RolloutStart {
+            state: *state,
+            past_states,
+            past_actions,
+        }
+    }
+
+    /// One MPPI iteration from `state`; returns everything it computed.
+    pub fn command(&mut self, state: &[f32]) -> Result<CommandInfo> {
+        let begin = Instant::now();
+        if state.len() != STATE_DIM {
+            return Err(Error::shape(
+                "state",
+                "(6,) [x_m, y_m, yaw_rad, vx_mps, vy_mps, yaw_rate_radps]",
+                format!("({},)", state.len()),
+            ));
+        }
+        ensure_finite("state", state)?;
+        let state: [f32; STATE_DIM] = state.try_into().expect("length checked");
+        if std::process::id() != self.pool_pid {
+            self.pool = build_pool(self.num_threads)?;
+            self.pool_pid = std::process::id();
+        }
+        let horizon = self.config.horizon_steps;
+        let mut nominal = match self.nominal.take() {
+            // Warm start: shift left, repeat the last control at the tail.
+            Some(mut u) => {
+                u.rotate_left(1);
+                if horizon > 1 {
+                    u[horizon - 1] = u[horizon - 2];
+                }
+                u
+            }
+            None => {
+                let start = self.clamp_action([0.0, state[VX]]);
+                self.last_command = start;
+                vec![start; horizon]
+            }
+        };
+        let start = self.rollout_start(&state);
+        let path_start = self.path.as_ref().map_or((0, 0.0), |p| {
+            let projection = p.project(state[0], state[1]);
+            (projection.segment, projection.arc_m)
+        });
+        let k = self.config.num_samples;
+        let pure = (self.config.pure_noise_fraction * k as f32).floor() as usize;
+        let sampling = sampling::SamplingContext {
+            config: &self.config,
+            nominal: &nominal,
+            last_command: self.last_command,
+            iteration: self.iteration,
+            first_pure_noise: k - pure.min(k.saturating_sub(1)),
+        };
+        let scoring = cost::CostContext {
+            config: &self.config,
+            costmap: &self.costmap,
+            path: self.path.as_ref(),
+            path_start,
+        };
+        let dynamics = self.dynamics.as_ref();
+        let (dt, seed, iteration) = (self.config.dt_secs, self.config.seed, self.iteration);
+        let chunks = &mut self.chunks;
+        self.pool.install(|| {
+            chunks.par_iter_mut().for_each(|chunk| {
+                let t0 = Instant::now();
+                sampling::sample_chunk(&sampling, chunk);
+                let t1 = Instant::now();
+                chunk.rollout(dynamics, &start, dt, seed, iteration);
+                let t2 = Instant::now();
+                cost::evaluate_chunk(&scoring, chunk);
+                let t3 = Instant::now();
+                chunk.phase_secs = [
+                    (t1 - t0).as_secs_f64(),
+                    (t2 - t1).as_secs_f64(),
+                    (t3 - t2).as_secs_f64(),
+                ];
+            })
+        });
+        let update_begin = Instant::now();
+        for chunk in &self.chunks {
+            self.costs[chunk.first_sample..][..chunk.num_samples].copy_from_slice(&chunk.cost);
+        }
+        let num_feasible = self.costs.iter().filter(|c| c.is_finite()).count();
+        let lambda = self.config.temperature;
+        let mut term_costs = [0.0f32; NUM_TERMS];
+        let (feasible, min_cost, mean_cost, free_energy, ess);
+        if num_feasible == 0 {
+            feasible = false;
+            (min_cost, mean_cost, free_energy, ess) =
+                (f32::INFINITY, f32::INFINITY, f32::INFINITY, 0.0);
+            self.weights.fill(0.0);
+        } else {
+            feasible = true;
+            let rho = self.costs.iter().copied().fold(f32::INFINITY, f32::min);
+            let mut eta = 0.0f64;
+            let mut sum_feasible = 0.0f64;
+            for (w, c) in self.weights.iter_mut().zip(&self.costs) {
+                let e = if c.is_finite() {
+                    (-(c - rho) as f64 / lambda as f64).exp()
+                } else {
+                    0.0
+                };
+                *w = e as f32;
+                eta += e;
+                if c.is_finite() {
+                    sum_feasible += *c as f64;
+                }
+            }
+            let mut sum_sq = 0.0f64;
+            for w in self.weights.iter_mut() {
+                *w = (*w as f64 / eta) as f32;
+                sum_sq += (*w as f64) * (*w as f64);
+            }
+            min_cost = rho;
+            mean_cost = (sum_feasible / num_feasible as f64) as f32;
+            free_energy = (-(lambda as f64) * (eta / k as f64).ln() + rho as f64) as f32;
+            ess = (1.0 / sum_sq) as f32;
+            // U <- sum_k w_k v_k (= U + sum_k w_k eps_k since the weights sum to 1).
+            let weights = &self.weights;
+            let partials: Vec<(Vec<f64>, [f64; NUM_TERMS])> = self.pool.install(|| {
+                self.chunks
+                    .par_iter()
+                    .map(|chunk| {
+                        weighted_sums(chunk, &weights[chunk.first_sample..][..chunk.num_samples])
+                    })
+                    .collect()
+            });
+            let mut sums = vec![0.0f64; horizon * ACTION_DIM];
+            let mut terms = [0.0f64; NUM_TERMS];
+            for (part, part_terms) in &partials {
+                for (s, p) in sums.iter_mut().zip(part) {
+                    *s += p;
+                }
+                for (s, p) in terms.iter_mut().zip(part_terms) {
+                    *s += p;
+                }
+            }
+            for (t, u) in nominal.iter_mut().enumerate() {
+                *u = [sums[t * ACTION_DIM] as f32, sums[t * ACTION_DIM + 1] as f32];
+            }
+            term_costs = terms.map(|v| v as f32);
+            if self.config.smoothing {
+                let past: Vec<[f32; ACTION_DIM]> = self.history.iter().map(|(_, a)| *a).collect();
+                smoothing::savitzky_golay(&mut nominal, &past);
+            }
+            self.enforce_limits(&mut nominal);
+        }
+        let command = if feasible {
+            nominal[0]
+        } else {
+            // Safe fallback: hold the steering, command standstill.
+            self.clamp_action([self.last_command[STEER], 0.0])
+        };
+        // Predicted trajectory of the optimal sequence.
+        write_controls(&mut self.optimal, &nominal);
+        self.optimal
+            .rollout(self.dynamics.as_ref(), &start, dt, seed, iteration);
+        let optimal_trajectory = (0..=horizon)
+            .map(|t| std::array::from_fn(|s| self.optimal.states[t * STATE_DIM + s]))
+            .collect();
+        let optimal_disagreement = self.optimal.disagreement.clone();
+        let update_secs = update_begin.elapsed().as_secs_f64();
+        let mut timings = Timings {
+            update_secs,
+            ..Timings::default()
+        };
+        for chunk in &self.chunks {
+            timings.sampling_secs += chunk.phase_secs[0];
+            timings.rollout_secs += chunk.phase_secs[1];
+            timings.cost_secs += chunk.phase_secs[2];
+        }
+        self.history.push_back((state, command));
+        let keep = self.dynamics.history_steps().max(smoothing::HISTORY);
+        while self.history.len() > keep {
+            self.history.pop_front();
+        }
+        self.last_command = command;
+        let info = CommandInfo {
+            iteration: self.iteration,
+            command,
+            feasible,
+            num_feasible,
+            optimal_controls: nominal.clone(),
+            optimal_trajectory,
+            optimal_disagreement,
+            effective_sample_size: ess,
+            min_cost,
+            mean_cost,
+            free_energy,
+            term_costs,
+            timings: Timings {
+                total_secs: begin.elapsed().as_secs_f64(),
+                ..timings
+            },
+        };
+        self.nominal = Some(nominal);
+        self.iteration += 1;
+        Ok(info)
+    }
+
+    /// Box limits, then the rate limits forward from the last command. The weighted
+    /// mean of limit-respecting samples already respects them; smoothing may not.
+    fn enforce_limits(&self, sequence: &mut [[f32; ACTION_DIM]]) {
+        let mut prev = self.last_command;
+        for u in sequence.iter_mut() {
+            for a in 0..ACTION_DIM {
+                let step = self.config.action_rate_max[a] * self.config.dt_secs;
+                u[a] = u[a]
+                    .clamp(prev[a] - step, prev[a] + step)
+                    .clamp(self.config.action_min[a], self.config.action_max[a]);
+            }
+            prev = *u;
+        }
+    }
+
+    /// MPPI weights of the last command, `(num_samples,)`, summing to 1 (zeros when
+    /// nothing was feasible).
+    pub fn weights(&self) -> &[f32] {
+        &self.weights
+    }
+
+    /// Total costs of the last command, `(num_samples,)`; infeasible samples are +inf.
+    pub fn costs(&self) -> &[f32] {
+        &self.costs
+    }
+
+    /// Up to `max_samples` rollouts of the last command (the first samples, the
+    /// nominal first) as `(m, horizon + 1, STATE_DIM)` row-major, and their controls
+    /// as `(m, horizon, ACTION_DIM)`.
+    pub fn sampled_rollouts(&self, max_samples: usize) -> (usize, Vec<f32>, Vec<f32>) {
+        let horizon = self.config.horizon_steps;
+        let m = max_samples.min(self.config.num_samples);
+        let mut states = Vec::with_capacity(m * (horizon + 1) * STATE_DIM);
+        let mut controls = Vec::with_capacity(m * horizon * ACTION_DIM);
+        for sample in 0..m {
+            let chunk = &self.chunks[sample / CHUNK_SAMPLES];
+            let (n, k) = (chunk.num_samples, sample % CHUNK_SAMPLES);
+            for t in 0..=horizon {
+                for s in 0..STATE_DIM {
+                    states.push(chunk.states[(t * STATE_DIM + s) * n + k]);
+                }
+            }
+            for t in 0..horizon {
+                for a in 0..ACTION_DIM {
+                    controls.push(chunk.controls[(t * ACTION_DIM + a) * n + k]);
+                }
+            }
+        }
+        (m, states, controls)
+    }
+}
+
+fn write_controls(chunk: &mut ChunkBuffers, sequence: &[[f32; ACTION_DIM]]) {
+    for (t, u) in sequence.iter().enumerate() {
+        chunk.controls[t * ACTION_DIM] = u[0];
+        chunk.controls[t * ACTION_DIM + 1] = u[1];
+    }
+}
+
+/// `sum_k w_k v_k[t][a]` and `sum_k w_k term_k` over one chunk.
+fn weighted_sums(chunk: &ChunkBuffers, weights: &[f32]) -> (Vec<f64>, [f64; NUM_TERMS]) {
+    let n = chunk.num_samples;
+    let mut sums = vec![0.0f64; chunk.horizon_steps * ACTION_DIM];
+    for (row, sum) in sums.iter_mut().enumerate() {
+        let controls = &chunk.controls[row * n..][..n];
+        *sum = controls
+            .iter()
+            .zip(weights)
+            .map(|(v, w)| (*v as f64) * (*w as f64))
+            .sum();
+    }
+    let mut terms = [0.0f64; NUM_TERMS];
+    for (term, sum) in terms.iter_mut().enumerate() {
+        let row = &chunk.terms[term * n..][..n];
+        *sum = row
+            .iter()
+            .zip(weights)
+            .filter(|(_, w)| **w > 0.0)
+            .map(|(v, w)| (*v as f64) * (*w as f64))
+            .sum();
+    }
+    (sums, terms)
+}

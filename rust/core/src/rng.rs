@@ -1,0 +1,138 @@
+//! Counter-based randomness: Philox4x32-10 (Salmon et al. 2011, as in cuRAND,
+//! numpy and JAX). Each draw is a pure function of `(key, counter)`, so MPPI noise
+//! keyed by `(seed, iteration, sample, step)` is bit-identical for any thread count
+//! or chunking, and stable across crate versions (unlike `StdRng`).
+
+use crate::fastmath;
+
+const PHILOX_M0: u32 = 0xD251_1F53;
+const PHILOX_M1: u32 = 0xCD9E_8D57;
+const PHILOX_W0: u32 = 0x9E37_79B9;
+const PHILOX_W1: u32 = 0xBB67_AE85;
+
+#[inline(always)]
+fn mul_hi_lo(a: u32, b: u32) -> (u32, u32) {
+    let p = a as u64 * b as u64;
+    ((p >> 32) as u32, p as u32)
+}
+
+/// Philox4x32 with 10 rounds.
+#[inline(always)]
+pub fn philox4x32_10(counter: [u32; 4], key: [u32; 2]) -> [u32; 4] {
+    let [mut c0, mut c1, mut c2, mut c3] = counter;
+    let [mut k0, mut k1] = key;
+    for round in 0..10 {
+        if round > 0 {
+            k0 = k0.wrapping_add(PHILOX_W0);
+            k1 = k1.wrapping_add(PHILOX_W1);
+        }
+        let (hi0, lo0) = mul_hi_lo(PHILOX_M0, c0);
+        let (hi1, lo1) = mul_hi_lo(PHILOX_M1, c2);
+        c0 = hi1 ^ c1 ^ k0;
+        c1 = lo1;
+        c2 = hi0 ^ c3 ^ k1;
+        c3 = lo0;
+    }
+    [c0, c1, c2, c3]
+}
+
+/// A uniform in (0, 1]: never 0, so `ln` is safe.
+#[inline(always)]
+pub fn uniform_open0(bits: u32) -> f32 {
+    ((bits >> 8) + 1) as f32 * (1.0 / 16_777_216.0)
+}
+
+/// Two independent standard normals from two uniform words (Box-Muller).
+#[inline(always)]
+pub fn normal_pair(bits0: u32, bits1: u32) -> (f32, f32) {
+    let radius = (-2.0 * fastmath::ln(uniform_open0(bits0))).sqrt();
+    let angle = std::f32::consts::TAU * uniform_open0(bits1);
+    let (s, c) = fastmath::sin_cos(angle);
+    (radius * c, radius * s)
+}
+
+/// Splits a 64-bit seed into a Philox key.
+pub fn key_from_seed(seed: u64) -> [u32; 2] {
+    [seed as u32, (seed >> 32) as u32]
+}
+
+/// A stream-independent 64-bit mix (splitmix64 finaliser), for deriving sub-seeds.
+pub fn mix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // Known-answer vectors from Random123's kat_vectors (philox4x32_10).
+    #[test]
+    fn philox_known_answers() {
+        assert_eq!(
+            philox4x32_10([0, 0, 0, 0], [0, 0]),
+            [0x6627_e8d5, 0xe169_c58d, 0xbc57_ac4c, 0x9b00_dbd8]
+        );
+        assert_eq!(
+            philox4x32_10([u32::MAX; 4], [u32::MAX; 2]),
+            [0x408f_276d, 0x41c8_3b0e, 0xa20b_c7c6, 0x6d54_51fd]
+        );
+        assert_eq!(
+            philox4x32_10(
+                [0x243f_6a88, 0x85a3_08d3, 0x1319_8a2e, 0x0370_7344],
+                [0xa409_3822, 0x299f_31d0]
+            ),
+            [0xd16c_fe09, 0x94fd_cceb, 0x5001_e420, 0x2412_6ea1]
+        );
+    }
+
+    #[test]
+    fn normals_have_unit_moments() {
+        let key = key_from_seed(7);
+        let n = 200_000u32;
+        let (mut sum, mut sum_sq, mut sum_4) = (0.0f64, 0.0f64, 0.0f64);
+        for i in 0..n {
+            let w = philox4x32_10([i, 0, 0, 0], key);
+            let (a, b) = normal_pair(w[0], w[1]);
+            for z in [a as f64, b as f64] {
+                sum += z;
+                sum_sq += z * z;
+                sum_4 += z * z * z * z;
+            }
+        }
+        let count = 2.0 * n as f64;
+        let mean = sum / count;
+        let var = sum_sq / count - mean * mean;
+        let kurt = sum_4 / count / (var * var);
+        assert!(mean.abs() < 0.01, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.01, "var {var}");
+        assert!((kurt - 3.0).abs() < 0.05, "kurtosis {kurt}");
+    }
+}
+
+/// Standard normals for samples `first_sample..first_sample + z0.len()` at `step`:
+/// one Philox block per (step, sample, iteration), two Box-Muller normals from it.
+/// A straight loop over lanes so it vectorises (the scalar version costs as much as
+/// a whole kinematic rollout).
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma",
+    "x86_64+avx2+fma",
+))]
+pub fn fill_normal_pairs(
+    key: [u32; 2],
+    iteration: u64,
+    step: u32,
+    first_sample: u32,
+    z0: &mut [f32],
+    z1: &mut [f32],
+) {
+    let (iter_lo, iter_hi) = (iteration as u32, (iteration >> 32) as u32);
+    for (k, (a, b)) in z0.iter_mut().zip(z1.iter_mut()).enumerate() {
+        let words = philox4x32_10([step, first_sample + k as u32, iter_lo, iter_hi], key);
+        let (n0, n1) = normal_pair(words[0], words[1]);
+        *a = n0;
+        *b = n1;
+    }
+}

@@ -1,0 +1,42 @@
+"""The command line and the README, as a user runs them."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from safenav.cli import main
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_demo_writes_a_png_and_reports(tmp_path, capsys) -> None:
+    out = tmp_path / "drive.png"
+    code = main(["demo", "--out", str(out), "--num-samples", "512", "--max-steps", "250"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "reached goal    yes" in text
+    assert not list(tmp_path.glob(".*.tmp")), "the atomic write left a temporary file"
+
+
+def test_version_flag() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "safenav.cli", "--version"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert result.stdout.startswith("safenav ")
+
+
+def test_readme_python_examples_run() -> None:
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    assert blocks, "the README has no python example"
+    for block in blocks:
+        namespace: dict[str, object] = {"np": np}
+        exec(compile(block, str(README), "exec"), namespace)

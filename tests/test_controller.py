@@ -1,0 +1,235 @@
+"""The controller as users drive it: results, determinism, closed loop, fallbacks."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import safenav
+from safenav.control.closed_loop import run_closed_loop
+from safenav.scenarios import wall_course
+
+STATE = np.array([0.0, 0.0, 0.0, 5.0, 0.0, 0.0], np.float32)
+
+
+def make(**config: object) -> safenav.Controller:
+    cfg = safenav.ControllerConfig(**{"num_samples": 256, "horizon_steps": 20, **config})  # type: ignore[arg-type]
+    return safenav.Controller(safenav.KinematicBicycle(wheelbase_m=2.7), config=cfg)
+
+
+def test_command_returns_a_bounded_action_and_info(flat_costmap, straight_path) -> None:
+    ctrl = make(seed=1)
+    ctrl.set_costmap(flat_costmap)
+    ctrl.set_reference_path(straight_path)
+    u = ctrl.command(STATE)
+    assert u.shape == (2,) and u.dtype == np.float32
+    cfg = ctrl.config
+    assert cfg.action_min[0] <= u[0] <= cfg.action_max[0]
+    assert cfg.action_min[1] <= u[1] <= cfg.action_max[1]
+    info = ctrl.last_info
+    assert info is not None and info.feasible and info.iteration == 0
+    np.testing.assert_array_equal(info.command, u)
+    assert info.optimal_controls.shape == (20, 2)
+    assert info.optimal_trajectory.shape == (21, 6)
+    np.testing.assert_array_equal(info.optimal_trajectory[0][[0, 1, 2, 3]], STATE[[0, 1, 2, 3]])
+    np.testing.assert_array_equal(info.optimal_controls[0], u)
+    assert 1.0 <= info.effective_sample_size <= 256.0
+    assert info.min_cost <= info.mean_cost
+    assert set(info.term_costs) == set(safenav.TERM_NAMES)
+    assert info.timings.total_secs > 0
+
+
+def test_weights_sum_to_one_and_follow_the_softmin(flat_costmap, straight_path) -> None:
+    ctrl = make(seed=2, temperature=0.7)
+    ctrl.set_costmap(flat_costmap)
+    ctrl.set_reference_path(straight_path)
+    ctrl.command(STATE)
+    weights, costs = ctrl.weights_and_costs()
+    assert weights.shape == costs.shape == (256,)
+    assert weights.sum() == pytest.approx(1.0, abs=1e-5)
+    expected = np.exp(-(costs.astype(np.float64) - costs.min()) / 0.7)
+    np.testing.assert_allclose(weights, expected / expected.sum(), rtol=1e-4, atol=1e-7)
+    info = ctrl.last_info
+    assert info is not None
+    assert info.effective_sample_size == pytest.approx(
+        1.0 / np.sum(weights.astype(np.float64) ** 2), rel=1e-4
+    )
+    assert info.min_cost == pytest.approx(costs.min())
+    # The per-term breakdown is the weighted mean of each term; together they make the
+    # weighted mean total cost.
+    assert sum(info.term_costs.values()) == pytest.approx(
+        float(weights @ costs), rel=1e-3, abs=1e-3
+    )
+
+
+def test_updated_sequence_is_the_weighted_mean_of_the_samples(flat_costmap) -> None:
+    ctrl = make(seed=3)
+    ctrl.set_costmap(flat_costmap)
+    ctrl.command(STATE)
+    weights, _ = ctrl.weights_and_costs()
+    _, controls = ctrl.sampled_rollouts(256)
+    info = ctrl.last_info
+    assert info is not None
+    expected = np.einsum("k,ktc->tc", weights.astype(np.float64), controls.astype(np.float64))
+    np.testing.assert_allclose(info.optimal_controls, expected, atol=2e-5)
+
+
+def test_sample_zero_is_the_noise_free_nominal() -> None:
+    ctrl = make(seed=4)
+    ctrl.command(STATE)
+    first = ctrl.last_info
+    ctrl.command(STATE)
+    _, controls = ctrl.sampled_rollouts(1)
+    assert first is not None
+    # Warm start: the nominal of call 2 is call 1's optimum shifted left.
+    expected = np.concatenate([first.optimal_controls[1:], first.optimal_controls[-1:]])
+    np.testing.assert_allclose(controls[0], expected, atol=1e-6)
+
+
+def commands(
+    num_threads: int, seed: int, flat_costmap, straight_path, steps: int = 5
+) -> np.ndarray:
+    ctrl = make(seed=seed, num_threads=num_threads, pure_noise_fraction=0.1, smoothing=True)
+    ctrl.set_costmap(flat_costmap)
+    ctrl.set_reference_path(straight_path)
+    state = STATE.copy()
+    out = []
+    for _ in range(steps):
+        u = ctrl.command(state)
+        out.append(u)
+        state = state + np.array([0.5, 0.0, 0.01, 0.0, 0.0, 0.0], np.float32)
+    return np.asarray(out)
+
+
+def test_same_seed_is_bit_identical_for_one_and_two_threads(flat_costmap, straight_path) -> None:
+    one = commands(1, 7, flat_costmap, straight_path)
+    two = commands(2, 7, flat_costmap, straight_path)
+    assert one.tobytes() == two.tobytes()
+    other_seed = commands(2, 8, flat_costmap, straight_path)
+    assert not np.array_equal(one, other_seed)
+
+
+def test_thread_count_from_environment(monkeypatch) -> None:
+    monkeypatch.setenv("SAFENAV_NUM_THREADS", "1")
+    assert make().num_threads == 1
+    assert make(num_threads=2).num_threads == 2
+    monkeypatch.setenv("SAFENAV_NUM_THREADS", "many")
+    with pytest.raises(safenav.ConfigError, match="SAFENAV_NUM_THREADS"):
+        make()
+
+
+def test_drives_around_a_wall_and_holds_the_target_speed() -> None:
+    scenario = wall_course(seed=0)
+    config = safenav.ControllerConfig(num_samples=1024, horizon_steps=40, seed=0, smoothing=True)
+    ctrl = safenav.Controller(safenav.KinematicBicycle(wheelbase_m=2.7), config=config)
+    log = run_closed_loop(ctrl, scenario, max_steps=300, seed=0)
+    assert log.reached_goal
+    # The wall of track cost lies across the reference path: never touched.
+    assert log.track.max() < 0.05
+    path_y_at_wall = 3.0 * np.sin(2 * np.pi * 45.0 / 100.0)
+    near_wall = np.abs(log.states[:, 0] - 45.0) < 1.0
+    assert near_wall.any()
+    assert np.all(np.abs(log.states[near_wall, 1] - path_y_at_wall) > 6.0)
+    cruise = log.states[30:, 3]  # after 3 s of acceleration
+    assert abs(float(cruise.mean()) - 8.33) < 0.15 * 8.33
+    assert log.infeasible_steps == 0
+
+
+def test_no_feasible_rollout_gives_the_safe_fallback() -> None:
+    track = np.ones((50, 50), np.float32)
+    blocked = safenav.Costmap({"track": track}, resolution_m=1.0, origin_m=(-25.0, -25.0))
+    weights = safenav.CostWeights(track_lethal=0.5)
+    ctrl = make(seed=0, weights=weights)
+    ctrl.set_costmap(blocked)
+    u = ctrl.command(np.array([0, 0, 0, 6.0, 0, 0], np.float32))
+    info = ctrl.last_info
+    assert info is not None
+    assert not info.feasible and info.num_feasible == 0
+    assert u[1] == 0.0  # brake to standstill
+    assert u[0] == 0.0  # the steering held (the first command had none)
+    weights_now, costs = ctrl.weights_and_costs()
+    assert np.all(weights_now == 0) and np.all(np.isinf(costs))
+    # Once the map is clear the controller recovers.
+    ctrl.set_costmap(None)
+    ctrl.command(np.array([0, 0, 0, 6.0, 0, 0], np.float32))
+    assert ctrl.last_info is not None and ctrl.last_info.feasible
+
+
+def test_costmap_is_replaceable_every_cycle(flat_costmap, straight_path) -> None:
+    ctrl = make(seed=5)
+    ctrl.set_reference_path(straight_path)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        layer = rng.uniform(0, 1, size=(100, 200)).astype(np.float32)
+        ctrl.set_costmap(
+            safenav.Costmap({"stable": layer}, resolution_m=0.2, origin_m=(-5.0, -10.0))
+        )
+        ctrl.command(STATE)
+    assert ctrl.iteration == 5
+
+
+def test_rate_limits_hold_over_the_sequence() -> None:
+    ctrl = make(seed=6, action_rate_max=(0.5, 2.0), dt_secs=0.1)
+    u0 = ctrl.command(STATE)
+    info = ctrl.last_info
+    assert info is not None
+    seq = np.concatenate([u0[None], info.optimal_controls])
+    assert np.all(np.abs(np.diff(seq[:, 0])) <= 0.05 + 1e-6)
+    assert np.all(np.abs(np.diff(seq[:, 1])) <= 0.2 + 1e-6)
+    _, controls = ctrl.sampled_rollouts(256)
+    assert np.all(np.abs(np.diff(controls[:, :, 0], axis=1)) <= 0.05 + 1e-6)
+
+
+def test_reset_forgets_the_warm_start() -> None:
+    a, b = make(seed=9), make(seed=9)
+    a.command(STATE)
+    a.command(STATE)
+    a.reset()
+    np.testing.assert_array_equal(a.command(STATE), b.command(STATE))
+
+
+def test_command_releases_the_gil() -> None:
+    cfg = safenav.ControllerConfig(num_samples=4096, horizon_steps=100, num_threads=1)
+    ctrl = safenav.Controller(safenav.KinematicBicycle(), config=cfg)
+    ctrl.command(STATE)
+    ticks = 0
+    stop = threading.Event()
+
+    def spin() -> None:
+        nonlocal ticks
+        while not stop.is_set():
+            ticks += 1
+
+    thread = threading.Thread(target=spin)
+    thread.start()
+    time.sleep(0.01)
+    before = ticks
+    for _ in range(3):
+        ctrl.command(STATE)
+    during = ticks - before
+    stop.set()
+    thread.join()
+    assert during > 1000  # the spinning thread ran while Rust worked
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_forked_child_can_still_command() -> None:
+    import multiprocessing
+
+    ctrl = make(seed=1)
+    ctrl.command(STATE)  # the worker pool exists before the fork
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+
+    def child() -> None:
+        queue.put(ctrl.command(STATE).tolist())
+
+    process = ctx.Process(target=child)
+    process.start()
+    process.join(timeout=60)
+    assert process.exitcode == 0, "the forked child hung or crashed"
+    assert len(queue.get(timeout=5)) == 2
