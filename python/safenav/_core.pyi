@@ -1,20 +1,33 @@
 # Hand-written stubs of the Rust extension (checked by mypy.stubtest in CI).
-from typing import Any
+from typing import Any, Self, final
 
 import numpy as np
 import numpy.typing as npt
 
 _F32 = npt.NDArray[np.float32]
 
+__all__ = [
+    "CHUNK_SAMPLES",
+    "LAYER_NAMES",
+    "TERM_NAMES",
+    "Controller",
+    "Costmap",
+    "EnsembleDynamics",
+    "KinematicBicycle",
+    "__version__",
+    "jensen_renyi_divergence",
+]
+
 __version__: str
 TERM_NAMES: list[str]
 LAYER_NAMES: list[str]
 CHUNK_SAMPLES: int
 
+@final
 class KinematicBicycle:
-    def __init__(
-        self, *, wheelbase_m: float, max_steer_rad: float, speed_time_constant_secs: float
-    ) -> None: ...
+    def __new__(
+        cls, *, wheelbase_m: float, max_steer_rad: float, speed_time_constant_secs: float
+    ) -> Self: ...
     @property
     def wheelbase_m(self) -> float: ...
     @property
@@ -25,9 +38,10 @@ class KinematicBicycle:
         self, start_state: _F32, controls: _F32, *, dt_secs: float
     ) -> tuple[_F32, _F32]: ...
 
+@final
 class EnsembleDynamics:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         weights: list[_F32],
         biases: list[_F32],
         *,
@@ -40,7 +54,7 @@ class EnsembleDynamics:
         log_std_min: float,
         log_std_max: float,
         propagation: str = "mean",
-    ) -> None: ...
+    ) -> Self: ...
     @property
     def num_members(self) -> int: ...
     @property
@@ -58,15 +72,16 @@ class EnsembleDynamics:
         dt_secs: float,
     ) -> tuple[_F32, _F32]: ...
 
+@final
 class Costmap:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         layers: dict[str, _F32],
         *,
         resolution_m: float,
         origin_m: tuple[float, float],
         outside_value: float,
-    ) -> None: ...
+    ) -> Self: ...
     @property
     def shape(self) -> tuple[int, int]: ...
     @property
@@ -80,10 +95,11 @@ class Costmap:
     def layer(self, name: str) -> _F32: ...
     def sample(self, points_xy: _F32) -> _F32: ...
 
+@final
 class Controller:
-    def __init__(
-        self, dynamics: KinematicBicycle | EnsembleDynamics, config: dict[str, Any]
-    ) -> None: ...
+    def __new__(
+        cls, dynamics: KinematicBicycle | EnsembleDynamics, config: dict[str, Any]
+    ) -> Self: ...
     @property
     def num_threads(self) -> int: ...
     @property

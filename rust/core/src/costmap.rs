@@ -15,8 +15,6 @@ pub const STABLE: usize = 0;
 pub const STABLE_STD: usize = 1;
 pub const TRACK: usize = 2;
 pub const NUM_LAYERS: usize = LAYER_NAMES.len();
-/// Floats per cell in memory: the layers padded to one 16-byte load.
-const CELL_STRIDE: usize = 4;
 
 /// Looks up a layer index by name.
 pub fn layer_index(name: &str) -> Result<usize> {
@@ -37,10 +35,11 @@ pub struct Costmap {
     outside_value: f32,
     present: [bool; NUM_LAYERS],
     /// What a point outside the map reads: `outside_value` for present layers.
-    outside: [f32; CELL_STRIDE],
-    /// Cell-major, layers interleaved and padded: `cells[(i * cols + j) * 4 + layer]`,
-    /// so one bilinear lookup reads every layer with four 16-byte loads.
-    cells: Vec<[f32; CELL_STRIDE]>,
+    outside: [f32; NUM_LAYERS],
+    /// Layer-major planes, each row-major `(rows, cols)`:
+    /// `planes[layer * rows * cols + i * cols + j]`; absent layers hold zeros. Flat
+    /// planes let the batch sampler gather one layer of many points at once.
+    planes: Vec<f32>,
 }
 
 impl Default for Costmap {
@@ -53,14 +52,17 @@ impl Default for Costmap {
             origin_m: [0.0, 0.0],
             outside_value: 0.0,
             present: [false; NUM_LAYERS],
-            outside: [0.0; CELL_STRIDE],
-            cells: Vec::new(),
+            outside: [0.0; NUM_LAYERS],
+            planes: Vec::new(),
         }
     }
 }
 
 /// Bilinear sample of every layer at one point.
 pub type LayerSample = [f32; NUM_LAYERS];
+
+/// The most cells a map may have: the batch sampler indexes cells with `u32`.
+pub const MAX_CELLS: usize = 1 << 31;
 
 impl Costmap {
     /// Builds a map from `(name, row-major (rows, cols) data)` layers.
@@ -98,6 +100,16 @@ impl Costmap {
                 format!("({rows}, {cols})"),
             ));
         }
+        let cells = match rows.checked_mul(cols) {
+            Some(cells) if cells <= MAX_CELLS => cells,
+            _ => {
+                return Err(Error::shape(
+                    "layers",
+                    format!("at most {MAX_CELLS} cells"),
+                    format!("({rows}, {cols})"),
+                ))
+            }
+        };
         if layers.is_empty() {
             return Err(Error::config(
                 "layers",
@@ -108,28 +120,23 @@ impl Costmap {
         for (name, data) in layers {
             let index = layer_index(name)?;
             if present[index] {
-                return Err(Error::config(
-                    "layers",
-                    format!("layer {name:?} given twice"),
-                ));
+                return Err(Error::config("layers", format!("layer {name:?} given twice")));
             }
             present[index] = true;
-            if data.len() != rows * cols {
+            if data.len() != cells {
                 return Err(Error::shape(
                     &format!("layers[{name:?}]"),
-                    format!("{rows} x {cols} = {} values", rows * cols),
+                    format!("{rows} x {cols} = {cells} values"),
                     format!("{} values", data.len()),
                 ));
             }
             ensure_finite(&format!("layers[{name:?}]"), data)?;
         }
-        self.cells.clear();
-        self.cells.resize(rows * cols, [0.0; CELL_STRIDE]);
+        self.planes.clear();
+        self.planes.resize(NUM_LAYERS * cells, 0.0);
         for (name, data) in layers {
             let index = layer_index(name)?;
-            for (cell, value) in self.cells.iter_mut().zip(data.iter()) {
-                cell[index] = *value;
-            }
+            self.planes[index * cells..][..cells].copy_from_slice(data);
         }
         self.rows = rows;
         self.cols = cols;
@@ -137,12 +144,7 @@ impl Costmap {
         self.origin_m = origin_m;
         self.outside_value = outside_value;
         self.present = present;
-        self.outside = [0.0; CELL_STRIDE];
-        for (value, present) in self.outside.iter_mut().zip(present) {
-            if present {
-                *value = outside_value;
-            }
-        }
+        self.outside = present.map(|p| if p { outside_value } else { 0.0 });
         Ok(())
     }
 
@@ -165,26 +167,19 @@ impl Costmap {
         self.present[index]
     }
     pub fn is_empty(&self) -> bool {
-        self.cells.is_empty()
+        self.planes.is_empty()
     }
 
     /// One layer back as a row-major `(rows, cols)` copy (absent layers read 0).
     pub fn layer(&self, index: usize) -> Vec<f32> {
-        self.cells.iter().map(|cell| cell[index]).collect()
+        let cells = self.rows * self.cols;
+        self.planes[index * cells..][..cells].to_vec()
     }
 
     /// Bilinear sample of every layer at world `(x_m, y_m)`; absent layers read 0.
     pub fn sample(&self, x_m: f32, y_m: f32) -> LayerSample {
         let (mut stable, mut std, mut track, mut lethal) = ([0.0], [0.0], [0.0], [false]);
-        self.accumulate(
-            &[x_m],
-            &[y_m],
-            &mut stable,
-            &mut std,
-            &mut track,
-            f32::INFINITY,
-            &mut lethal,
-        );
+        self.accumulate(&[x_m], &[y_m], &mut stable, &mut std, &mut track, f32::INFINITY, &mut lethal);
         let mut out = [0.0; NUM_LAYERS];
         out[STABLE] = stable[0];
         out[STABLE_STD] = std[0];
@@ -207,85 +202,170 @@ impl Costmap {
         lethal: &mut [bool],
     ) {
         let n = xs.len();
-        assert!(
-            ys.len() == n
-                && stable.len() == n
-                && stable_std.len() == n
-                && track.len() == n
-                && lethal.len() == n
-        );
-        if self.cells.is_empty() {
-            return;
+        assert!(ys.len() == n && stable.len() == n && stable_std.len() == n && track.len() == n && lethal.len() == n);
+        if let Some(sampler) = self.sampler() {
+            let mut out = LayerAccumulators {
+                stable,
+                stable_std,
+                track,
+                lethal,
+            };
+            accumulate_kernel(&sampler, xs, ys, &mut out, track_lethal);
         }
-        accumulate_kernel(
-            self,
-            xs,
-            ys,
-            stable,
-            stable_std,
-            track,
-            track_lethal,
-            lethal,
-        );
+    }
+
+    /// The batch sampler, or None for an empty map.
+    pub(crate) fn sampler(&self) -> Option<Sampler<'_>> {
+        if self.planes.is_empty() {
+            return None;
+        }
+        let cells = self.rows * self.cols;
+        let plane = |l: usize| &self.planes[l * cells..][..cells];
+        Some(Sampler {
+            planes: [plane(0), plane(1), plane(2)],
+            last: (cells - 1) as u32,
+            origin_m: self.origin_m,
+            inv_res: 1.0 / self.resolution_m,
+            cols_f: self.cols as f32,
+            rows_f: self.rows as f32,
+            // The lower-left centre is at most (rows - 2, cols - 2) so that the
+            // upper-right one stays in the map; single-row / single-column maps use
+            // offsets of 0.
+            j_max: self.cols.saturating_sub(2) as u32,
+            i_max: self.rows.saturating_sub(2) as u32,
+            dj: u32::from(self.cols > 1),
+            di: if self.rows > 1 { self.cols as u32 } else { 0 },
+            cols: self.cols as u32,
+            outside: self.outside,
+        })
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
-    "x86_64+avx2+fma"
-))]
-fn accumulate_kernel(
-    map: &Costmap,
-    xs: &[f32],
-    ys: &[f32],
-    stable: &mut [f32],
-    stable_std: &mut [f32],
-    track: &mut [f32],
-    track_lethal: f32,
-    lethal: &mut [bool],
-) {
-    let inv_res = 1.0 / map.resolution_m;
-    let (cols, rows) = (map.cols as f32, map.rows as f32);
-    // The lower-left centre is at most (rows - 2, cols - 2) so that the upper-right
-    // one stays in the map; single-row / single-column maps use offsets of 0.
-    let (j_max, i_max) = (map.cols.saturating_sub(2), map.rows.saturating_sub(2));
-    let dj = usize::from(map.cols > 1);
-    let di = if map.rows > 1 { map.cols } else { 0 };
-    let cells = map.cells.as_slice();
-    let outside = map.outside;
-    for k in 0..xs.len() {
+/// Where the accumulating batch sampler adds its samples, `n` values each.
+pub(crate) struct LayerAccumulators<'a> {
+    pub stable: &'a mut [f32],
+    pub stable_std: &'a mut [f32],
+    pub track: &'a mut [f32],
+    pub lethal: &'a mut [bool],
+}
+
+/// A borrowed view of a non-empty map for batch bilinear sampling (the hot loop of
+/// the cost pass). Its methods are `inline(always)` so that they vectorise inside
+/// the caller's multiversioned kernel: one pass computes the cell coordinates and
+/// weights of many points and gathers each needed layer's four corners.
+#[derive(Clone, Copy)]
+pub(crate) struct Sampler<'a> {
+    /// Each exactly `last + 1` cells.
+    planes: [&'a [f32]; NUM_LAYERS],
+    last: u32,
+    origin_m: [f32; 2],
+    inv_res: f32,
+    cols_f: f32,
+    rows_f: f32,
+    j_max: u32,
+    i_max: u32,
+    dj: u32,
+    di: u32,
+    cols: u32,
+    outside: [f32; NUM_LAYERS],
+}
+
+/// The four corner cells and weights of one bilinear sample.
+#[derive(Clone, Copy)]
+struct Corners {
+    inside: bool,
+    c00: usize,
+    c01: usize,
+    c10: usize,
+    c11: usize,
+    fu: f32,
+    fv: f32,
+}
+
+impl Sampler<'_> {
+    #[inline(always)]
+    fn corners(&self, x: f32, y: f32) -> Corners {
         // Continuous cell coordinates with cell centres at integers.
-        let u = (xs[k] - map.origin_m[0]) * inv_res - 0.5;
-        let v = (ys[k] - map.origin_m[1]) * inv_res - 0.5;
+        let u = (x - self.origin_m[0]) * self.inv_res - 0.5;
+        let v = (y - self.origin_m[1]) * self.inv_res - 0.5;
         // False for NaN coordinates too.
-        let inside = u >= -0.5 && u < cols - 0.5 && v >= -0.5 && v < rows - 0.5;
-        // `as usize` saturates (NaN -> 0), so the indices are always in range.
-        let uc = u.clamp(0.0, cols - 1.0);
-        let vc = v.clamp(0.0, rows - 1.0);
-        let j0 = (uc as usize).min(j_max);
-        let i0 = (vc as usize).min(i_max);
+        let inside = u >= -0.5 && u < self.cols_f - 0.5 && v >= -0.5 && v < self.rows_f - 0.5;
+        // `as u32` saturates (NaN -> 0), so the corners are always in the map; the
+        // `min(last)` is a no-op that lets the compiler drop the bounds checks.
+        let uc = u.clamp(0.0, self.cols_f - 1.0);
+        let vc = v.clamp(0.0, self.rows_f - 1.0);
+        let j0 = (uc as u32).min(self.j_max);
+        let i0 = (vc as u32).min(self.i_max);
         let fu = (uc - j0 as f32).clamp(0.0, 1.0);
         let fv = (vc - i0 as f32).clamp(0.0, 1.0);
-        let base = i0 * map.cols + j0;
-        let (c00, c01, c10, c11) = (
-            cells[base],
-            cells[base + dj],
-            cells[base + di],
-            cells[base + di + dj],
-        );
-        let mut s = [0.0; CELL_STRIDE];
-        for l in 0..CELL_STRIDE {
-            let bottom = c00[l] + (c01[l] - c00[l]) * fu;
-            let top = c10[l] + (c11[l] - c10[l]) * fu;
-            s[l] = bottom + (top - bottom) * fv;
+        let base = i0 * self.cols + j0;
+        let last = self.last;
+        Corners {
+            inside,
+            c00: base.min(last) as usize,
+            c01: (base + self.dj).min(last) as usize,
+            c10: (base + self.di).min(last) as usize,
+            c11: (base + self.di + self.dj).min(last) as usize,
+            fu,
+            fv,
         }
-        let s = if inside { s } else { outside };
-        stable[k] += s[STABLE];
-        stable_std[k] += s[STABLE_STD];
-        track[k] += s[TRACK];
-        lethal[k] |= s[TRACK] >= track_lethal;
     }
+
+    /// Layer `l` at `c`: `plane` must be `planes[l]` sliced to `..=last`.
+    #[inline(always)]
+    fn lerp(&self, plane: &[f32], l: usize, c: &Corners) -> f32 {
+        let (c00, c01, c10, c11) = (plane[c.c00], plane[c.c01], plane[c.c10], plane[c.c11]);
+        let bottom = c00 + (c01 - c00) * c.fu;
+        let top = c10 + (c11 - c10) * c.fu;
+        let s = bottom + (top - bottom) * c.fv;
+        if c.inside {
+            s
+        } else {
+            self.outside[l]
+        }
+    }
+
+    /// Adds the samples at `(xs[k], ys[k])` of the layers selected by `S`
+    /// (stable), `D` (stable_std) and `T` (track) into `out`; a `T` sample
+    /// `>= track_lethal` sets `out.lethal[k]`. Unselected outputs are untouched.
+    #[inline(always)]
+    pub(crate) fn accumulate<const S: bool, const D: bool, const T: bool>(
+        &self,
+        xs: &[f32],
+        ys: &[f32],
+        out: &mut LayerAccumulators<'_>,
+        track_lethal: f32,
+    ) {
+        let n = xs.len();
+        let ys = &ys[..n];
+        let stable = &mut out.stable[..n];
+        let stable_std = &mut out.stable_std[..n];
+        let track = &mut out.track[..n];
+        let lethal = &mut out.lethal[..n];
+        let last = self.last as usize;
+        let ps = &self.planes[STABLE][..=last];
+        let pd = &self.planes[STABLE_STD][..=last];
+        let pt = &self.planes[TRACK][..=last];
+        for k in 0..n {
+            let c = self.corners(xs[k], ys[k]);
+            if S {
+                stable[k] += self.lerp(ps, STABLE, &c);
+            }
+            if D {
+                stable_std[k] += self.lerp(pd, STABLE_STD, &c);
+            }
+            if T {
+                let t = self.lerp(pt, TRACK, &c);
+                track[k] += t;
+                lethal[k] |= t >= track_lethal;
+            }
+        }
+    }
+}
+
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+fn accumulate_kernel(sampler: &Sampler<'_>, xs: &[f32], ys: &[f32], out: &mut LayerAccumulators<'_>, track_lethal: f32) {
+    sampler.accumulate::<true, true, true>(xs, ys, out, track_lethal);
 }
 
 #[cfg(test)]

@@ -13,7 +13,8 @@
 //!
 //! ```text
 //! JRD = -log[(1/E^2) sum_ij exp(e_ij)]   (log-sum-exp: the largest e_ij is factored out)
-//! e_ii = 2 l_i,   e_ij = l_i + l_j - 0.5 (sum_k delta_ijk^2 / s_ijk + sum_k log(s_ijk / (2 sd_ik sd_jk)))
+//! e_ii = 2 l_i
+//! e_ij = l_i + l_j - 0.5 (sum_k delta_ijk^2 / s_ijk + sum_k log(s_ijk / (2 sd_ik sd_jk)))
 //! l_i  = -0.25 (L_i - mean_m L_m),   L_i = sum_k log var_ik
 //! ```
 //!
@@ -22,10 +23,11 @@
 //!
 //! - [`jensen_renyi_divergence`] is the validated, accuracy-first version: `f64`
 //!   internally, libm `exp`/`ln`.
-//! - [`jrd_soa_from_log_std`] is the per-rollout-step kernel the ensemble uses: `f32`,
-//!   structure-of-arrays over samples, takes log-stds straight from the network, and is
-//!   vectorised (AVX-512 / AVX2 runtime dispatch) with polynomial `exp`/`ln` (~2 ulp).
-//!   It is accurate to ~1e-6 absolute against the `f64` version for log-stds >= -40.
+//! - `jrd_soa_from_log_std` (crate-internal) is the per-rollout-step kernel the
+//!   ensemble uses: `f32`, structure-of-arrays over samples, takes log-stds straight
+//!   from the network, vectorised (AVX-512 / AVX2 runtime dispatch) with polynomial
+//!   `exp`/`ln` (~1 ulp). Tested to within `2e-5 * max(1, JRD)` of the `f64` version
+//!   for log-stds in [-20, 1].
 //!
 //! Both clamp the result at 0: the divergence is non-negative, and a rounding-level
 //! negative value would only confuse thresholds.
@@ -600,10 +602,16 @@ mod tests {
             prop_assert!(base >= 0.0 && base.is_finite());
             // Rotate and reverse the members.
             let order: Vec<usize> = (0..e).map(|i| (e - 1 - i + rot) % e).collect();
-            let pm: Vec<f32> = order.iter().flat_map(|&m| means[m * d..(m + 1) * d].to_vec()).collect();
-            let pv: Vec<f32> = order.iter().flat_map(|&m| vars[m * d..(m + 1) * d].to_vec()).collect();
-            let permuted = jrd(&pm, &pv, e, 1, d)[0];
-            prop_assert!((base - permuted).abs() <= 1e-6 * base.max(1.0), "{} vs {}", base, permuted);
+            let pick = |a: &[f32]| -> Vec<f32> {
+                order.iter().flat_map(|&m| a[m * d..(m + 1) * d].to_vec()).collect()
+            };
+            let permuted = jrd(&pick(&means), &pick(&vars), e, 1, d)[0];
+            prop_assert!(
+                (base - permuted).abs() <= 1e-6 * base.max(1.0),
+                "{} vs {}",
+                base,
+                permuted
+            );
             let want = textbook(
                 &means.iter().map(|&v| f64::from(v)).collect::<Vec<_>>(),
                 &vars.iter().map(|&v| f64::from(v)).collect::<Vec<_>>(),
@@ -622,7 +630,8 @@ mod tests {
             let n = e * p * d;
             let means: Vec<f32> = members[..n].iter().map(|v| v.0).collect();
             let log_std: Vec<f32> = members[..n].iter().map(|v| v.1).collect();
-            let vars: Vec<f32> = log_std.iter().map(|&l| (2.0 * f64::from(l)).exp() as f32).collect();
+            let vars: Vec<f32> =
+                log_std.iter().map(|&l| (2.0 * f64::from(l)).exp() as f32).collect();
             let fast = soa(&means, &log_std, e, p, d);
             let exact = jrd(&means, &vars, e, p, d);
             for (f, x) in fast.iter().zip(&exact) {

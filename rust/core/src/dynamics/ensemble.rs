@@ -34,15 +34,18 @@
 //!
 //! # Performance
 //!
-//! A rollout keeps activations feature-major, `(features, samples)`, padded to a multiple
-//! of 16 samples, so each layer of each member is one register-blocked
-//! `Y = W^T X + b` over the whole chunk with bias and activation fused into the
-//! store. The kernel is plain Rust written so LLVM keeps the accumulator tile in
-//! registers; it is compiled for AVX-512 and AVX2+FMA and picked at run time
-//! (`multiversion`), with a portable fallback. Every output element is the same chain
-//! of fused multiply-adds over the input features whatever the chunk size, so results
-//! are bit-identical however samples are chunked. Scratch buffers are allocated once
-//! per rollout call; the per-step loop does not allocate.
+//! Activations are feature-major, `(features, samples)`, with the chunk padded to a
+//! multiple of 16 samples. The network runs per member over column blocks of 64
+//! samples (all layers of a block while its activations sit in L1, read with unit
+//! stride); each layer of a block is one register-blocked `Y = W^T X + b` (5 x 64
+//! accumulator tile) with bias and activation fused into the store. On x86_64 with
+//! AVX-512F the kernel is explicit intrinsics (runtime-detected); elsewhere a portable
+//! version (`multiversion` AVX2+FMA clone or baseline) computes the same fused
+//! multiply-add chain, so every output is bit-identical whatever the chunk size or
+//! path. The per-step JRD is the vectorised SoA kernel in [`crate::jrd`]. Scratch
+//! buffers are allocated once per rollout call; the per-step loop does not allocate.
+//! Single thread, 1024 samples x 30 steps x 5 members of 20-40-80-120-40-6: ~43 ms
+//! (~130 GFLOP/s) on one Sapphire Rapids core (`benches/ensemble.rs`).
 
 use multiversion::multiversion;
 

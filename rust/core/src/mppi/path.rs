@@ -4,6 +4,10 @@
 
 use crate::error::{ensure_finite, Error, Result};
 
+/// The most distinct waypoints a path may have: the batch tracker indexes segments
+/// with `u32`.
+pub const MAX_POINTS: usize = 1 << 31;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReferencePath {
     points: Vec<[f32; 2]>,
@@ -12,6 +16,21 @@ pub struct ReferencePath {
     /// Per segment: start, direction `b - a`, `1 / |b - a|^2` (0 if degenerate) and
     /// length, precomputed so a projection needs no division or square root.
     segments: Vec<Segment>,
+    /// The segments again as structure-of-arrays for the batch tracker's gathers.
+    lanes: SegmentLanes,
+}
+
+/// `Segment` fields as one array each (same values bit for bit).
+#[derive(Debug, Clone, PartialEq, Default)]
+struct SegmentLanes {
+    start_x: Vec<f32>,
+    start_y: Vec<f32>,
+    dir_x: Vec<f32>,
+    dir_y: Vec<f32>,
+    inv_len_sq: Vec<f32>,
+    len: Vec<f32>,
+    /// Arc length at each segment's start.
+    arc: Vec<f32>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -49,7 +68,14 @@ impl ReferencePath {
                 arc_m.push(arc_m[arc_m.len() - 1] + len);
             }
         }
-        let segments = (0..kept.len().saturating_sub(1).max(1))
+        if kept.len() > MAX_POINTS {
+            return Err(Error::shape(
+                "waypoints_xy",
+                format!("(N, 2) with at most {MAX_POINTS} distinct points"),
+                format!("({}, 2)", kept.len()),
+            ));
+        }
+        let segments: Vec<Segment> = (0..kept.len().saturating_sub(1).max(1))
             .map(|i| {
                 let a = kept[i];
                 let b = kept[(i + 1).min(kept.len() - 1)];
@@ -63,10 +89,20 @@ impl ReferencePath {
                 }
             })
             .collect();
+        let lanes = SegmentLanes {
+            start_x: segments.iter().map(|s| s.start[0]).collect(),
+            start_y: segments.iter().map(|s| s.start[1]).collect(),
+            dir_x: segments.iter().map(|s| s.direction[0]).collect(),
+            dir_y: segments.iter().map(|s| s.direction[1]).collect(),
+            inv_len_sq: segments.iter().map(|s| s.inv_len_sq).collect(),
+            len: segments.iter().map(|s| s.len).collect(),
+            arc: arc_m[..segments.len()].to_vec(),
+        };
         Ok(Self {
             points: kept,
             arc_m,
             segments,
+            lanes,
         })
     }
 
@@ -128,6 +164,91 @@ impl ReferencePath {
             best = prev;
         }
         best
+    }
+
+    /// One tracking step for a batch of samples: the same result as
+    /// `track(hints[k], xs[k], ys[k])` for every `k`, written back into `hints[k]`
+    /// (segment) and `distance_sq_m2[k]`, except for samples whose walk goes on past
+    /// two segments: those are flagged in `unresolved[k]` with `hints[k]` left as it
+    /// was, for the caller to finish with `track`. Returns the number flagged.
+    ///
+    /// Branch-free so that it vectorises in the caller's kernel: every sample
+    /// projects on its hint, the next segment, and the one after the next (moving
+    /// forward) or before the hint (otherwise); that settles all samples that move
+    /// at most one segment forward, stay, or move back onto segment 0.
+    #[inline(always)]
+    pub(crate) fn track_batch(
+        &self,
+        xs: &[f32],
+        ys: &[f32],
+        hints: &mut [u32],
+        distance_sq_m2: &mut [f32],
+        unresolved: &mut [bool],
+    ) -> u32 {
+        let n = xs.len();
+        let (ys, hints, distance_sq_m2, unresolved) =
+            (&ys[..n], &mut hints[..n], &mut distance_sq_m2[..n], &mut unresolved[..n]);
+        let lanes = &self.lanes;
+        let m = lanes.start_x.len();
+        let last = (m - 1) as u32;
+        let (sx, sy) = (&lanes.start_x[..m], &lanes.start_y[..m]);
+        let (dx, dy, inv) = (&lanes.dir_x[..m], &lanes.dir_y[..m], &lanes.inv_len_sq[..m]);
+        // The same arithmetic as `project_on`; `i <= last` always, `min` drops the
+        // bounds checks.
+        let distance_sq = |i: u32, x: f32, y: f32| {
+            let i = i.min(last) as usize;
+            let (rx, ry) = (x - sx[i], y - sy[i]);
+            let s = ((rx * dx[i] + ry * dy[i]) * inv[i]).clamp(0.0, 1.0);
+            let (px, py) = (s * dx[i] - rx, s * dy[i] - ry);
+            px * px + py * py
+        };
+        let mut count = 0u32;
+        for k in 0..n {
+            let (x, y) = (xs[k], ys[k]);
+            let h = hints[k].min(last);
+            let d0 = distance_sq(h, x, y);
+            let next = (h + 1).min(last);
+            let d1 = distance_sq(next, x, y);
+            let forward = h < last && d1 <= d0;
+            let third = if forward { (h + 2).min(last) } else { h.saturating_sub(1) };
+            let d3 = distance_sq(third, x, y);
+            let backward = !forward && h > 0 && d3 < d0;
+            // Forward stops at `next` unless the one after is no farther; backward
+            // stops at `third` only on segment 0.
+            let open = (forward && next < last && d3 <= d1) || (backward && third > 0);
+            let (segment, d) = if forward {
+                (next, d1)
+            } else if backward {
+                (third, d3)
+            } else {
+                (h, d0)
+            };
+            hints[k] = if open { hints[k] } else { segment };
+            distance_sq_m2[k] = d;
+            unresolved[k] = open;
+            count += u32::from(open);
+        }
+        count
+    }
+
+    /// Arc length of each sample's projection on segment `segments[k]`, as
+    /// `track` reports it.
+    #[inline(always)]
+    pub(crate) fn arc_batch(&self, xs: &[f32], ys: &[f32], segments: &[u32], arc_m: &mut [f32]) {
+        let n = xs.len();
+        let (ys, segments, arc_m) = (&ys[..n], &segments[..n], &mut arc_m[..n]);
+        let lanes = &self.lanes;
+        let m = lanes.start_x.len();
+        let last = (m - 1) as u32;
+        let (sx, sy) = (&lanes.start_x[..m], &lanes.start_y[..m]);
+        let (dx, dy, inv) = (&lanes.dir_x[..m], &lanes.dir_y[..m], &lanes.inv_len_sq[..m]);
+        let (len, arc) = (&lanes.len[..m], &lanes.arc[..m]);
+        for k in 0..n {
+            let i = segments[k].min(last) as usize;
+            let (rx, ry) = (xs[k] - sx[i], ys[k] - sy[i]);
+            let s = ((rx * dx[i] + ry * dy[i]) * inv[i]).clamp(0.0, 1.0);
+            arc_m[k] = arc[i] + s * len[i];
+        }
     }
 }
 
