@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+import safenav
 from safenav.dynamics import torch_reference
 from safenav.dynamics.penn import PENN
 
@@ -43,6 +44,14 @@ def mlp_flops(model: PENN, *, num_samples: int, horizon_steps: int) -> float:
     """``2 * sum(in * out)`` per member per sample per step (bias/activation not counted)."""
     per_member = sum(2 * layer.in_features * layer.out_features for layer in model.ensemble_layers)
     return float(per_member * model.num_members * num_samples * horizon_steps)
+
+
+def sgemm_peak_gflops(size: int = 2048) -> float:
+    """The machine's float32 matmul throughput with all threads (torch / its BLAS)."""
+    a = torch.randn(size, size)
+    b = torch.randn(size, size)
+    seconds = median_ms(lambda: torch.mm(a, b), repeats=10, warmup=3) / 1e3
+    return 2.0 * size**3 / seconds / 1e9
 
 
 def parse_arguments() -> argparse.Namespace:
@@ -108,70 +117,49 @@ def main() -> None:
         )
     ]
 
-    try:
-        import safenav
-
-        controller_class = safenav.Controller
-        config_class = safenav.ControllerConfig
-        wrapper_class = safenav.EnsembleDynamics
-    except (ImportError, AttributeError) as error:
-        print(f"skip safenav.Controller: not importable yet ({error})")
-    else:
-        try:
-            controller = controller_class(
-                wrapper_class.from_module(model),
-                config=config_class(
-                    num_samples=num_samples,
-                    horizon_steps=horizon_steps,
-                    dt_secs=arguments.dt_secs,
-                    seed=arguments.seed,
+    dynamics = safenav.EnsembleDynamics.from_module(model)
+    for threads in (1, None):
+        config = safenav.ControllerConfig(
+            num_samples=num_samples,
+            horizon_steps=horizon_steps,
+            dt_secs=arguments.dt_secs,
+            seed=arguments.seed,
+            num_threads=threads,
+        )
+        controller = safenav.Controller(dynamics, config=config)
+        timings.append(
+            Timing(
+                f"safenav.Controller.command, {controller.num_threads} thread(s)",
+                median_ms(
+                    lambda controller=controller: controller.command(start_state),
+                    repeats=arguments.repeats,
+                    warmup=arguments.warmup,
                 ),
             )
-            timings.append(
-                Timing(
-                    "safenav.Controller.command (one MPPI iteration)",
-                    median_ms(
-                        lambda: controller.command(start_state),
-                        repeats=arguments.repeats,
-                        warmup=arguments.warmup,
-                    ),
-                )
-            )
-        except Exception as error:  # any failure: report it and keep the other rows
-            print(f"skip safenav.Controller: failed ({type(error).__name__}: {error})")
-
-    try:
-        from safenav import _core
-    except ImportError as error:
-        print(f"skip raw Rust rollout: safenav._core not built ({error})")
-    else:
-        if not hasattr(getattr(_core, "EnsembleDynamics", None), "rollout"):
-            print("skip raw Rust rollout: _core.EnsembleDynamics.rollout is not exposed")
-        else:
-            exported = model.export()
-            weights = exported.pop("weights")
-            biases = exported.pop("biases")
-            dynamics = _core.EnsembleDynamics(weights, biases, **exported)
-            timings.append(
-                Timing(
-                    "_core.EnsembleDynamics.rollout",
-                    median_ms(
-                        lambda: dynamics.rollout(
-                            start_state,
-                            past_states,
-                            past_actions,
-                            controls,
-                            dt_secs=arguments.dt_secs,
-                        ),
-                        repeats=arguments.repeats,
-                        warmup=arguments.warmup,
-                    ),
-                )
-            )
+        )
+    timings.append(
+        Timing(
+            "safenav EnsembleDynamics.rollout (one thread, no MPPI)",
+            median_ms(
+                lambda: dynamics.rollout(
+                    start_state,
+                    controls,
+                    dt_secs=arguments.dt_secs,
+                    past_states=past_states,
+                    past_actions=past_actions,
+                ),
+                repeats=arguments.repeats,
+                warmup=arguments.warmup,
+            ),
+        )
+    )
 
     flops = mlp_flops(model, num_samples=num_samples, horizon_steps=horizon_steps)
     baseline_ms = timings[0].median_ms
-    print(f"MLP work per rollout: {flops / 1e9:.3f} GFLOP")
+    peak = sgemm_peak_gflops()
+    print(
+        f"MLP work per rollout: {flops / 1e9:.3f} GFLOP; torch SGEMM peak here {peak:.0f} GFLOP/s"
+    )
     print(f"{'case':<56} {'median ms':>10} {'speed-up':>9} {'GFLOP/s':>8}")
     for timing in timings:
         print(

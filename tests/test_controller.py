@@ -124,16 +124,29 @@ def test_thread_count_from_environment(monkeypatch) -> None:
 
 def test_drives_around_a_wall_and_holds_the_target_speed() -> None:
     scenario = wall_course(seed=0)
-    config = safenav.ControllerConfig(num_samples=1024, horizon_steps=40, seed=0, smoothing=True)
+    config = safenav.ControllerConfig(
+        num_samples=1024,
+        horizon_steps=40,
+        seed=0,
+        smoothing=True,
+        footprint_m=safenav.WHEEL_FOOTPRINT_M,
+    )
     ctrl = safenav.Controller(safenav.KinematicBicycle(wheelbase_m=2.7), config=config)
     log = run_closed_loop(ctrl, scenario, max_steps=300, seed=0)
     assert log.reached_goal
-    # The wall of track cost lies across the reference path: never touched.
-    assert log.track.max() < 0.05
+    # The wall of track cost lies across the reference path: no wheel ever touches it.
+    states = log.states
+    cos, sin = np.cos(states[:, 2]), np.sin(states[:, 2])
+    for px, py in safenav.WHEEL_FOOTPRINT_M:
+        wheels = np.stack(
+            [states[:, 0] + cos * px - sin * py, states[:, 1] + sin * px + cos * py], 1
+        )
+        track = scenario.costmap.sample(wheels)[:, scenario.costmap.layer_names.index("track")]
+        assert track.max() < 0.05
     path_y_at_wall = 3.0 * np.sin(2 * np.pi * 45.0 / 100.0)
-    near_wall = np.abs(log.states[:, 0] - 45.0) < 1.0
+    near_wall = np.abs(states[:, 0] - 45.0) < 1.0
     assert near_wall.any()
-    assert np.all(np.abs(log.states[near_wall, 1] - path_y_at_wall) > 6.0)
+    assert np.all(np.abs(states[near_wall, 1] - path_y_at_wall) > 6.0)
     cruise = log.states[30:, 3]  # after 3 s of acceleration
     assert abs(float(cruise.mean()) - 8.33) < 0.15 * 8.33
     assert log.infeasible_steps == 0

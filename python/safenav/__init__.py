@@ -4,6 +4,8 @@ disagreement term, on BEV traversability costmaps, with a Rust core."""
 
 from safenav._core import __version__
 from safenav.control import (
+    CENTRE_FOOTPRINT_M,
+    WHEEL_FOOTPRINT_M,
     TERM_NAMES,
     CommandInfo,
     Controller,
@@ -23,6 +25,8 @@ from safenav.errors import (
 )
 
 __all__ = [
+    "CENTRE_FOOTPRINT_M",
+    "WHEEL_FOOTPRINT_M",
     "LAYER_NAMES",
     "TERM_NAMES",
     "CheckpointError",

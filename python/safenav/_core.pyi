@@ -15,6 +15,7 @@ __all__ = [
     "EnsembleDynamics",
     "KinematicBicycle",
     "__version__",
+    "default_config",
     "jensen_renyi_divergence",
 ]
 
@@ -114,3 +115,4 @@ class Controller:
     def sampled_rollouts(self, max_samples: int) -> tuple[_F32, _F32]: ...
 
 def jensen_renyi_divergence(means: _F32, variances: _F32) -> _F32: ...
+def default_config() -> dict[str, Any]: ...

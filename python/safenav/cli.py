@@ -25,6 +25,7 @@ def _demo(args: argparse.Namespace) -> int:
         seed=args.seed,
         num_threads=args.num_threads,
         smoothing=True,
+        footprint_m=safenav.WHEEL_FOOTPRINT_M,
     )
     controller = safenav.Controller(safenav.KinematicBicycle(wheelbase_m=2.7), config=config)
     log = run_closed_loop(

@@ -1,6 +1,20 @@
 """MPPI control over learned or kinematic dynamics and BEV costmaps."""
 
-from safenav.control.config import ControllerConfig, CostWeights
+from safenav.control.config import (
+    CENTRE_FOOTPRINT_M,
+    WHEEL_FOOTPRINT_M,
+    ControllerConfig,
+    CostWeights,
+)
 from safenav.control.controller import TERM_NAMES, CommandInfo, Controller, Timings
 
-__all__ = ["TERM_NAMES", "CommandInfo", "Controller", "ControllerConfig", "CostWeights", "Timings"]
+__all__ = [
+    "CENTRE_FOOTPRINT_M",
+    "TERM_NAMES",
+    "WHEEL_FOOTPRINT_M",
+    "CommandInfo",
+    "Controller",
+    "ControllerConfig",
+    "CostWeights",
+    "Timings",
+]

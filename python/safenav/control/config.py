@@ -5,7 +5,13 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
+from safenav import _core
+
 Mode = Literal["deploy", "explore"]
+
+# The defaults live in the Rust core (`ControllerConfig::default()`); read them once.
+_DEFAULTS: dict[str, Any] = _core.default_config()
+_WEIGHTS: dict[str, Any] = _DEFAULTS["weights"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -26,19 +32,19 @@ class CostWeights:
       per metre gained along it; `terminal`: final distance to its last point.
     """
 
-    track: float = 1000.0
-    track_lethal: float | None = None
-    stable: float = 10.0
-    stable_std: float = 0.0
-    speed: float = 1.0
-    target_speed_mps: float = 8.33
-    control: tuple[float, float] = (0.0, 0.0)
-    noise: float = 0.0
-    disagreement: float = 0.0
-    disagreement_reject: float | None = None
-    path: float = 0.2
-    progress: float = 2.0
-    terminal: float = 0.0
+    track: float = _WEIGHTS["track"]
+    track_lethal: float | None = _WEIGHTS["track_lethal"]
+    stable: float = _WEIGHTS["stable"]
+    stable_std: float = _WEIGHTS["stable_std"]
+    speed: float = _WEIGHTS["speed"]
+    target_speed_mps: float = _WEIGHTS["target_speed_mps"]
+    control: tuple[float, float] = _WEIGHTS["control"]
+    noise: float = _WEIGHTS["noise"]
+    disagreement: float = _WEIGHTS["disagreement"]
+    disagreement_reject: float | None = _WEIGHTS["disagreement_reject"]
+    path: float = _WEIGHTS["path"]
+    progress: float = _WEIGHTS["progress"]
+    terminal: float = _WEIGHTS["terminal"]
 
 
 WHEEL_FOOTPRINT_M: tuple[tuple[float, float], ...] = (
@@ -49,7 +55,7 @@ WHEEL_FOOTPRINT_M: tuple[tuple[float, float], ...] = (
 )
 """The four wheels of a 2.7 m wheelbase, 1.6 m track car about its rear axle."""
 
-CENTRE_FOOTPRINT_M: tuple[tuple[float, float], ...] = ((1.35, 0.0),)
+CENTRE_FOOTPRINT_M: tuple[tuple[float, float], ...] = tuple(map(tuple, _DEFAULTS["footprint_m"]))
 """The middle of a 2.7 m wheelbase: the default, one costmap lookup per step."""
 
 
@@ -71,19 +77,19 @@ class ControllerConfig:
       the four wheels at about 3x the cost-pass time.
     """
 
-    num_samples: int = 1024
-    horizon_steps: int = 30
-    dt_secs: float = 0.1
-    seed: int = 0
-    temperature: float = 1.0
-    noise_std: tuple[float, float] = (0.15, 1.5)
-    action_min: tuple[float, float] = (-0.5, 0.0)
-    action_max: tuple[float, float] = (0.5, 12.0)
-    action_rate_max: tuple[float, float] = (1.0, 4.0)
-    pure_noise_fraction: float = 0.0
-    smoothing: bool = False
-    num_threads: int | None = None
-    mode: Mode = "deploy"
+    num_samples: int = _DEFAULTS["num_samples"]
+    horizon_steps: int = _DEFAULTS["horizon_steps"]
+    dt_secs: float = _DEFAULTS["dt_secs"]
+    seed: int = _DEFAULTS["seed"]
+    temperature: float = _DEFAULTS["temperature"]
+    noise_std: tuple[float, float] = _DEFAULTS["noise_std"]
+    action_min: tuple[float, float] = _DEFAULTS["action_min"]
+    action_max: tuple[float, float] = _DEFAULTS["action_max"]
+    action_rate_max: tuple[float, float] = _DEFAULTS["action_rate_max"]
+    pure_noise_fraction: float = _DEFAULTS["pure_noise_fraction"]
+    smoothing: bool = _DEFAULTS["smoothing"]
+    num_threads: int | None = _DEFAULTS["num_threads"]
+    mode: Mode = _DEFAULTS["mode"]
     footprint_m: tuple[tuple[float, float], ...] = CENTRE_FOOTPRINT_M
     weights: CostWeights = field(default_factory=CostWeights)
 

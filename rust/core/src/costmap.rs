@@ -364,7 +364,7 @@ impl Sampler<'_> {
 }
 
 #[multiversion::multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
-fn accumulate_kernel(sampler: &Sampler<'_>, xs: &[f32], ys: &[f32], out: &mut LayerAccumulators<'_>, track_lethal: f32) {
+fn accumulate_kernel<'a>(sampler: &Sampler<'a>, xs: &[f32], ys: &[f32], out: &mut LayerAccumulators<'a>, track_lethal: f32) {
     sampler.accumulate::<true, true, true>(xs, ys, out, track_lethal);
 }
 

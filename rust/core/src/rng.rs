@@ -36,6 +36,40 @@ pub fn philox4x32_10(counter: [u32; 4], key: [u32; 2]) -> [u32; 4] {
     [c0, c1, c2, c3]
 }
 
+/// `philox4x32_10` written for vector lanes, bit for bit the same: each 32-bit word
+/// lives in a `u64` so that a 32 x 32 -> 64 multiply is one `vpmuludq` per 8 lanes
+/// (the compiler knows the high halves are masked off), and the product's low half
+/// is kept unmasked because only its low 32 bits are ever used (xor, next multiply,
+/// final truncation).
+#[inline(always)]
+pub fn philox4x32_10_lanes(counter: [u32; 4], key: [u32; 2]) -> [u32; 4] {
+    const LOW: u64 = 0xFFFF_FFFF;
+    let [mut c0, mut c1, mut c2, mut c3] = counter.map(u64::from);
+    let [mut k0, mut k1] = key;
+    for round in 0..10 {
+        if round > 0 {
+            k0 = k0.wrapping_add(PHILOX_W0);
+            k1 = k1.wrapping_add(PHILOX_W1);
+        }
+        let p0 = (c0 & LOW) * PHILOX_M0 as u64;
+        let p1 = (c2 & LOW) * PHILOX_M1 as u64;
+        c0 = (p1 >> 32) ^ c1 ^ k0 as u64;
+        c1 = p1;
+        c2 = (p0 >> 32) ^ c3 ^ k1 as u64;
+        c3 = p0;
+    }
+    [c0 as u32, c1 as u32, c2 as u32, c3 as u32]
+}
+
+/// The two standard normals of `(step, sample)` in draw `iteration`: one Philox
+/// block, counter `[step, sample, iteration_lo, iteration_hi]`, Box-Muller on its
+/// first two words. Inline so that loops over samples vectorise.
+#[inline(always)]
+pub fn normal_pair_at(key: [u32; 2], iteration: u64, step: u32, sample: u32) -> (f32, f32) {
+    let words = philox4x32_10_lanes([step, sample, iteration as u32, (iteration >> 32) as u32], key);
+    normal_pair(words[0], words[1])
+}
+
 /// A uniform in (0, 1]: never 0, so `ln` is safe.
 #[inline(always)]
 pub fn uniform_open0(bits: u32) -> f32 {
@@ -89,6 +123,50 @@ mod tests {
     }
 
     #[test]
+    fn lane_philox_matches_scalar_bit_for_bit() {
+        assert_eq!(
+            philox4x32_10_lanes([0, 0, 0, 0], [0, 0]),
+            [0x6627_e8d5, 0xe169_c58d, 0xbc57_ac4c, 0x9b00_dbd8]
+        );
+        assert_eq!(
+            philox4x32_10_lanes([u32::MAX; 4], [u32::MAX; 2]),
+            [0x408f_276d, 0x41c8_3b0e, 0xa20b_c7c6, 0x6d54_51fd]
+        );
+        let mut state = 0x1234_5678_9abc_def0u64;
+        for _ in 0..20_000 {
+            let words: Vec<u32> = (0..6)
+                .map(|_| {
+                    state = mix64(state);
+                    state as u32
+                })
+                .collect();
+            let counter = [words[0], words[1], words[2], words[3]];
+            let key = [words[4], words[5]];
+            assert_eq!(philox4x32_10_lanes(counter, key), philox4x32_10(counter, key));
+        }
+    }
+
+    /// The batch filler against a per-sample scalar reference (Philox, then the
+    /// Box-Muller formula spelled out), bit for bit, at odd lengths and offsets.
+    #[test]
+    fn fill_normal_pairs_matches_scalar_reference() {
+        let key = key_from_seed(0xDEAD_BEEF_0000_0042);
+        for (iteration, step, first, n) in [(0u64, 0u32, 0u32, 1usize), (3, 7, 64, 100), (1 << 40, 99, 1000, 257)] {
+            let (mut z0, mut z1) = (vec![0.0f32; n], vec![0.0f32; n]);
+            fill_normal_pairs(key, iteration, step, first, &mut z0, &mut z1);
+            for k in 0..n {
+                let w = philox4x32_10([step, first + k as u32, iteration as u32, (iteration >> 32) as u32], key);
+                let u0 = ((w[0] >> 8) + 1) as f32 * (1.0 / 16_777_216.0);
+                let u1 = ((w[1] >> 8) + 1) as f32 * (1.0 / 16_777_216.0);
+                let radius = (-2.0 * fastmath::ln(u0)).sqrt();
+                let (s, c) = fastmath::sin_cos(std::f32::consts::TAU * u1);
+                assert_eq!(z0[k].to_bits(), (radius * c).to_bits(), "k {k}");
+                assert_eq!(z1[k].to_bits(), (radius * s).to_bits(), "k {k}");
+            }
+        }
+    }
+
+    #[test]
     fn normals_have_unit_moments() {
         let key = key_from_seed(7);
         let n = 200_000u32;
@@ -128,11 +206,7 @@ pub fn fill_normal_pairs(
     z0: &mut [f32],
     z1: &mut [f32],
 ) {
-    let (iter_lo, iter_hi) = (iteration as u32, (iteration >> 32) as u32);
     for (k, (a, b)) in z0.iter_mut().zip(z1.iter_mut()).enumerate() {
-        let words = philox4x32_10([step, first_sample + k as u32, iter_lo, iter_hi], key);
-        let (n0, n1) = normal_pair(words[0], words[1]);
-        *a = n0;
-        *b = n1;
+        (*a, *b) = normal_pair_at(key, iteration, step, first_sample.wrapping_add(k as u32));
     }
 }

@@ -687,6 +687,53 @@ impl PyController {
     }
 }
 
+/// `ControllerConfig::default()` as the nested dict `Controller` parses: the single
+/// source of the defaults the Python dataclasses show.
+#[pyfunction]
+fn default_config(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    // f32 values as their shortest decimal, so Python shows 0.1 rather than 0.10000000149.
+    let f = |v: f32| -> f64 { v.to_string().parse().unwrap_or(v as f64) };
+    let pair = |a: [f32; 2]| (f(a[0]), f(a[1]));
+    let c = ControllerConfig::default();
+    let w = &c.weights;
+    let weights = PyDict::new(py);
+    weights.set_item("track", f(w.track))?;
+    weights.set_item("track_lethal", w.track_lethal.map(f))?;
+    weights.set_item("stable", f(w.stable))?;
+    weights.set_item("stable_std", f(w.stable_std))?;
+    weights.set_item("speed", f(w.speed))?;
+    weights.set_item("target_speed_mps", f(w.target_speed_mps))?;
+    weights.set_item("control", (f(w.control[0]), f(w.control[1])))?;
+    weights.set_item("noise", f(w.noise))?;
+    weights.set_item("disagreement", f(w.disagreement))?;
+    weights.set_item("disagreement_reject", w.disagreement_reject.map(f))?;
+    weights.set_item("path", f(w.path))?;
+    weights.set_item("progress", f(w.progress))?;
+    weights.set_item("terminal", f(w.terminal))?;
+    let d = PyDict::new(py);
+    d.set_item("num_samples", c.num_samples)?;
+    d.set_item("horizon_steps", c.horizon_steps)?;
+    d.set_item("dt_secs", f(c.dt_secs))?;
+    d.set_item("seed", c.seed)?;
+    d.set_item("temperature", f(c.temperature))?;
+    d.set_item("noise_std", pair(c.noise_std))?;
+    d.set_item("action_min", pair(c.action_min))?;
+    d.set_item("action_max", pair(c.action_max))?;
+    d.set_item("action_rate_max", pair(c.action_rate_max))?;
+    d.set_item("pure_noise_fraction", f(c.pure_noise_fraction))?;
+    d.set_item("smoothing", c.smoothing)?;
+    d.set_item("num_threads", c.num_threads)?;
+    let mode = match c.mode {
+        Mode::Deploy => "deploy",
+        Mode::Explore => "explore",
+    };
+    d.set_item("mode", mode)?;
+    let footprint: Vec<(f64, f64)> = c.footprint_m.iter().map(|p| pair(*p)).collect();
+    d.set_item("footprint_m", footprint)?;
+    d.set_item("weights", weights)?;
+    Ok(d)
+}
+
 /// Closed-form Jensen-Renyi divergence: `means`, `variances` `(E, N, d)` -> `(N,)`.
 #[pyfunction]
 fn jensen_renyi_divergence<'py>(
@@ -729,5 +776,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyCostmap>()?;
     m.add_class::<PyController>()?;
     m.add_function(wrap_pyfunction!(jensen_renyi_divergence, m)?)?;
+    m.add_function(wrap_pyfunction!(default_config, m)?)?;
     Ok(())
 }

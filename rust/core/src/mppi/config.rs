@@ -47,7 +47,7 @@ impl Default for CostWeights {
         Self {
             track: 1000.0,
             track_lethal: None,
-            stable: 10.0,
+            stable: 5.0,
             stable_std: 0.0,
             speed: 1.0,
             target_speed_mps: 8.33,
@@ -56,7 +56,7 @@ impl Default for CostWeights {
             disagreement: 0.0,
             disagreement_reject: None,
             path: 0.2,
-            progress: 2.0,
+            progress: 8.0,
             terminal: 0.0,
         }
     }

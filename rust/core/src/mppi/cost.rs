@@ -10,12 +10,14 @@
 //! - terminal:     `w_terminal * |x_T - goal|` once
 //!
 //! Each step runs as separate passes over the chunk's samples (footprint points,
-//! costmap gathers, term updates) so the arithmetic passes vectorise.
+//! costmap gathers, term updates, path tracking) inside one multiversioned kernel
+//! per chunk, so every pass vectorises (gathers included) without a call per step.
+
 
 use super::{
     ChunkBuffers, DISAGREEMENT, NUM_TERMS, PATH, PROGRESS, SPEED, STABLE, TERMINAL, TRACK,
 };
-use crate::costmap::Costmap;
+use crate::costmap::{self, Costmap, LayerAccumulators, Sampler};
 use crate::dynamics::{STATE_DIM, VX, X, Y, YAW};
 use crate::fastmath::sin_cos;
 use crate::mppi::config::{ControllerConfig, Mode};
@@ -29,7 +31,7 @@ pub(super) struct CostContext<'a> {
     pub path_start: (usize, f32),
 }
 
-/// Per-chunk scratch of the cost passes, `n` floats each.
+/// Per-chunk scratch of the cost passes, `n` values each.
 #[derive(Debug, Default)]
 pub(super) struct CostScratch {
     sin: Vec<f32>,
@@ -40,6 +42,9 @@ pub(super) struct CostScratch {
     stable_std: Vec<f32>,
     track: Vec<f32>,
     lethal: Vec<bool>,
+    distance_sq: Vec<f32>,
+    unresolved: Vec<bool>,
+    arc: Vec<f32>,
 }
 
 impl CostScratch {
@@ -53,15 +58,34 @@ impl CostScratch {
             stable_std: vec![0.0; n],
             track: vec![0.0; n],
             lethal: vec![false; n],
+            distance_sq: vec![0.0; n],
+            unresolved: vec![false; n],
+            arc: vec![0.0; n],
         }
     }
+}
+
+/// Which costmap layers the running cost reads. A layer is skipped when its term
+/// is exactly zero: an absent layer reads 0 everywhere, and a zero weight times a
+/// (finite) sample adds nothing. `track` is kept whenever a lethal level is set.
+#[derive(Clone, Copy)]
+struct Layers {
+    stable: bool,
+    stable_std: bool,
+    track: bool,
+}
+
+#[derive(Clone, Copy)]
+struct Settings {
+    layers: Option<Layers>,
+    weights: StepWeights,
+    lethal_at: f32,
 }
 
 pub(super) fn evaluate_chunk(ctx: &CostContext<'_>, chunk: &mut ChunkBuffers) {
     let n = chunk.num_samples;
     let cfg = ctx.config;
     let w = &cfg.weights;
-    let horizon = chunk.horizon_steps;
     let disagreement_weight = match cfg.mode {
         Mode::Explore => -w.disagreement,
         Mode::Deploy => w.disagreement,
@@ -70,18 +94,66 @@ pub(super) fn evaluate_chunk(ctx: &CostContext<'_>, chunk: &mut ChunkBuffers) {
         Mode::Deploy => w.disagreement_reject.unwrap_or(f32::INFINITY),
         Mode::Explore => f32::INFINITY,
     };
-    let use_map =
-        !ctx.costmap.is_empty() && (w.track > 0.0 || w.stable > 0.0 || w.track_lethal.is_some());
-    let lethal_at = w.track_lethal.unwrap_or(f32::INFINITY);
+    let map = ctx.costmap;
+    let use_map = !map.is_empty() && (w.track > 0.0 || w.stable > 0.0 || w.track_lethal.is_some());
+    let layers = use_map.then(|| Layers {
+        stable: map.has_layer(costmap::STABLE) && w.stable != 0.0,
+        stable_std: map.has_layer(costmap::STABLE_STD) && w.stable != 0.0 && w.stable_std != 0.0,
+        track: (map.has_layer(costmap::TRACK) && w.track != 0.0) || w.track_lethal.is_some(),
+    });
     let inv_points = 1.0 / cfg.footprint_m.len() as f32;
+    let settings = Settings {
+        layers,
+        weights: StepWeights {
+            track: if use_map { w.track * inv_points } else { 0.0 },
+            stable: if use_map { w.stable * inv_points } else { 0.0 },
+            stable_std: w.stable_std,
+            speed: w.speed,
+            target_speed_mps: w.target_speed_mps,
+            disagreement: disagreement_weight,
+            reject,
+        },
+        lethal_at: w.track_lethal.unwrap_or(f32::INFINITY),
+    };
     // CONTROL and NOISE were written by the sampling pass.
     for term in [TRACK, STABLE, SPEED, DISAGREEMENT, PATH, PROGRESS, TERMINAL] {
         chunk.terms[term * n..(term + 1) * n].fill(0.0);
     }
     chunk.feasible.fill(true);
-    chunk.path_segment.fill(ctx.path_start.0);
+    chunk.path_segment.fill(ctx.path_start.0 as u32);
     let scratch = &mut chunk.cost_scratch;
     scratch.lethal.fill(false);
+    // Skipped layers read as zeros.
+    scratch.stable.fill(0.0);
+    scratch.stable_std.fill(0.0);
+    scratch.track.fill(0.0);
+    cost_kernel(ctx, &settings, chunk);
+    let scratch = &chunk.cost_scratch;
+    let terms = &chunk.terms;
+    for k in 0..n {
+        let total: f32 = (0..NUM_TERMS).map(|term| terms[term * n + k]).sum();
+        let feasible = chunk.feasible[k] && !scratch.lethal[k] && total.is_finite();
+        chunk.feasible[k] = feasible;
+        chunk.cost[k] = if feasible { total } else { f32::INFINITY };
+    }
+}
+
+/// All steps of one chunk: per step, separate passes over the samples (heading
+/// trigonometry, footprint points, costmap gathers, state terms, path tracking),
+/// each a straight loop that vectorises; one multiversioned call per chunk.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut ChunkBuffers) {
+    let n = chunk.num_samples;
+    let horizon = chunk.horizon_steps;
+    let cfg = ctx.config;
+    let w = &cfg.weights;
+    let sampler = settings
+        .layers
+        .and_then(|layers| ctx.costmap.sampler().map(|s| (s, layers)));
+    let scratch = &mut chunk.cost_scratch;
     for t in 1..=horizon {
         let state = &chunk.states[t * STATE_DIM * n..][..STATE_DIM * n];
         let (xs, ys, yaws, vxs) = (
@@ -90,11 +162,23 @@ pub(super) fn evaluate_chunk(ctx: &CostContext<'_>, chunk: &mut ChunkBuffers) {
             &state[YAW * n..][..n],
             &state[VX * n..][..n],
         );
-        if use_map {
+        if let Some((map, layers)) = &sampler {
             sin_cos_pass(yaws, &mut scratch.sin, &mut scratch.cos);
-            scratch.stable.fill(0.0);
-            scratch.stable_std.fill(0.0);
-            scratch.track.fill(0.0);
+            let mut acc = LayerAccumulators {
+                stable: &mut scratch.stable,
+                stable_std: &mut scratch.stable_std,
+                track: &mut scratch.track,
+                lethal: &mut scratch.lethal,
+            };
+            for (row, used) in [
+                (&mut *acc.stable, layers.stable),
+                (&mut *acc.stable_std, layers.stable_std),
+                (&mut *acc.track, layers.track),
+            ] {
+                if used {
+                    row.fill(0.0);
+                }
+            }
             for p in &cfg.footprint_m {
                 footprint_pass(
                     xs,
@@ -105,15 +189,8 @@ pub(super) fn evaluate_chunk(ctx: &CostContext<'_>, chunk: &mut ChunkBuffers) {
                     &mut scratch.point_x,
                     &mut scratch.point_y,
                 );
-                ctx.costmap.accumulate(
-                    &scratch.point_x,
-                    &scratch.point_y,
-                    &mut scratch.stable,
-                    &mut scratch.stable_std,
-                    &mut scratch.track,
-                    lethal_at,
-                    &mut scratch.lethal,
-                );
+                let (px, py) = (&scratch.point_x, &scratch.point_y);
+                accumulate_layers(map, *layers, px, py, &mut acc, settings.lethal_at);
             }
         }
         let d_row = &chunk.disagreement[(t - 1) * n..][..n];
@@ -128,55 +205,77 @@ pub(super) fn evaluate_chunk(ctx: &CostContext<'_>, chunk: &mut ChunkBuffers) {
                 stable_std: &scratch.stable_std,
                 track: &scratch.track,
             },
-            StepWeights {
-                track: if use_map { w.track * inv_points } else { 0.0 },
-                stable: if use_map { w.stable * inv_points } else { 0.0 },
-                stable_std: w.stable_std,
-                speed: w.speed,
-                target_speed_mps: w.target_speed_mps,
-                disagreement: disagreement_weight,
-                reject,
-            },
+            settings.weights,
             terms,
             &mut chunk.feasible,
         );
         if let Some(path) = ctx.path {
+            let hints = &mut chunk.path_segment[..n];
+            let distance_sq = &mut scratch.distance_sq[..n];
+            let unresolved = &mut scratch.unresolved[..n];
+            let open = path.track_batch(xs, ys, hints, distance_sq, unresolved);
+            let path_row = &mut terms[PATH * n..][..n];
+            // Adding +0 leaves the (never -0) row as it is: the unresolved samples
+            // add their term below, so every row still sees one addition per step.
             for k in 0..n {
-                let projection = path.track(chunk.path_segment[k], xs[k], ys[k]);
-                chunk.path_segment[k] = projection.segment;
-                terms[PATH * n + k] += w.path * projection.distance_sq_m2;
-                if t == horizon {
-                    terms[PROGRESS * n + k] = -w.progress * (projection.arc_m - ctx.path_start.1);
-                    let goal = path.goal();
+                path_row[k] += if unresolved[k] { 0.0 } else { w.path * distance_sq[k] };
+            }
+            if open > 0 {
+                for k in 0..n {
+                    if unresolved[k] {
+                        let projection = path.track(hints[k] as usize, xs[k], ys[k]);
+                        hints[k] = projection.segment as u32;
+                        path_row[k] += w.path * projection.distance_sq_m2;
+                    }
+                }
+            }
+            if t == horizon {
+                let arc = &mut scratch.arc[..n];
+                path.arc_batch(xs, ys, hints, arc);
+                let goal = path.goal();
+                let (head, tail) = terms.split_at_mut(TERMINAL * n);
+                let progress_row = &mut head[PROGRESS * n..][..n];
+                let terminal_row = &mut tail[..n];
+                for k in 0..n {
+                    progress_row[k] = -w.progress * (arc[k] - ctx.path_start.1);
                     let dist = ((xs[k] - goal[0]).powi(2) + (ys[k] - goal[1]).powi(2)).sqrt();
-                    terms[TERMINAL * n + k] = w.terminal * dist;
+                    terminal_row[k] = w.terminal * dist;
                 }
             }
         }
     }
-    let terms = &chunk.terms;
-    for k in 0..n {
-        let total: f32 = (0..NUM_TERMS).map(|term| terms[term * n + k]).sum();
-        let feasible = chunk.feasible[k] && !scratch.lethal[k] && total.is_finite();
-        chunk.feasible[k] = feasible;
-        chunk.cost[k] = if feasible { total } else { f32::INFINITY };
+}
+
+/// The costmap pass of one footprint point, specialised on the layers it reads.
+#[inline(always)]
+fn accumulate_layers(
+    map: &Sampler<'_>,
+    layers: Layers,
+    xs: &[f32],
+    ys: &[f32],
+    acc: &mut LayerAccumulators<'_>,
+    lethal_at: f32,
+) {
+    match (layers.stable, layers.stable_std, layers.track) {
+        (true, false, true) => map.accumulate::<true, false, true>(xs, ys, acc, lethal_at),
+        (true, true, true) => map.accumulate::<true, true, true>(xs, ys, acc, lethal_at),
+        (true, false, false) => map.accumulate::<true, false, false>(xs, ys, acc, lethal_at),
+        (true, true, false) => map.accumulate::<true, true, false>(xs, ys, acc, lethal_at),
+        (false, false, true) => map.accumulate::<false, false, true>(xs, ys, acc, lethal_at),
+        (false, true, true) => map.accumulate::<false, true, true>(xs, ys, acc, lethal_at),
+        (false, true, false) => map.accumulate::<false, true, false>(xs, ys, acc, lethal_at),
+        (false, false, false) => {}
     }
 }
 
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
-    "x86_64+avx2+fma"
-))]
+#[inline(always)]
 fn sin_cos_pass(yaws: &[f32], sin: &mut [f32], cos: &mut [f32]) {
     for ((y, s), c) in yaws.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
         (*s, *c) = sin_cos(*y);
     }
 }
 
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
-    "x86_64+avx2+fma"
-))]
+#[inline(always)]
 fn footprint_pass(
     xs: &[f32],
     ys: &[f32],
@@ -186,7 +285,10 @@ fn footprint_pass(
     out_x: &mut [f32],
     out_y: &mut [f32],
 ) {
-    for k in 0..xs.len() {
+    let n = xs.len();
+    let (ys, sin, cos) = (&ys[..n], &sin[..n], &cos[..n]);
+    let (out_x, out_y) = (&mut out_x[..n], &mut out_y[..n]);
+    for k in 0..n {
         out_x[k] = xs[k] + cos[k] * p[0] - sin[k] * p[1];
         out_y[k] = ys[k] + sin[k] * p[0] + cos[k] * p[1];
     }
@@ -213,34 +315,33 @@ struct StepWeights {
     reject: f32,
 }
 
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
-    "x86_64+avx2+fma"
-))]
-fn state_terms_pass<'a>(
-    inputs: StepInputs<'a>,
+#[inline(always)]
+fn state_terms_pass(
+    inputs: StepInputs<'_>,
     w: StepWeights,
     terms: &mut [f32],
     feasible: &mut [bool],
 ) {
     let n = inputs.xs.len();
+    let (xs, ys, vxs) = (inputs.xs, &inputs.ys[..n], &inputs.vxs[..n]);
+    let disagreement = &inputs.disagreement[..n];
+    let (stable, stable_std) = (&inputs.stable[..n], &inputs.stable_std[..n]);
+    let track = &inputs.track[..n];
+    let feasible = &mut feasible[..n];
     let (head, tail) = terms.split_at_mut(DISAGREEMENT * n);
     let (track_row, rest) = head[TRACK * n..].split_at_mut(n);
     let (stable_row, rest) = rest.split_at_mut(n);
     let speed_row = &mut rest[(SPEED - STABLE - 1) * n..][..n];
     let disagreement_row = &mut tail[..n];
     for k in 0..n {
-        track_row[k] += w.track * inputs.track[k];
-        stable_row[k] += w.stable * (inputs.stable[k] + w.stable_std * inputs.stable_std[k]);
-        let dv = inputs.vxs[k] - w.target_speed_mps;
+        track_row[k] += w.track * track[k];
+        stable_row[k] += w.stable * (stable[k] + w.stable_std * stable_std[k]);
+        let dv = vxs[k] - w.target_speed_mps;
         speed_row[k] += w.speed * dv * dv;
-        let d = inputs.disagreement[k];
+        let d = disagreement[k];
         disagreement_row[k] += w.disagreement * d;
         // `d <= reject` is false for NaN too; a non-finite pose is infeasible.
-        let ok = d <= w.reject
-            && inputs.xs[k].is_finite()
-            && inputs.ys[k].is_finite()
-            && inputs.vxs[k].is_finite();
+        let ok = d <= w.reject && xs[k].is_finite() && ys[k].is_finite() && vxs[k].is_finite();
         feasible[k] &= ok;
     }
 }

@@ -61,13 +61,14 @@ struct ChunkBuffers {
     controls: Vec<f32>,
     states: Vec<f32>,
     disagreement: Vec<f32>,
-    /// `(2, n)` standard normals of the step being sampled.
-    noise: Vec<f32>,
+    /// `(2, n)`: the last applied command, the rate limit's reference at t = 0.
+    start_controls: Vec<f32>,
     /// `(NUM_TERMS, n)`.
     terms: Vec<f32>,
     cost: Vec<f32>,
     feasible: Vec<bool>,
-    path_segment: Vec<usize>,
+    /// Each sample's current segment on the reference path.
+    path_segment: Vec<u32>,
     cost_scratch: cost::CostScratch,
     /// Thread-seconds spent sampling, rolling out and scoring this chunk.
     phase_secs: [f64; 3],
@@ -83,7 +84,7 @@ impl ChunkBuffers {
             controls: vec![0.0; horizon_steps * ACTION_DIM * n],
             states: vec![0.0; (horizon_steps + 1) * STATE_DIM * n],
             disagreement: vec![0.0; horizon_steps * n],
-            noise: vec![0.0; 2 * n],
+            start_controls: vec![0.0; 2 * n],
             terms: vec![0.0; NUM_TERMS * n],
             cost: vec![0.0; n],
             feasible: vec![true; n],

@@ -209,13 +209,14 @@ impl ReferencePath {
             let d0 = distance_sq(h, x, y);
             let next = (h + 1).min(last);
             let d1 = distance_sq(next, x, y);
-            let forward = h < last && d1 <= d0;
+            // `!(a > b)` rather than `a <= b`: `track` walks on over NaN distances.
+            let forward = h < last && !(d1 > d0);
             let third = if forward { (h + 2).min(last) } else { h.saturating_sub(1) };
             let d3 = distance_sq(third, x, y);
             let backward = !forward && h > 0 && d3 < d0;
             // Forward stops at `next` unless the one after is no farther; backward
             // stops at `third` only on segment 0.
-            let open = (forward && next < last && d3 <= d1) || (backward && third > 0);
+            let open = (forward && next < last && !(d3 > d1)) || (backward && third > 0);
             let (segment, d) = if forward {
                 (next, d1)
             } else if backward {

@@ -1,11 +1,14 @@
 //! Perturbed control sequences: Philox noise keyed by (seed, iteration, sample,
 //! step), a noise-free nominal at sample 0, optional pure-noise samples, then the
 //! rate and box limits. Also the two cost terms that depend on controls only.
+//!
+//! One fused pass per step (noise, limits, costs) over the chunk's samples, so the
+//! normals never go through memory and the whole step vectorises.
 
 use super::{ChunkBuffers, CONTROL, NOISE};
 use crate::dynamics::ACTION_DIM;
 use crate::mppi::config::ControllerConfig;
-use crate::rng::{fill_normal_pairs, key_from_seed};
+use crate::rng::{key_from_seed, normal_pair_at};
 
 pub(super) struct SamplingContext<'a> {
     pub config: &'a ControllerConfig,
@@ -18,87 +21,175 @@ pub(super) struct SamplingContext<'a> {
 
 pub(super) fn sample_chunk(ctx: &SamplingContext<'_>, chunk: &mut ChunkBuffers) {
     let n = chunk.num_samples;
-    let cfg = ctx.config;
-    let key = key_from_seed(cfg.seed);
-    let first = chunk.first_sample;
-    let (z0, z1) = chunk.noise.split_at_mut(n);
-    let mut control_cost = std::mem::take(&mut chunk.terms);
-    control_cost[CONTROL * n..(CONTROL + 1) * n].fill(0.0);
-    control_cost[NOISE * n..(NOISE + 1) * n].fill(0.0);
-    for t in 0..chunk.horizon_steps {
-        fill_normal_pairs(key, ctx.iteration, t as u32, first as u32, z0, z1);
-        if first == 0 {
-            // Sample 0 is the noise-free nominal.
-            z0[0] = 0.0;
-            z1[0] = 0.0;
-        }
-        let (before, current) = chunk.controls.split_at_mut(t * ACTION_DIM * n);
-        let previous = (t > 0).then(|| before[(t - 1) * ACTION_DIM * n..].split_at(n));
-        constrain_step(
-            ctx,
-            t,
-            first,
-            z0,
-            z1,
-            previous,
-            current,
-            &mut control_cost,
-            n,
-        );
-    }
-    chunk.terms = control_cost;
+    // The rate limit's reference at t = 0 is the last applied command.
+    let (steer0, speed0) = chunk.start_controls.split_at_mut(n);
+    steer0.fill(ctx.last_command[0]);
+    speed0.fill(ctx.last_command[1]);
+    let (head, tail) = chunk.terms.split_at_mut(NOISE * n);
+    let control_cost = &mut head[CONTROL * n..][..n];
+    let noise_cost = &mut tail[..n];
+    control_cost.fill(0.0);
+    noise_cost.fill(0.0);
+    sample_kernel(
+        ctx,
+        chunk.first_sample,
+        &chunk.start_controls,
+        &mut chunk.controls,
+        control_cost,
+        noise_cost,
+    );
 }
 
-/// Turns one step's normals into limited controls and accumulates the control and
-/// noise cost terms. `previous`: the samples' controls at `t - 1` (None at `t = 0`,
-/// where the last applied command is the reference of the rate limit).
-#[allow(clippy::too_many_arguments)]
 #[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma",
     "x86_64+avx2+fma",
 ))]
-fn constrain_step<'a>(
+fn sample_kernel<'a>(
     ctx: &SamplingContext<'a>,
+    first: usize,
+    start_controls: &[f32],
+    controls: &mut [f32],
+    control_cost: &mut [f32],
+    noise_cost: &mut [f32],
+) {
+    let n = control_cost.len();
+    let horizon = ctx.nominal.len();
+    let cfg = ctx.config;
+    // With zero weights both terms stay exactly +0 (the controls are finite), so
+    // their arithmetic is skipped.
+    let costs = cfg.weights.control != [0.0; ACTION_DIM] || cfg.weights.noise != 0.0;
+    for t in 0..horizon {
+        let (before, current) = controls.split_at_mut(t * ACTION_DIM * n);
+        let previous = if t == 0 {
+            &start_controls[..ACTION_DIM * n]
+        } else {
+            &before[(t - 1) * ACTION_DIM * n..][..ACTION_DIM * n]
+        };
+        let current = &mut current[..ACTION_DIM * n];
+        if costs {
+            sample_step::<true>(ctx, t, first, previous, current, control_cost, noise_cost);
+        } else {
+            sample_step::<false>(ctx, t, first, previous, current, control_cost, noise_cost);
+        }
+    }
+}
+
+/// Draws step `t`'s normals, turns them into limited controls (`previous`: the
+/// samples' controls at `t - 1`, `(2, n)`) and, if `COSTS`, accumulates the control
+/// and noise cost terms.
+#[inline(always)]
+fn sample_step<const COSTS: bool>(
+    ctx: &SamplingContext<'_>,
     t: usize,
     first: usize,
-    z0: &[f32],
-    z1: &[f32],
-    previous: Option<(&[f32], &[f32])>,
+    previous: &[f32],
     current: &mut [f32],
-    terms: &mut [f32],
-    n: usize,
+    control_cost: &mut [f32],
+    noise_cost: &mut [f32],
 ) {
+    let n = control_cost.len();
     let cfg = ctx.config;
+    let key = key_from_seed(cfg.seed);
     let base = ctx.nominal[t];
-    let inv_var = cfg
-        .noise_std
-        .map(|s| if s > 0.0 { 1.0 / (s * s) } else { 0.0 });
+    let inv_var = cfg.noise_std.map(|s| if s > 0.0 { 1.0 / (s * s) } else { 0.0 });
     let max_step = cfg.action_rate_max.map(|r| r * cfg.dt_secs);
     let gamma = cfg.weights.noise;
     let r_diag = cfg.weights.control;
-    let (steer, speed) = current[..ACTION_DIM * n].split_at_mut(n);
-    let (head, tail) = terms.split_at_mut(NOISE * n);
-    let control_cost = &mut head[CONTROL * n..][..n];
-    let noise_cost = &mut tail[..n];
+    let (prev_steer, prev_speed) = previous.split_at(n);
+    let (steer, speed) = current.split_at_mut(n);
+    let (steer, speed, noise_cost) = (&mut steer[..n], &mut speed[..n], &mut noise_cost[..n]);
     let pure_from = ctx.first_pure_noise.saturating_sub(first).min(n);
-    let last = ctx.last_command;
     for k in 0..n {
+        let sample = first + k;
+        let (mut z0, mut z1) = normal_pair_at(key, ctx.iteration, t as u32, sample as u32);
+        if sample == 0 {
+            // Sample 0 is the noise-free nominal.
+            (z0, z1) = (0.0, 0.0);
+        }
         let mean = if k >= pure_from { [0.0, 0.0] } else { base };
-        let (prev_steer, prev_speed) = match previous {
-            None => (last[0], last[1]),
-            Some((ps, pv)) => (ps[k], pv[k]),
-        };
-        let v0 = (mean[0] + z0[k] * cfg.noise_std[0])
-            .clamp(prev_steer - max_step[0], prev_steer + max_step[0])
+        let v0 = (mean[0] + z0 * cfg.noise_std[0])
+            .clamp(prev_steer[k] - max_step[0], prev_steer[k] + max_step[0])
             .clamp(cfg.action_min[0], cfg.action_max[0]);
-        let v1 = (mean[1] + z1[k] * cfg.noise_std[1])
-            .clamp(prev_speed - max_step[1], prev_speed + max_step[1])
+        let v1 = (mean[1] + z1 * cfg.noise_std[1])
+            .clamp(prev_speed[k] - max_step[1], prev_speed[k] + max_step[1])
             .clamp(cfg.action_min[1], cfg.action_max[1]);
         steer[k] = v0;
         speed[k] = v1;
-        // Costs see the clamped noise (REFERENCE §2 step 1).
-        let (e0, e1) = (v0 - base[0], v1 - base[1]);
-        control_cost[k] += 0.5 * (r_diag[0] * v0 * v0 + r_diag[1] * v1 * v1);
-        noise_cost[k] += gamma * (base[0] * inv_var[0] * e0 + base[1] * inv_var[1] * e1);
+        if COSTS {
+            // Costs see the clamped noise (REFERENCE §2 step 1).
+            let (e0, e1) = (v0 - base[0], v1 - base[1]);
+            control_cost[k] += 0.5 * (r_diag[0] * v0 * v0 + r_diag[1] * v1 * v1);
+            noise_cost[k] += gamma * (base[0] * inv_var[0] * e0 + base[1] * inv_var[1] * e1);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::{normal_pair, philox4x32_10};
+
+    /// The fused kernel against a per-sample scalar reference of the documented
+    /// recipe (Philox + Box-Muller noise, nominal / pure-noise means, rate then box
+    /// limits, costs on the clamped noise), bit for bit.
+    #[test]
+    fn fused_sampling_matches_scalar_reference() {
+        let (n, horizon, first) = (37usize, 9usize, 64usize);
+        let config = ControllerConfig {
+            seed: 0x5EED,
+            noise_std: [0.3, 2.0],
+            action_rate_max: [0.8, 3.0],
+            weights: crate::mppi::config::CostWeights {
+                control: [0.2, 0.05],
+                noise: 0.7,
+                ..Default::default()
+            },
+            ..ControllerConfig::default()
+        };
+        let nominal: Vec<[f32; 2]> = (0..horizon).map(|t| [0.05 * t as f32 - 0.2, 3.0 + t as f32]).collect();
+        for first in [0, first] {
+            let ctx = SamplingContext {
+                config: &config,
+                nominal: &nominal,
+                last_command: [0.1, 4.0],
+                iteration: 5,
+                first_pure_noise: first + 30,
+            };
+            let mut start = vec![0.0; 2 * n];
+            start[..n].fill(0.1);
+            start[n..].fill(4.0);
+            let mut controls = vec![0.0; horizon * 2 * n];
+            let (mut control_cost, mut noise_cost) = (vec![0.0; n], vec![0.0; n]);
+            sample_kernel(&ctx, first, &start, &mut controls, &mut control_cost, &mut noise_cost);
+            let key = key_from_seed(config.seed);
+            for k in 0..n {
+                let mut prev = [0.1f32, 4.0];
+                let (mut cc, mut nc) = (0.0f32, 0.0f32);
+                for (t, base) in nominal.iter().enumerate() {
+                    let w = philox4x32_10([t as u32, (first + k) as u32, 5, 0], key);
+                    let (mut z0, mut z1) = normal_pair(w[0], w[1]);
+                    if first + k == 0 {
+                        (z0, z1) = (0.0, 0.0);
+                    }
+                    let mean = if k >= 30 { [0.0; 2] } else { *base };
+                    let mut v = [0.0f32; 2];
+                    for (a, z) in [z0, z1].into_iter().enumerate() {
+                        let step = config.action_rate_max[a] * config.dt_secs;
+                        v[a] = (mean[a] + z * config.noise_std[a])
+                            .clamp(prev[a] - step, prev[a] + step)
+                            .clamp(config.action_min[a], config.action_max[a]);
+                        assert_eq!(controls[(t * 2 + a) * n + k].to_bits(), v[a].to_bits(), "t {t} k {k} a {a}");
+                    }
+                    let r = config.weights.control;
+                    cc += 0.5 * (r[0] * v[0] * v[0] + r[1] * v[1] * v[1]);
+                    let iv = config.noise_std.map(|s| 1.0 / (s * s));
+                    let e = [v[0] - base[0], v[1] - base[1]];
+                    nc += config.weights.noise * (base[0] * iv[0] * e[0] + base[1] * iv[1] * e[1]);
+                    prev = v;
+                }
+                assert_eq!(control_cost[k].to_bits(), cc.to_bits());
+                assert_eq!(noise_cost[k].to_bits(), nc.to_bits());
+            }
+        }
     }
 }

@@ -1,0 +1,1126 @@
+//! Seeded heightfield terrain: gentle undulation, shaped bumps, rough patches, slopes
+//! and steep banks, plus a map of terrain classes whose hidden properties (grip,
+//! micro-roughness, compliance) the vehicle feels but 0.2 m geometry does not show.
+//!
+//! Frames: world z-up (ENU), SI units. The grid is row-major `(ny, nx)`: node
+//! `(iy, ix)` sits at `origin_xy_m + (ix, iy) * resolution_m`.
+
+use rayon::prelude::*;
+
+use crate::error::{ensure_finite, ensure_non_negative, ensure_positive, Error, Result};
+use crate::rng::{self, Stream};
+
+/// Largest grid the generator accepts (nodes), so a typo cannot exhaust memory.
+pub const MAX_NODES: usize = 32_000_000;
+
+/// Environment families: each draws class properties from its own distributions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum EnvironmentFamily {
+    Unpaved,
+    Rough,
+    Grassland,
+    ProfiledRoad,
+    Synthetic,
+}
+
+impl EnvironmentFamily {
+    pub const ALL: [EnvironmentFamily; 5] = [
+        EnvironmentFamily::Unpaved,
+        EnvironmentFamily::Rough,
+        EnvironmentFamily::Grassland,
+        EnvironmentFamily::ProfiledRoad,
+        EnvironmentFamily::Synthetic,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            EnvironmentFamily::Unpaved => "unpaved",
+            EnvironmentFamily::Rough => "rough",
+            EnvironmentFamily::Grassland => "grassland",
+            EnvironmentFamily::ProfiledRoad => "profiled_road",
+            EnvironmentFamily::Synthetic => "synthetic",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Result<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|f| f.name() == name)
+            .ok_or_else(|| {
+                Error::value(
+                    "family",
+                    format!(
+                        "unknown environment family {name:?}; expected one of unpaved, rough, \
+                         grassland, profiled_road, synthetic"
+                    ),
+                )
+            })
+    }
+
+    /// Draws one class's hidden properties. Ranges are uniform; they overlap across
+    /// families on purpose so that geometry alone cannot tell them apart.
+    pub fn sample_class(self, stream: &mut Stream) -> ClassProperties {
+        // (grip, side stiffness, micro amplitude m, micro wavelength m, compliance, reflectivity)
+        let ranges: [(f32, f32); 6] = match self {
+            EnvironmentFamily::ProfiledRoad => [
+                (0.8, 1.0),
+                (0.9, 1.0),
+                (0.001, 0.004),
+                (0.3, 0.8),
+                (0.0, 0.05),
+                (0.15, 0.3),
+            ],
+            EnvironmentFamily::Unpaved => [
+                (0.5, 0.75),
+                (0.7, 0.9),
+                (0.004, 0.012),
+                (0.2, 0.5),
+                (0.1, 0.3),
+                (0.25, 0.45),
+            ],
+            EnvironmentFamily::Rough => [
+                (0.55, 0.8),
+                (0.7, 0.9),
+                (0.012, 0.035),
+                (0.1, 0.3),
+                (0.05, 0.2),
+                (0.3, 0.5),
+            ],
+            EnvironmentFamily::Grassland => [
+                (0.35, 0.6),
+                (0.5, 0.8),
+                (0.004, 0.015),
+                (0.2, 0.6),
+                (0.3, 0.6),
+                (0.4, 0.7),
+            ],
+            EnvironmentFamily::Synthetic => [
+                (0.3, 1.0),
+                (0.5, 1.0),
+                (0.0, 0.035),
+                (0.1, 0.8),
+                (0.0, 0.6),
+                (0.1, 0.7),
+            ],
+        };
+        let mut draw = |k: usize| stream.uniform(ranges[k].0, ranges[k].1);
+        ClassProperties {
+            grip: draw(0),
+            side_friction_stiffness: draw(1),
+            micro_roughness_m: draw(2),
+            micro_wavelength_m: draw(3),
+            compliance: draw(4),
+            reflectivity: draw(5),
+        }
+    }
+}
+
+/// Hidden per-class properties, applied per wheel per physics step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClassProperties {
+    /// Tyre-ground friction coefficient (rapier's `friction_slip`).
+    pub grip: f32,
+    /// Multiplier on the lateral tyre impulse (rapier's `side_friction_stiffness`).
+    pub side_friction_stiffness: f32,
+    /// Amplitude of sub-grid road roughness injected under each wheel, metres.
+    pub micro_roughness_m: f32,
+    /// Spatial wavelength of that roughness, metres.
+    pub micro_wavelength_m: f32,
+    /// 0 = rigid ground; towards 1 = soft ground: softer and more damped contact.
+    pub compliance: f32,
+    /// LiDAR reflectivity in [0, 1].
+    pub reflectivity: f32,
+}
+
+impl ClassProperties {
+    /// A rigid, grippy, perfectly smooth surface (tests, flat plane).
+    pub fn ideal() -> Self {
+        Self {
+            grip: 1.0,
+            side_friction_stiffness: 1.0,
+            micro_roughness_m: 0.0,
+            micro_wavelength_m: 0.5,
+            compliance: 0.0,
+            reflectivity: 0.3,
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        ensure_positive("grip", self.grip)?;
+        ensure_positive("side_friction_stiffness", self.side_friction_stiffness)?;
+        ensure_non_negative("micro_roughness_m", self.micro_roughness_m)?;
+        ensure_positive("micro_wavelength_m", self.micro_wavelength_m)?;
+        if !(self.compliance.is_finite() && (0.0..1.0).contains(&self.compliance)) {
+            return Err(Error::value(
+                "compliance",
+                format!("must be in [0, 1), got {}", self.compliance),
+            ));
+        }
+        if !(self.reflectivity.is_finite() && (0.0..=1.0).contains(&self.reflectivity)) {
+            return Err(Error::value(
+                "reflectivity",
+                format!("must be in [0, 1], got {}", self.reflectivity),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Bump profiles. Heights are exact at the stated point (tested).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BumpShape {
+    /// Cosine-squared hump `h * cos^2(pi x / length)` along the local x axis, peak at
+    /// the centre, constant across `width_m`.
+    SpeedBump {
+        height_m: f32,
+        length_m: f32,
+        width_m: f32,
+    },
+    /// `h * exp(-r^2 / (2 sigma^2))`, peak at the centre.
+    GaussianMound { height_m: f32, sigma_m: f32 },
+    /// Trapezoid along local x: linear rise over `ramp_length_m`, plateau of
+    /// `plateau_length_m` at `height_m`, linear fall; centred on the plateau.
+    Ramp {
+        height_m: f32,
+        ramp_length_m: f32,
+        plateau_length_m: f32,
+        width_m: f32,
+    },
+    /// Cosine bowl `-depth * (1 + cos(pi r / radius)) / 2`, deepest at the centre.
+    Pothole { depth_m: f32, radius_m: f32 },
+    /// A steep dome `h * sqrt(1 - (r / radius)^2)`, peak at the centre.
+    Rock { height_m: f32, radius_m: f32 },
+    /// Corrugation `a * (1 - cos(2 pi x / wavelength)) / 2` over `length_m` along local
+    /// x (starting at the centre minus half the length): `amplitude_m` is peak to trough.
+    Washboard {
+        amplitude_m: f32,
+        wavelength_m: f32,
+        length_m: f32,
+        width_m: f32,
+    },
+}
+
+/// Width over which the straight-edged bumps taper to zero at their sides, metres.
+const SIDE_TAPER_M: f32 = 0.3;
+
+impl BumpShape {
+    fn validate(&self) -> Result<()> {
+        let fields: Vec<(&str, f32)> = match *self {
+            BumpShape::SpeedBump {
+                height_m,
+                length_m,
+                width_m,
+            } => vec![
+                ("height_m", height_m),
+                ("length_m", length_m),
+                ("width_m", width_m),
+            ],
+            BumpShape::GaussianMound { height_m, sigma_m } => {
+                vec![("height_m", height_m), ("sigma_m", sigma_m)]
+            }
+            BumpShape::Ramp {
+                height_m,
+                ramp_length_m,
+                plateau_length_m,
+                width_m,
+            } => {
+                ensure_non_negative("bump.plateau_length_m", plateau_length_m)?;
+                vec![
+                    ("height_m", height_m),
+                    ("ramp_length_m", ramp_length_m),
+                    ("width_m", width_m),
+                ]
+            }
+            BumpShape::Pothole { depth_m, radius_m } => {
+                vec![("depth_m", depth_m), ("radius_m", radius_m)]
+            }
+            BumpShape::Rock { height_m, radius_m } => {
+                vec![("height_m", height_m), ("radius_m", radius_m)]
+            }
+            BumpShape::Washboard {
+                amplitude_m,
+                wavelength_m,
+                length_m,
+                width_m,
+            } => vec![
+                ("amplitude_m", amplitude_m),
+                ("wavelength_m", wavelength_m),
+                ("length_m", length_m),
+                ("width_m", width_m),
+            ],
+        };
+        for (name, v) in fields {
+            ensure_positive(&format!("bump.{name}"), v)?;
+        }
+        Ok(())
+    }
+
+    /// Radius of a circle around the centre outside which the bump is zero.
+    fn extent_m(&self) -> f32 {
+        let half_diag = |a: f32, b: f32| (a * a + b * b).sqrt();
+        match *self {
+            BumpShape::SpeedBump {
+                length_m, width_m, ..
+            } => half_diag(length_m / 2.0, width_m / 2.0 + SIDE_TAPER_M),
+            BumpShape::GaussianMound { sigma_m, .. } => 4.0 * sigma_m,
+            BumpShape::Ramp {
+                ramp_length_m,
+                plateau_length_m,
+                width_m,
+                ..
+            } => half_diag(
+                ramp_length_m + plateau_length_m / 2.0,
+                width_m / 2.0 + SIDE_TAPER_M,
+            ),
+            BumpShape::Pothole { radius_m, .. } | BumpShape::Rock { radius_m, .. } => radius_m,
+            BumpShape::Washboard {
+                length_m, width_m, ..
+            } => half_diag(length_m / 2.0, width_m / 2.0 + SIDE_TAPER_M),
+        }
+    }
+
+    /// Height contribution at local coordinates (u along the bump's x axis, v across).
+    pub fn height_local(&self, u: f32, v: f32) -> f32 {
+        use std::f32::consts::PI;
+        let side = |width_m: f32| {
+            let excess = v.abs() - width_m / 2.0;
+            if excess <= 0.0 {
+                1.0
+            } else if excess >= SIDE_TAPER_M {
+                0.0
+            } else {
+                0.5 * (1.0 + (PI * excess / SIDE_TAPER_M).cos())
+            }
+        };
+        match *self {
+            BumpShape::SpeedBump {
+                height_m,
+                length_m,
+                width_m,
+            } => {
+                if u.abs() >= length_m / 2.0 {
+                    0.0
+                } else {
+                    let c = (PI * u / length_m).cos();
+                    height_m * c * c * side(width_m)
+                }
+            }
+            BumpShape::GaussianMound { height_m, sigma_m } => {
+                let r2 = u * u + v * v;
+                if r2 > 16.0 * sigma_m * sigma_m {
+                    0.0
+                } else {
+                    height_m * (-r2 / (2.0 * sigma_m * sigma_m)).exp()
+                }
+            }
+            BumpShape::Ramp {
+                height_m,
+                ramp_length_m,
+                plateau_length_m,
+                width_m,
+            } => {
+                let d = u.abs() - plateau_length_m / 2.0;
+                let profile = if d <= 0.0 {
+                    1.0
+                } else if d >= ramp_length_m {
+                    0.0
+                } else {
+                    1.0 - d / ramp_length_m
+                };
+                height_m * profile * side(width_m)
+            }
+            BumpShape::Pothole { depth_m, radius_m } => {
+                let r = (u * u + v * v).sqrt();
+                if r >= radius_m {
+                    0.0
+                } else {
+                    -depth_m * 0.5 * (1.0 + (PI * r / radius_m).cos())
+                }
+            }
+            BumpShape::Rock { height_m, radius_m } => {
+                let q = 1.0 - (u * u + v * v) / (radius_m * radius_m);
+                if q <= 0.0 {
+                    0.0
+                } else {
+                    height_m * q.sqrt()
+                }
+            }
+            BumpShape::Washboard {
+                amplitude_m,
+                wavelength_m,
+                length_m,
+                width_m,
+            } => {
+                let s = u + length_m / 2.0;
+                if !(0.0..=length_m).contains(&s) {
+                    0.0
+                } else {
+                    amplitude_m * 0.5 * (1.0 - (2.0 * PI * s / wavelength_m).cos()) * side(width_m)
+                }
+            }
+        }
+    }
+}
+
+/// One placed bump: `yaw_rad` turns its local x axis from the world x axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bump {
+    pub shape: BumpShape,
+    pub center_xy_m: [f32; 2],
+    pub yaw_rad: f32,
+}
+
+impl Bump {
+    fn height_at(&self, x: f32, y: f32) -> f32 {
+        let (s, c) = self.yaw_rad.sin_cos();
+        let dx = x - self.center_xy_m[0];
+        let dy = y - self.center_xy_m[1];
+        self.shape.height_local(c * dx + s * dy, -s * dx + c * dy)
+    }
+}
+
+/// Random rough patches: each is a disc of random radius filled with a sum of random
+/// sinusoids whose standard deviation is the patch amplitude.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoughPatchSpec {
+    pub count: u32,
+    pub amplitude_range_m: [f32; 2],
+    pub wavelength_range_m: [f32; 2],
+    pub radius_range_m: [f32; 2],
+}
+
+/// Steep banks along the map's four edges: the height rises by `height_m` over
+/// `width_m` (a non-traversable boundary when `height_m / width_m` is large).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BankSpec {
+    pub width_m: f32,
+    pub height_m: f32,
+}
+
+/// Everything the generator needs besides the seed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TerrainSpec {
+    pub size_xy_m: [f32; 2],
+    pub resolution_m: f32,
+    /// World position of grid node (0, 0), the map's min corner.
+    pub origin_xy_m: [f32; 2],
+    /// Standard deviation of the base undulation, metres.
+    pub undulation_amplitude_m: f32,
+    pub undulation_wavelength_m: f32,
+    /// Planar slope `dz/dx`, `dz/dy` (dimensionless grades).
+    pub slope_xy: [f32; 2],
+    pub bumps: Vec<Bump>,
+    pub rough_patches: Option<RoughPatchSpec>,
+    pub bank: Option<BankSpec>,
+    pub family: EnvironmentFamily,
+    /// Number of distinct classes drawn from the family.
+    pub num_classes: u32,
+    /// Typical size of one class region (jittered Voronoi cells), metres.
+    pub class_region_size_m: f32,
+}
+
+impl TerrainSpec {
+    /// A flat, class-uniform plane with ideal grip: the test ground.
+    pub fn flat(size_xy_m: [f32; 2], resolution_m: f32) -> Self {
+        Self {
+            size_xy_m,
+            resolution_m,
+            origin_xy_m: [-size_xy_m[0] / 2.0, -size_xy_m[1] / 2.0],
+            undulation_amplitude_m: 0.0,
+            undulation_wavelength_m: 20.0,
+            slope_xy: [0.0, 0.0],
+            bumps: Vec::new(),
+            rough_patches: None,
+            bank: None,
+            family: EnvironmentFamily::Synthetic,
+            num_classes: 1,
+            class_region_size_m: 10.0,
+        }
+    }
+
+    /// Number of grid nodes along x and y.
+    pub fn grid_shape(&self) -> (usize, usize) {
+        let n = |size: f32| (size / self.resolution_m).round() as usize + 1;
+        (n(self.size_xy_m[0]), n(self.size_xy_m[1]))
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        ensure_positive("resolution_m", self.resolution_m)?;
+        ensure_positive("size_xy_m[0]", self.size_xy_m[0])?;
+        ensure_positive("size_xy_m[1]", self.size_xy_m[1])?;
+        ensure_finite("origin_xy_m", &self.origin_xy_m)?;
+        ensure_finite("slope_xy", &self.slope_xy)?;
+        ensure_non_negative("undulation_amplitude_m", self.undulation_amplitude_m)?;
+        ensure_positive("undulation_wavelength_m", self.undulation_wavelength_m)?;
+        ensure_positive("class_region_size_m", self.class_region_size_m)?;
+        let (nx, ny) = self.grid_shape();
+        if nx < 2 || ny < 2 {
+            return Err(Error::config(
+                "size_xy_m",
+                format!(
+                    "the map must span at least one cell of {} m, got {:?}",
+                    self.resolution_m, self.size_xy_m
+                ),
+            ));
+        }
+        if nx.saturating_mul(ny) > MAX_NODES {
+            return Err(Error::config(
+                "resolution_m",
+                format!("grid of {nx} x {ny} nodes exceeds the limit of {MAX_NODES}"),
+            ));
+        }
+        if self.num_classes == 0 || self.num_classes > 255 {
+            return Err(Error::value(
+                "num_classes",
+                format!("must be in [1, 255], got {}", self.num_classes),
+            ));
+        }
+        for (i, bump) in self.bumps.iter().enumerate() {
+            ensure_finite(&format!("bumps[{i}].center_xy_m"), &bump.center_xy_m)?;
+            ensure_finite(&format!("bumps[{i}].yaw_rad"), &[bump.yaw_rad])?;
+            bump.shape.validate()?;
+        }
+        if let Some(p) = &self.rough_patches {
+            for (name, [lo, hi]) in [
+                ("rough_patches.amplitude_range_m", p.amplitude_range_m),
+                ("rough_patches.wavelength_range_m", p.wavelength_range_m),
+                ("rough_patches.radius_range_m", p.radius_range_m),
+            ] {
+                ensure_positive(name, lo)?;
+                ensure_positive(name, hi)?;
+                if lo > hi {
+                    return Err(Error::config(name, format!("low {lo} > high {hi}")));
+                }
+            }
+        }
+        if let Some(b) = &self.bank {
+            ensure_positive("bank.width_m", b.width_m)?;
+            ensure_finite("bank.height_m", &[b.height_m])?;
+        }
+        Ok(())
+    }
+}
+
+/// Streams used by the generator, fixed so that adding one feature does not reshuffle
+/// the others.
+mod streams {
+    pub const UNDULATION: u64 = 1;
+    pub const ROUGH: u64 = 2;
+    pub const CLASSES: u64 = 3;
+    pub const REGIONS: u64 = 4;
+    pub const MICRO: u64 = 5;
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Wave {
+    kx: f32,
+    ky: f32,
+    phase: f32,
+    amplitude: f32,
+}
+
+fn random_waves(stream: &mut Stream, n: usize, std_m: f32, wavelength: [f32; 2]) -> Vec<Wave> {
+    // A sum of n unit-amplitude sinusoids has variance n/2.
+    let amplitude = std_m * (2.0 / n as f32).sqrt();
+    (0..n)
+        .map(|_| {
+            let dir = stream.uniform(0.0, std::f32::consts::TAU);
+            let lambda = stream.uniform(wavelength[0], wavelength[1].max(wavelength[0]));
+            let k = std::f32::consts::TAU / lambda;
+            Wave {
+                kx: k * dir.cos(),
+                ky: k * dir.sin(),
+                phase: stream.uniform(0.0, std::f32::consts::TAU),
+                amplitude,
+            }
+        })
+        .collect()
+}
+
+fn waves_at(waves: &[Wave], x: f32, y: f32) -> f32 {
+    waves
+        .iter()
+        .map(|w| w.amplitude * (w.kx * x + w.ky * y + w.phase).sin())
+        .sum()
+}
+
+#[derive(Debug, Clone)]
+struct RoughPatch {
+    center: [f32; 2],
+    radius: f32,
+    waves: Vec<Wave>,
+}
+
+/// A generated terrain: heights, class ids and class properties on one grid.
+#[derive(Debug, Clone)]
+pub struct Terrain {
+    nx: usize,
+    ny: usize,
+    resolution_m: f32,
+    origin_xy_m: [f32; 2],
+    heights_m: Vec<f32>,
+    class_ids: Vec<u8>,
+    classes: Vec<ClassProperties>,
+    seed: u64,
+}
+
+impl Terrain {
+    /// Generates the terrain of `spec` from `seed`; the same pair gives bit-identical
+    /// output on any machine and thread count.
+    pub fn generate(spec: &TerrainSpec, seed: u64) -> Result<Self> {
+        spec.validate()?;
+        let (nx, ny) = spec.grid_shape();
+        let res = spec.resolution_m;
+        let [ox, oy] = spec.origin_xy_m;
+        let size_x = (nx - 1) as f32 * res;
+        let size_y = (ny - 1) as f32 * res;
+
+        let undulation = random_waves(
+            &mut Stream::new(seed, streams::UNDULATION),
+            4,
+            spec.undulation_amplitude_m,
+            [
+                spec.undulation_wavelength_m * 0.7,
+                spec.undulation_wavelength_m * 1.3,
+            ],
+        );
+        let patches: Vec<RoughPatch> = match &spec.rough_patches {
+            None => Vec::new(),
+            Some(p) => {
+                let mut s = Stream::new(seed, streams::ROUGH);
+                (0..p.count)
+                    .map(|_| {
+                        let center = [ox + s.uniform(0.0, size_x), oy + s.uniform(0.0, size_y)];
+                        let radius = s.uniform(p.radius_range_m[0], p.radius_range_m[1]);
+                        let amplitude = s.uniform(p.amplitude_range_m[0], p.amplitude_range_m[1]);
+                        let waves = random_waves(&mut s, 8, amplitude, p.wavelength_range_m);
+                        RoughPatch {
+                            center,
+                            radius,
+                            waves,
+                        }
+                    })
+                    .collect()
+            }
+        };
+
+        let mut heights_m = vec![0.0f32; nx * ny];
+        heights_m
+            .par_chunks_mut(nx)
+            .enumerate()
+            .for_each(|(iy, row)| {
+                let y = oy + iy as f32 * res;
+                let y_local = iy as f32 * res;
+                let bumps: Vec<&Bump> = spec
+                    .bumps
+                    .iter()
+                    .filter(|b| (b.center_xy_m[1] - y).abs() <= b.shape.extent_m())
+                    .collect();
+                let row_patches: Vec<&RoughPatch> = patches
+                    .iter()
+                    .filter(|p| (p.center[1] - y).abs() <= p.radius)
+                    .collect();
+                for (ix, h) in row.iter_mut().enumerate() {
+                    let x = ox + ix as f32 * res;
+                    let mut z = spec.slope_xy[0] * x + spec.slope_xy[1] * y;
+                    if spec.undulation_amplitude_m > 0.0 {
+                        z += waves_at(&undulation, x, y);
+                    }
+                    for b in &bumps {
+                        if (b.center_xy_m[0] - x).abs() <= b.shape.extent_m() {
+                            z += b.height_at(x, y);
+                        }
+                    }
+                    for p in &row_patches {
+                        let dx = x - p.center[0];
+                        let dy = y - p.center[1];
+                        let r2 = dx * dx + dy * dy;
+                        if r2 < p.radius * p.radius {
+                            // Smooth window so a patch has no step at its rim.
+                            let w = 0.5 * (1.0 + (std::f32::consts::PI * r2.sqrt() / p.radius).cos());
+                            z += w * waves_at(&p.waves, x, y);
+                        }
+                    }
+                    if let Some(bank) = &spec.bank {
+                        let x_local = ix as f32 * res;
+                        let d = x_local
+                            .min(size_x - x_local)
+                            .min(y_local)
+                            .min(size_y - y_local);
+                        if d < bank.width_m {
+                            z += bank.height_m * (1.0 - d / bank.width_m);
+                        }
+                    }
+                    *h = z;
+                }
+            });
+
+        let mut class_stream = Stream::new(seed, streams::CLASSES);
+        let classes: Vec<ClassProperties> = (0..spec.num_classes)
+            .map(|_| spec.family.sample_class(&mut class_stream))
+            .collect();
+        let class_ids = class_regions(
+            nx,
+            ny,
+            res,
+            spec.class_region_size_m,
+            spec.num_classes,
+            seed,
+        );
+        Ok(Self {
+            nx,
+            ny,
+            resolution_m: res,
+            origin_xy_m: spec.origin_xy_m,
+            heights_m,
+            class_ids,
+            classes,
+            seed,
+        })
+    }
+
+    /// A terrain from explicit arrays (tests, imported maps). `heights_m` and
+    /// `class_ids` are row-major `(ny, nx)`; every id must index `classes`.
+    pub fn from_grid(
+        heights_m: Vec<f32>,
+        class_ids: Vec<u8>,
+        classes: Vec<ClassProperties>,
+        grid_shape_xy: (usize, usize),
+        resolution_m: f32,
+        origin_xy_m: [f32; 2],
+        seed: u64,
+    ) -> Result<Self> {
+        let (nx, ny) = grid_shape_xy;
+        ensure_positive("resolution_m", resolution_m)?;
+        ensure_finite("origin_xy_m", &origin_xy_m)?;
+        if nx < 2 || ny < 2 || nx.saturating_mul(ny) > MAX_NODES {
+            return Err(Error::config(
+                "grid_shape_xy",
+                format!("need 2 <= nx, ny and nx * ny <= {MAX_NODES}, got ({nx}, {ny})"),
+            ));
+        }
+        if heights_m.len() != nx * ny {
+            return Err(Error::shape(
+                "heights_m",
+                format!("{} values (ny={ny} x nx={nx})", nx * ny),
+                heights_m.len().to_string(),
+            ));
+        }
+        if class_ids.len() != nx * ny {
+            return Err(Error::shape(
+                "class_ids",
+                format!("{} values (ny={ny} x nx={nx})", nx * ny),
+                class_ids.len().to_string(),
+            ));
+        }
+        ensure_finite("heights_m", &heights_m)?;
+        if classes.is_empty() {
+            return Err(Error::value("classes", "must hold at least one class"));
+        }
+        for c in &classes {
+            c.validate()?;
+        }
+        if let Some(bad) = class_ids.iter().find(|&&id| id as usize >= classes.len()) {
+            return Err(Error::value(
+                "class_ids",
+                format!("id {bad} but only {} classes", classes.len()),
+            ));
+        }
+        Ok(Self {
+            nx,
+            ny,
+            resolution_m,
+            origin_xy_m,
+            heights_m,
+            class_ids,
+            classes,
+            seed,
+        })
+    }
+
+    /// Grid nodes along x and y.
+    pub fn grid_shape_xy(&self) -> (usize, usize) {
+        (self.nx, self.ny)
+    }
+
+    pub fn resolution_m(&self) -> f32 {
+        self.resolution_m
+    }
+
+    pub fn origin_xy_m(&self) -> [f32; 2] {
+        self.origin_xy_m
+    }
+
+    /// The map's max corner (x, y).
+    pub fn max_xy_m(&self) -> [f32; 2] {
+        [
+            self.origin_xy_m[0] + (self.nx - 1) as f32 * self.resolution_m,
+            self.origin_xy_m[1] + (self.ny - 1) as f32 * self.resolution_m,
+        ]
+    }
+
+    /// Row-major `(ny, nx)` heights, metres: the export of the height grid.
+    pub fn heights_m(&self) -> &[f32] {
+        &self.heights_m
+    }
+
+    /// Row-major `(ny, nx)` class ids, indices into [`Terrain::classes`].
+    pub fn class_ids(&self) -> &[u8] {
+        &self.class_ids
+    }
+
+    pub fn classes(&self) -> &[ClassProperties] {
+        &self.classes
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    pub fn contains(&self, x_m: f32, y_m: f32) -> bool {
+        let [x1, y1] = self.max_xy_m();
+        x_m >= self.origin_xy_m[0] && x_m <= x1 && y_m >= self.origin_xy_m[1] && y_m <= y1
+    }
+
+    /// Continuous grid coordinates, clamped onto the map.
+    fn grid_coords(&self, x_m: f32, y_m: f32) -> (usize, usize, f32, f32) {
+        let gx = ((x_m - self.origin_xy_m[0]) / self.resolution_m).clamp(0.0, (self.nx - 1) as f32);
+        let gy = ((y_m - self.origin_xy_m[1]) / self.resolution_m).clamp(0.0, (self.ny - 1) as f32);
+        let ix = (gx as usize).min(self.nx - 2);
+        let iy = (gy as usize).min(self.ny - 2);
+        (ix, iy, gx - ix as f32, gy - iy as f32)
+    }
+
+    #[inline]
+    fn h(&self, ix: usize, iy: usize) -> f32 {
+        self.heights_m[iy * self.nx + ix]
+    }
+
+    /// Bilinear height, metres; outside the map the edge value is held.
+    pub fn height_at(&self, x_m: f32, y_m: f32) -> f32 {
+        let (ix, iy, fx, fy) = self.grid_coords(x_m, y_m);
+        let h00 = self.h(ix, iy);
+        let h10 = self.h(ix + 1, iy);
+        let h01 = self.h(ix, iy + 1);
+        let h11 = self.h(ix + 1, iy + 1);
+        let a = h00 + (h10 - h00) * fx;
+        let b = h01 + (h11 - h01) * fx;
+        a + (b - a) * fy
+    }
+
+    /// Unit upward normal of the bilinear surface.
+    pub fn normal_at(&self, x_m: f32, y_m: f32) -> [f32; 3] {
+        let (ix, iy, fx, fy) = self.grid_coords(x_m, y_m);
+        let h00 = self.h(ix, iy);
+        let h10 = self.h(ix + 1, iy);
+        let h01 = self.h(ix, iy + 1);
+        let h11 = self.h(ix + 1, iy + 1);
+        let dhdx = ((h10 - h00) * (1.0 - fy) + (h11 - h01) * fy) / self.resolution_m;
+        let dhdy = ((h01 - h00) * (1.0 - fx) + (h11 - h10) * fx) / self.resolution_m;
+        let inv = 1.0 / (1.0 + dhdx * dhdx + dhdy * dhdy).sqrt();
+        [-dhdx * inv, -dhdy * inv, inv]
+    }
+
+    /// Class id of the nearest grid node.
+    pub fn class_at(&self, x_m: f32, y_m: f32) -> u8 {
+        let (ix, iy, fx, fy) = self.grid_coords(x_m, y_m);
+        let ix = if fx >= 0.5 { ix + 1 } else { ix };
+        let iy = if fy >= 0.5 { iy + 1 } else { iy };
+        self.class_ids[iy * self.nx + ix]
+    }
+
+    pub fn class_properties_at(&self, x_m: f32, y_m: f32) -> &ClassProperties {
+        &self.classes[self.class_at(x_m, y_m) as usize]
+    }
+
+    /// Sub-grid road roughness at a point, metres: smooth value noise on a lattice of
+    /// the class's wavelength, amplitude `micro_roughness_m`. Not part of the collider;
+    /// the vehicle feels it through its suspension.
+    pub fn micro_height_at(&self, x_m: f32, y_m: f32) -> f32 {
+        let id = self.class_at(x_m, y_m);
+        let class = &self.classes[id as usize];
+        if class.micro_roughness_m == 0.0 {
+            return 0.0;
+        }
+        class.micro_roughness_m
+            * value_noise(
+                self.seed,
+                streams::MICRO + ((id as u64) << 8),
+                x_m / class.micro_wavelength_m,
+                y_m / class.micro_wavelength_m,
+            )
+    }
+}
+
+/// Smooth 2-D value noise in [-1, 1] on the unit lattice.
+fn value_noise(seed: u64, stream: u64, x: f32, y: f32) -> f32 {
+    let fx = x.floor();
+    let fy = y.floor();
+    let (tx, ty) = (x - fx, y - fy);
+    let (ix, iy) = (fx as i64, fy as i64);
+    let corner = |dx: i64, dy: i64| {
+        let key = ((ix + dx) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ ((iy + dy) as u64);
+        2.0 * rng::unit_f32(rng::bits(seed, stream, key)) - 1.0
+    };
+    let sx = tx * tx * (3.0 - 2.0 * tx);
+    let sy = ty * ty * (3.0 - 2.0 * ty);
+    let a = corner(0, 0) + (corner(1, 0) - corner(0, 0)) * sx;
+    let b = corner(0, 1) + (corner(1, 1) - corner(0, 1)) * sx;
+    a + (b - a) * sy
+}
+
+/// Jittered-grid Voronoi regions, each with a random class id: an O(9) search per node.
+fn class_regions(
+    nx: usize,
+    ny: usize,
+    res: f32,
+    region_m: f32,
+    num_classes: u32,
+    seed: u64,
+) -> Vec<u8> {
+    if num_classes == 1 {
+        return vec![0; nx * ny];
+    }
+    let site = |cx: i64, cy: i64| -> ([f32; 2], u8) {
+        let key = (cx as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (cy as u64);
+        let b0 = rng::bits(seed, streams::REGIONS, key);
+        let b1 = rng::mix64(b0);
+        let b2 = rng::mix64(b1);
+        let pos = [
+            (cx as f32 + rng::unit_f32(b0)) * region_m,
+            (cy as f32 + rng::unit_f32(b1)) * region_m,
+        ];
+        (pos, ((b2 >> 32) % num_classes as u64) as u8)
+    };
+    let mut ids = vec![0u8; nx * ny];
+    ids.par_chunks_mut(nx).enumerate().for_each(|(iy, row)| {
+        let y = iy as f32 * res;
+        let cy = (y / region_m).floor() as i64;
+        for (ix, id) in row.iter_mut().enumerate() {
+            let x = ix as f32 * res;
+            let cx = (x / region_m).floor() as i64;
+            let mut best = (f32::INFINITY, 0u8);
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let (p, class) = site(cx + dx, cy + dy);
+                    let d2 = (p[0] - x).powi(2) + (p[1] - y).powi(2);
+                    if d2 < best.0 {
+                        best = (d2, class);
+                    }
+                }
+            }
+            *id = best.1;
+        }
+    });
+    ids
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec_with(bumps: Vec<Bump>) -> TerrainSpec {
+        TerrainSpec {
+            bumps,
+            ..TerrainSpec::flat([40.0, 20.0], 0.05)
+        }
+    }
+
+    fn peak_at(t: &Terrain, x: f32, y: f32) -> f32 {
+        t.height_at(x, y)
+    }
+
+    #[test]
+    fn bump_shapes_have_their_specified_heights() {
+        let at = |x: f32| [x, 0.0];
+        let bumps = vec![
+            Bump {
+                shape: BumpShape::SpeedBump {
+                    height_m: 0.1,
+                    length_m: 0.5,
+                    width_m: 4.0,
+                },
+                center_xy_m: at(-15.0),
+                yaw_rad: 0.0,
+            },
+            Bump {
+                shape: BumpShape::GaussianMound {
+                    height_m: 0.4,
+                    sigma_m: 1.0,
+                },
+                center_xy_m: at(-10.0),
+                yaw_rad: 0.3,
+            },
+            Bump {
+                shape: BumpShape::Ramp {
+                    height_m: 0.3,
+                    ramp_length_m: 1.5,
+                    plateau_length_m: 1.0,
+                    width_m: 3.0,
+                },
+                center_xy_m: at(-4.0),
+                yaw_rad: 0.0,
+            },
+            Bump {
+                shape: BumpShape::Pothole {
+                    depth_m: 0.15,
+                    radius_m: 0.6,
+                },
+                center_xy_m: at(1.0),
+                yaw_rad: 0.0,
+            },
+            Bump {
+                shape: BumpShape::Rock {
+                    height_m: 0.25,
+                    radius_m: 0.4,
+                },
+                center_xy_m: at(5.0),
+                yaw_rad: 0.0,
+            },
+            Bump {
+                shape: BumpShape::Washboard {
+                    amplitude_m: 0.04,
+                    wavelength_m: 0.5,
+                    length_m: 5.0,
+                    width_m: 3.0,
+                },
+                center_xy_m: at(12.0),
+                yaw_rad: 0.0,
+            },
+        ];
+        let t = Terrain::generate(&spec_with(bumps), 1).unwrap();
+        let tol = 1e-4;
+        assert!((peak_at(&t, -15.0, 0.0) - 0.1).abs() < tol);
+        // Speed bump: zero at its ends, half height a quarter length from the centre.
+        assert!(peak_at(&t, -15.25, 0.0).abs() < tol);
+        assert!((peak_at(&t, -15.125, 0.0) - 0.05).abs() < 2e-3);
+        assert!((peak_at(&t, -10.0, 0.0) - 0.4).abs() < tol);
+        // Gaussian: exp(-1/2) one sigma out (along a grid axis despite the yaw).
+        assert!((peak_at(&t, -9.0, 0.0) - 0.4 * (-0.5f32).exp()).abs() < 1e-3);
+        assert!((peak_at(&t, -4.0, 0.0) - 0.3).abs() < tol);
+        assert!((peak_at(&t, -4.0 + 0.5 + 0.75, 0.0) - 0.15).abs() < 1e-3);
+        assert!((peak_at(&t, 1.0, 0.0) + 0.15).abs() < tol);
+        assert!((peak_at(&t, 5.0, 0.0) - 0.25).abs() < tol);
+        // Washboard: peak-to-trough amplitude between x = 9.5 and its first crest.
+        assert!(peak_at(&t, 9.5, 0.0).abs() < tol);
+        assert!((peak_at(&t, 9.75, 0.0) - 0.04).abs() < tol);
+        // Far from everything: flat.
+        assert!(peak_at(&t, 18.0, 8.0).abs() < tol);
+        // Straight-edged bumps vanish past their side taper.
+        assert!(peak_at(&t, -4.0, 1.5 + SIDE_TAPER_M + 0.05).abs() < tol);
+    }
+
+    #[test]
+    fn generation_is_deterministic_and_seed_dependent() {
+        let spec = TerrainSpec {
+            undulation_amplitude_m: 0.2,
+            rough_patches: Some(RoughPatchSpec {
+                count: 6,
+                amplitude_range_m: [0.02, 0.08],
+                wavelength_range_m: [0.5, 2.0],
+                radius_range_m: [2.0, 5.0],
+            }),
+            bank: Some(BankSpec {
+                width_m: 2.0,
+                height_m: 3.0,
+            }),
+            family: EnvironmentFamily::Rough,
+            num_classes: 4,
+            class_region_size_m: 5.0,
+            ..TerrainSpec::flat([30.0, 20.0], 0.1)
+        };
+        let a = Terrain::generate(&spec, 42).unwrap();
+        let b = Terrain::generate(&spec, 42).unwrap();
+        let c = Terrain::generate(&spec, 43).unwrap();
+        let bits = |t: &Terrain| t.heights_m().iter().map(|h| h.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(a.class_ids(), b.class_ids());
+        assert_eq!(a.classes(), b.classes());
+        assert_ne!(bits(&a), bits(&c));
+        // Several classes actually appear.
+        let mut seen = [false; 4];
+        for &id in a.class_ids() {
+            seen[id as usize] = true;
+        }
+        assert!(seen.iter().filter(|&&s| s).count() >= 2);
+        // The bank rises to its full height at the edge.
+        let h_edge = a.height_at(-15.0, 0.0);
+        let h_in = a.height_at(-12.0, 0.0);
+        assert!(h_edge - h_in > 2.0, "edge {h_edge} inner {h_in}");
+    }
+
+    #[test]
+    fn bilinear_height_and_normal_on_a_plane() {
+        let spec = TerrainSpec {
+            slope_xy: [0.1, -0.2],
+            ..TerrainSpec::flat([10.0, 10.0], 0.25)
+        };
+        let t = Terrain::generate(&spec, 0).unwrap();
+        for &(x, y) in &[(0.0, 0.0), (1.13, -2.71), (3.3, 4.4)] {
+            assert!((t.height_at(x, y) - (0.1 * x - 0.2 * y)).abs() < 1e-5);
+            let n = t.normal_at(x, y);
+            let norm = (1.0f32 + 0.01 + 0.04).sqrt();
+            assert!((n[0] + 0.1 / norm).abs() < 1e-5);
+            assert!((n[1] - 0.2 / norm).abs() < 1e-5);
+            assert!((n[2] - 1.0 / norm).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn families_draw_different_properties() {
+        let mean_grip = |f: EnvironmentFamily| {
+            let mut s = Stream::new(9, 0);
+            (0..500).map(|_| f.sample_class(&mut s).grip).sum::<f32>() / 500.0
+        };
+        assert!(mean_grip(EnvironmentFamily::ProfiledRoad) > mean_grip(EnvironmentFamily::Grassland) + 0.2);
+        let mut s = Stream::new(1, 0);
+        for f in EnvironmentFamily::ALL {
+            assert_eq!(EnvironmentFamily::from_name(f.name()).unwrap(), f);
+            f.sample_class(&mut s).validate().unwrap();
+        }
+        assert!(EnvironmentFamily::from_name("moon").is_err());
+    }
+
+    #[test]
+    fn micro_roughness_is_bounded_and_class_dependent() {
+        let mut classes = vec![ClassProperties::ideal(); 2];
+        classes[1].micro_roughness_m = 0.02;
+        classes[1].micro_wavelength_m = 0.2;
+        let (nx, ny) = (11, 11);
+        let ids: Vec<u8> = (0..nx * ny).map(|i| u8::from(i % nx >= 5)).collect();
+        let t = Terrain::from_grid(vec![0.0; nx * ny], ids, classes, (nx, ny), 1.0, [0.0, 0.0], 3)
+            .unwrap();
+        assert_eq!(t.micro_height_at(1.0, 5.0), 0.0);
+        let samples: Vec<f32> = (0..200).map(|i| t.micro_height_at(8.0 + i as f32 * 0.01, 5.0)).collect();
+        assert!(samples.iter().all(|h| h.abs() <= 0.02));
+        let spread = samples.iter().cloned().fold(f32::MIN, f32::max)
+            - samples.iter().cloned().fold(f32::MAX, f32::min);
+        assert!(spread > 0.005, "spread {spread}");
+    }
+
+    #[test]
+    fn invalid_specs_are_rejected() {
+        let mut s = TerrainSpec::flat([10.0, 10.0], 0.0);
+        assert!(matches!(s.validate(), Err(Error::Value { .. })));
+        s.resolution_m = 0.1;
+        s.size_xy_m = [f32::NAN, 10.0];
+        assert!(s.validate().is_err());
+        s.size_xy_m = [10.0, 10.0];
+        s.num_classes = 0;
+        assert!(s.validate().is_err());
+        s.num_classes = 1;
+        s.bumps.push(Bump {
+            shape: BumpShape::Rock {
+                height_m: -1.0,
+                radius_m: 1.0,
+            },
+            center_xy_m: [0.0, 0.0],
+            yaw_rad: 0.0,
+        });
+        assert!(Terrain::generate(&s, 0).is_err());
+        let huge = TerrainSpec::flat([1.0e5, 1.0e5], 0.01);
+        assert!(matches!(huge.validate(), Err(Error::Config { .. })));
+        let bad = Terrain::from_grid(vec![0.0; 3], vec![0; 4], vec![ClassProperties::ideal()], (2, 2), 1.0, [0.0; 2], 0);
+        assert!(matches!(bad, Err(Error::Shape { .. })));
+    }
+}
