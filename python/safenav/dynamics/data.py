@@ -39,7 +39,7 @@ def _finite_rows(array: npt.NDArray[np.float64], *, what: str, columns: Sequence
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Episode:
     """One driving log at a fixed step.
 
@@ -51,7 +51,7 @@ class Episode:
         dt_secs: the step, > 0.
         name: names the episode in error messages and reports.
 
-    The arrays are stored as read-only float64 copies.
+    The arrays are stored as read-only float64 copies; equality is identity.
     """
 
     states: npt.NDArray[np.float64]
@@ -97,7 +97,7 @@ def _as_matrix(value: Any, *, what: str, columns: int) -> npt.NDArray[np.float64
     return array
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TransitionDataset:
     """Samples in PENN's raw input layout.
 

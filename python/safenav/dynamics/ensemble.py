@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -88,6 +89,34 @@ class EnsembleDynamics:
         exported = module.export()
         return cls(
             exported.pop("weights"), exported.pop("biases"), propagation=propagation, **exported
+        )
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | os.PathLike[str], *, propagation: str = "mean"
+    ) -> EnsembleDynamics:
+        """From a checkpoint of `safenav.dynamics.checkpoint.save_checkpoint`.
+
+        Reads the file with numpy only (torch is not imported). Raises
+        `FileNotFoundError`, or `CheckpointError` for a truncated, corrupted or
+        incompatible file."""
+        from safenav.dynamics.checkpoint import read_checkpoint
+
+        tensors, metadata = read_checkpoint(path)
+        architecture = metadata.architecture
+        num_layers = len(architecture["hidden_sizes"]) + 1
+        return cls(
+            [tensors[f"layers.{index}.weight"] for index in range(num_layers)],
+            [tensors[f"layers.{index}.bias"] for index in range(num_layers)],
+            activation=architecture["activation"],
+            history_steps=architecture["history_steps"],
+            input_mean=tensors["input_mean"],
+            input_std=tensors["input_std"],
+            output_mean=tensors["output_mean"],
+            output_std=tensors["output_std"],
+            log_std_min=architecture["log_std_min"],
+            log_std_max=architecture["log_std_max"],
+            propagation=propagation,
         )
 
     @property

@@ -8,7 +8,6 @@ log-variance bounds are reconciled with PENN's hard clamp.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -26,7 +25,7 @@ from safenav.dynamics.data import Episode, TransitionDataset
 from safenav.dynamics.ensemble import EnsembleDynamics
 from safenav.dynamics.jrd import jensen_renyi_divergence
 from safenav.dynamics.penn import ACTIVATIONS, PENN, PREDICTED_DIM, STEP_FEATURES
-from safenav.errors import ConfigError, ShapeError
+from safenav.errors import ConfigError, InvalidValueError, ShapeError
 
 __all__ = [
     "MultiStepMetrics",
@@ -118,10 +117,6 @@ class TrainingConfig:
                 torch.device(self.device)
             except (RuntimeError, TypeError) as error:
                 raise ConfigError(f"device: {error}") from None
-
-    def to_dict(self) -> dict[str, Any]:
-        """The fields as JSON-ready values."""
-        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -325,8 +320,8 @@ def train_penn(
     """Trains a copy of ``model`` on ``train`` with the PETS objective and Adam.
 
     The architecture is the model's; ``model`` itself is not modified. Unless
-    ``config.warm_start``, its weights are re-drawn (``torch`` RNG seeded with
-    ``config.seed``) and its normalisation fitted to ``train``
+    ``config.warm_start``, its weights are re-drawn from ``config.seed`` (the global
+    torch RNG is left as it was) and its normalisation fitted to ``train``
     (:func:`fit_normalisation`).
 
     Objective per batch: ``sum_members mean((mu_net - y)^2 exp(-lv) + lv) +
@@ -353,10 +348,13 @@ def train_penn(
     device = _pick_device(config.device)
 
     model = copy.deepcopy(model).to(device=device, dtype=torch.float32)
-    torch.manual_seed(config.seed)
     if not config.warm_start:
-        for layer in model.ensemble_layers:
-            layer.reset_parameters()
+        # reset_parameters draws from torch's global RNG: seed it without clobbering
+        # the caller's stream.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            for layer in model.ensemble_layers:
+                layer.reset_parameters()
         fit_normalisation(model, train)
     generator = torch.Generator().manual_seed(config.seed)
 
@@ -364,29 +362,23 @@ def train_penn(
     targets = _normalised_residual(model, inputs, torch.from_numpy(train.targets).to(device))
     normalised_inputs = model.normalise(inputs)
     num_samples, num_members = len(train), model.num_members
-    if config.bootstrap:
-        # One resample per member for the whole run (PETS), reshuffled each epoch.
-        member_indices = torch.randint(num_samples, (num_members, num_samples), generator=generator)
-    else:
-        member_indices = torch.arange(num_samples).expand(num_members, -1)
-
-    minimum = torch.tensor(model.log_std_min, device=device, requires_grad=True)
-    maximum = torch.tensor(model.log_std_max, device=device, requires_grad=True)
-    parameters: list[torch.Tensor] = list(model.parameters())
-    if config.learn_log_std_bounds:
-        parameters += [minimum, maximum]
-    optimiser = torch.optim.Adam(
-        parameters, lr=config.learning_rate, weight_decay=config.weight_decay
+    # One resample per member for the whole run (PETS), reshuffled each epoch.
+    member_indices = (
+        torch.randint(num_samples, (num_members, num_samples), generator=generator)
+        if config.bootstrap
+        else None
     )
-    if config.weight_decay and config.learn_log_std_bounds:
+
+    learn = config.learn_log_std_bounds
+    minimum = torch.tensor(model.log_std_min, device=device, requires_grad=learn)
+    maximum = torch.tensor(model.log_std_max, device=device, requires_grad=learn)
+    groups: list[dict[str, Any]] = [
+        {"params": list(model.parameters()), "weight_decay": config.weight_decay}
+    ]
+    if learn:
         # The bounds are not weights: no decay towards 0 for them.
-        optimiser = torch.optim.Adam(
-            [
-                {"params": list(model.parameters()), "weight_decay": config.weight_decay},
-                {"params": [minimum, maximum], "weight_decay": 0.0},
-            ],
-            lr=config.learning_rate,
-        )
+        groups.append({"params": [minimum, maximum], "weight_decay": 0.0})
+    optimiser = torch.optim.Adam(groups, lr=config.learning_rate)
 
     train_loss: list[float] = []
     held_out_loss: list[float] = []
@@ -399,11 +391,13 @@ def train_penn(
     bar = tqdm(range(config.epochs), desc="PENN", unit="epoch", disable=not config.progress)
     for epoch in bar:
         model.train()
-        order = torch.argsort(torch.rand(num_members, num_samples, generator=generator), dim=1)
-        epoch_indices = torch.gather(member_indices, 1, order).to(device)
-        if not config.bootstrap:
-            epoch_indices = epoch_indices[:1].expand(num_members, -1)
-        total, batches = 0.0, 0
+        if member_indices is not None:
+            order = torch.argsort(torch.rand(num_members, num_samples, generator=generator), dim=1)
+            epoch_indices = torch.gather(member_indices, 1, order).to(device)
+        else:
+            permutation = torch.randperm(num_samples, generator=generator)
+            epoch_indices = permutation.to(device).expand(num_members, -1)
+        total, batches = torch.zeros((), device=device), 0
         for begin in range(0, num_samples, config.batch_size):
             batch = epoch_indices[:, begin : begin + config.batch_size]
             loss = _pets_loss(
@@ -421,10 +415,15 @@ def train_penn(
             with torch.no_grad():
                 # Keep the clamp valid for PENN (min < max); the regulariser alone pulls
                 # the bounds together when the data never reaches one of them.
-                minimum.clamp_(max=float(maximum) - 1e-3)
-            total += float(objective.detach())
+                minimum.copy_(torch.minimum(minimum, maximum - 1e-3))
+            total += objective.detach()
             batches += 1
-        train_loss.append(total / batches)
+        train_loss.append(float(total) / batches)
+        if not math.isfinite(train_loss[-1]):
+            raise InvalidValueError(
+                f"training diverged in epoch {epoch} (loss {train_loss[-1]}); try a lower "
+                f"learning_rate than {config.learning_rate}"
+            )
         _set_clamp(model, minimum.detach(), maximum.detach())
 
         postfix = {"train": f"{train_loss[-1]:.4f}"}
