@@ -99,13 +99,20 @@ mod tests {
                     .cast_ray(Vector::new(x, y, 10.0), Vector::new(0.0, 0.0, -1.0), 100.0)
                     .expect("vertical ray must hit");
                 let z = 10.0 - toi;
-                assert!((z - t.height_at(x, y)).abs() < 2e-3, "node ({ix},{iy}): {z}");
+                assert!(
+                    (z - t.height_at(x, y)).abs() < 2e-3,
+                    "node ({ix},{iy}): {z}"
+                );
                 assert!(n.z > 0.0, "normal must point up, got {n:?}");
             }
         }
         // Outside the map: no hit.
         assert!(shape
-            .cast_ray(Vector::new(0.0, 0.0, 10.0), Vector::new(0.0, 0.0, -1.0), 100.0)
+            .cast_ray(
+                Vector::new(0.0, 0.0, 10.0),
+                Vector::new(0.0, 0.0, -1.0),
+                100.0
+            )
             .is_none());
     }
 
@@ -114,7 +121,11 @@ mod tests {
         let t = Terrain::generate(&TerrainSpec::flat([20.0, 10.0], 0.5), 0).unwrap();
         let s = TerrainShape::from_terrain(&t);
         let (toi, _) = s
-            .cast_ray(Vector::new(3.3, -2.2, 2.0), Vector::new(0.0, 0.0, -1.0), 10.0)
+            .cast_ray(
+                Vector::new(3.3, -2.2, 2.0),
+                Vector::new(0.0, 0.0, -1.0),
+                10.0,
+            )
             .unwrap();
         assert!((toi - 2.0).abs() < 1e-5);
     }

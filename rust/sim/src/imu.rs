@@ -121,7 +121,10 @@ mod tests {
             angular_velocity_in_body_radps: [0.1, 0.0, 0.0],
             angular_accel_in_body_radps2: [0.0; 3],
         };
-        assert_eq!(ImuNoise::new(ImuConfig::ideal(), 3).measure(&truth, 5), truth);
+        assert_eq!(
+            ImuNoise::new(ImuConfig::ideal(), 3).measure(&truth, 5),
+            truth
+        );
         let a = ImuNoise::new(ImuConfig::default(), 3);
         let b = ImuNoise::new(ImuConfig::default(), 3);
         assert_eq!(a.measure(&truth, 5), b.measure(&truth, 5));

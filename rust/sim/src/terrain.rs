@@ -415,6 +415,9 @@ pub struct TerrainSpec {
     pub family: EnvironmentFamily,
     /// Number of distinct classes drawn from the family.
     pub num_classes: u32,
+    /// Explicit class properties (exactly `num_classes` of them) instead of draws
+    /// from the family: test grounds and hand-made scenarios.
+    pub class_override: Option<Vec<ClassProperties>>,
     /// Typical size of one class region (jittered Voronoi cells), metres.
     pub class_region_size_m: f32,
 }
@@ -434,6 +437,7 @@ impl TerrainSpec {
             bank: None,
             family: EnvironmentFamily::Synthetic,
             num_classes: 1,
+            class_override: Some(vec![ClassProperties::ideal()]),
             class_region_size_m: 10.0,
         }
     }
@@ -474,6 +478,18 @@ impl TerrainSpec {
                 "num_classes",
                 format!("must be in [1, 255], got {}", self.num_classes),
             ));
+        }
+        if let Some(classes) = &self.class_override {
+            if classes.len() != self.num_classes as usize {
+                return Err(Error::shape(
+                    "class_override",
+                    format!("{} classes (num_classes)", self.num_classes),
+                    classes.len().to_string(),
+                ));
+            }
+            for c in classes {
+                c.validate()?;
+            }
         }
         for (i, bump) in self.bumps.iter().enumerate() {
             ensure_finite(&format!("bumps[{i}].center_xy_m"), &bump.center_xy_m)?;
@@ -637,7 +653,8 @@ impl Terrain {
                         let r2 = dx * dx + dy * dy;
                         if r2 < p.radius * p.radius {
                             // Smooth window so a patch has no step at its rim.
-                            let w = 0.5 * (1.0 + (std::f32::consts::PI * r2.sqrt() / p.radius).cos());
+                            let w =
+                                0.5 * (1.0 + (std::f32::consts::PI * r2.sqrt() / p.radius).cos());
                             z += w * waves_at(&p.waves, x, y);
                         }
                     }
@@ -655,10 +672,15 @@ impl Terrain {
                 }
             });
 
-        let mut class_stream = Stream::new(seed, streams::CLASSES);
-        let classes: Vec<ClassProperties> = (0..spec.num_classes)
-            .map(|_| spec.family.sample_class(&mut class_stream))
-            .collect();
+        let classes: Vec<ClassProperties> = match &spec.class_override {
+            Some(classes) => classes.clone(),
+            None => {
+                let mut class_stream = Stream::new(seed, streams::CLASSES);
+                (0..spec.num_classes)
+                    .map(|_| spec.family.sample_class(&mut class_stream))
+                    .collect()
+            }
+        };
         let class_ids = class_regions(
             nx,
             ny,
@@ -1026,13 +1048,19 @@ mod tests {
             }),
             family: EnvironmentFamily::Rough,
             num_classes: 4,
+            class_override: None,
             class_region_size_m: 5.0,
             ..TerrainSpec::flat([30.0, 20.0], 0.1)
         };
         let a = Terrain::generate(&spec, 42).unwrap();
         let b = Terrain::generate(&spec, 42).unwrap();
         let c = Terrain::generate(&spec, 43).unwrap();
-        let bits = |t: &Terrain| t.heights_m().iter().map(|h| h.to_bits()).collect::<Vec<_>>();
+        let bits = |t: &Terrain| {
+            t.heights_m()
+                .iter()
+                .map(|h| h.to_bits())
+                .collect::<Vec<_>>()
+        };
         assert_eq!(bits(&a), bits(&b));
         assert_eq!(a.class_ids(), b.class_ids());
         assert_eq!(a.classes(), b.classes());
@@ -1072,7 +1100,10 @@ mod tests {
             let mut s = Stream::new(9, 0);
             (0..500).map(|_| f.sample_class(&mut s).grip).sum::<f32>() / 500.0
         };
-        assert!(mean_grip(EnvironmentFamily::ProfiledRoad) > mean_grip(EnvironmentFamily::Grassland) + 0.2);
+        assert!(
+            mean_grip(EnvironmentFamily::ProfiledRoad)
+                > mean_grip(EnvironmentFamily::Grassland) + 0.2
+        );
         let mut s = Stream::new(1, 0);
         for f in EnvironmentFamily::ALL {
             assert_eq!(EnvironmentFamily::from_name(f.name()).unwrap(), f);
@@ -1088,10 +1119,20 @@ mod tests {
         classes[1].micro_wavelength_m = 0.2;
         let (nx, ny) = (11, 11);
         let ids: Vec<u8> = (0..nx * ny).map(|i| u8::from(i % nx >= 5)).collect();
-        let t = Terrain::from_grid(vec![0.0; nx * ny], ids, classes, (nx, ny), 1.0, [0.0, 0.0], 3)
-            .unwrap();
+        let t = Terrain::from_grid(
+            vec![0.0; nx * ny],
+            ids,
+            classes,
+            (nx, ny),
+            1.0,
+            [0.0, 0.0],
+            3,
+        )
+        .unwrap();
         assert_eq!(t.micro_height_at(1.0, 5.0), 0.0);
-        let samples: Vec<f32> = (0..200).map(|i| t.micro_height_at(8.0 + i as f32 * 0.01, 5.0)).collect();
+        let samples: Vec<f32> = (0..200)
+            .map(|i| t.micro_height_at(8.0 + i as f32 * 0.01, 5.0))
+            .collect();
         assert!(samples.iter().all(|h| h.abs() <= 0.02));
         let spread = samples.iter().cloned().fold(f32::MIN, f32::max)
             - samples.iter().cloned().fold(f32::MAX, f32::min);
@@ -1120,7 +1161,15 @@ mod tests {
         assert!(Terrain::generate(&s, 0).is_err());
         let huge = TerrainSpec::flat([1.0e5, 1.0e5], 0.01);
         assert!(matches!(huge.validate(), Err(Error::Config { .. })));
-        let bad = Terrain::from_grid(vec![0.0; 3], vec![0; 4], vec![ClassProperties::ideal()], (2, 2), 1.0, [0.0; 2], 0);
+        let bad = Terrain::from_grid(
+            vec![0.0; 3],
+            vec![0; 4],
+            vec![ClassProperties::ideal()],
+            (2, 2),
+            1.0,
+            [0.0; 2],
+            0,
+        );
         assert!(matches!(bad, Err(Error::Shape { .. })));
     }
 }

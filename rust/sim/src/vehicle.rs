@@ -170,6 +170,15 @@ impl VehicleParams {
         ratio * self.rapier_suspension_stiffness().sqrt()
     }
 
+    /// Per-wheel factor on the spring and damper rates, proportional to the static load
+    /// of its axle, so all four corners deflect alike and the car sits level
+    /// (order: front-left, front-right, rear-left, rear-right).
+    pub fn corner_rate_scales(&self) -> [f32; 4] {
+        let front = 2.0 * (self.wheelbase_m - self.cg_to_front_axle_m) / self.wheelbase_m;
+        let rear = 2.0 * self.cg_to_front_axle_m / self.wheelbase_m;
+        [front, front, rear, rear]
+    }
+
     /// Spring compression at static equilibrium on flat ground.
     pub fn static_deflection_m(&self) -> f32 {
         9.81 / (4.0 * self.rapier_suspension_stiffness())
@@ -178,9 +187,7 @@ impl VehicleParams {
     /// Body-frame z of the suspension hard points (relative to the CoM) that puts the
     /// CoM at `rest_cg_height_m` at static equilibrium.
     pub fn hardpoint_z_in_body_m(&self) -> f32 {
-        -self.rest_cg_height_m
-            + self.wheel_radius_m
-            + self.suspension_rest_length_m
+        -self.rest_cg_height_m + self.wheel_radius_m + self.suspension_rest_length_m
             - self.static_deflection_m()
     }
 
@@ -256,10 +263,16 @@ mod tests {
     fn default_params_are_valid_and_consistent() {
         let p = VehicleParams::default();
         p.validate().unwrap();
-        // Static equilibrium: four springs carry the weight.
+        // Static equilibrium: four springs carry the weight, and the moments about the
+        // CoM of the front and rear springs cancel (the car sits level).
         let k_wheel = p.rapier_suspension_stiffness() * p.mass_kg;
-        let f = 4.0 * k_wheel * p.static_deflection_m();
+        let scales = p.corner_rate_scales();
+        let forces = scales.map(|s| s * k_wheel * p.static_deflection_m());
+        let f: f32 = forces.iter().sum();
         assert!((f - p.mass_kg * 9.81).abs() < 1e-2 * p.mass_kg);
+        let moment = 2.0 * forces[0] * p.cg_to_front_axle_m
+            - 2.0 * forces[2] * (p.wheelbase_m - p.cg_to_front_axle_m);
+        assert!(moment.abs() < 1e-2);
         // Heave frequency back from the rate.
         let omega = (4.0 * k_wheel / p.mass_kg).sqrt();
         assert!((omega / std::f32::consts::TAU - p.suspension_frequency_hz).abs() < 1e-4);
