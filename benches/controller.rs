@@ -37,10 +37,22 @@ fn fill(state: &mut u64, len: usize, scale: f32) -> Vec<f32> {
 fn costmap() -> Costmap {
     let (rows, cols) = (200, 200);
     let mut rng = 42u64;
-    let stable: Vec<f32> = fill(&mut rng, rows * cols, 0.5).iter().map(|v| v + 0.5).collect();
-    let std: Vec<f32> = fill(&mut rng, rows * cols, 0.1).iter().map(|v| v + 0.1).collect();
+    let stable: Vec<f32> = fill(&mut rng, rows * cols, 0.5)
+        .iter()
+        .map(|v| v + 0.5)
+        .collect();
+    let std: Vec<f32> = fill(&mut rng, rows * cols, 0.1)
+        .iter()
+        .map(|v| v + 0.1)
+        .collect();
     let track: Vec<f32> = (0..rows * cols)
-        .map(|c| if (c % cols) > 120 && (c / cols) % 50 < 10 { 1.0 } else { 0.0 })
+        .map(|c| {
+            if (c % cols) > 120 && (c / cols) % 50 < 10 {
+                1.0
+            } else {
+                0.0
+            }
+        })
         .collect();
     Costmap::new(
         &[("stable", &stable), ("stable_std", &std), ("track", &track)],
@@ -97,7 +109,9 @@ fn controller(
     };
     let mut ctrl = Controller::new(dynamics, config).expect("valid config");
     ctrl.set_costmap(costmap());
-    let path: Vec<[f32; 2]> = (0..100).map(|i| [i as f32 - 10.0, 0.1 * i as f32]).collect();
+    let path: Vec<[f32; 2]> = (0..100)
+        .map(|i| [i as f32 - 10.0, 0.1 * i as f32])
+        .collect();
     ctrl.set_reference_path(Some(ReferencePath::new(&path).expect("valid path")));
     ctrl
 }
@@ -106,12 +120,25 @@ fn bench(c: &mut Criterion) {
     let state = [0.0, 0.0, 0.0, 6.0, 0.0, 0.0];
     let mut group = c.benchmark_group("controller");
     group.sample_size(30);
-    let kinematic: Arc<dyn Dynamics> = Arc::new(KinematicBicycle::new(2.7, 0.6, 0.5).expect("valid"));
+    let kinematic: Arc<dyn Dynamics> =
+        Arc::new(KinematicBicycle::new(2.7, 0.6, 0.5).expect("valid"));
     let penn: Arc<dyn Dynamics> = Arc::new(kim_penn());
     let centre = ControllerConfig::default().footprint_m;
     let cases = [
-        ("kinematic_2048x100", kinematic.clone(), 2048, 100, centre.as_slice()),
-        ("kinematic_2048x100_4wheels", kinematic, 2048, 100, WHEEL_FOOTPRINT_M.as_slice()),
+        (
+            "kinematic_2048x100",
+            kinematic.clone(),
+            2048,
+            100,
+            centre.as_slice(),
+        ),
+        (
+            "kinematic_2048x100_4wheels",
+            kinematic,
+            2048,
+            100,
+            WHEEL_FOOTPRINT_M.as_slice(),
+        ),
         ("penn_1024x30_e5", penn, 1024, 30, centre.as_slice()),
     ];
     for (name, dynamics, samples, horizon, footprint) in cases {

@@ -8,6 +8,7 @@
 //! edge cells inside the map; points outside the map read `outside_value`.
 
 use crate::error::{ensure_finite, ensure_positive, Error, Result};
+use crate::fastmath::{clamp, min_fast};
 
 /// The layer names the controller understands.
 pub const LAYER_NAMES: [&str; 3] = ["stable", "stable_std", "track"];
@@ -63,6 +64,10 @@ pub type LayerSample = [f32; NUM_LAYERS];
 
 /// The most cells a map may have: the batch sampler indexes cells with `u32`.
 pub const MAX_CELLS: usize = 1 << 31;
+/// The most rows or columns a map may have: the batch sampler computes cell
+/// indices exactly in f32 arithmetic below 2^23.
+pub const MAX_SIDE: usize = 1 << 22;
+const TWO_POW_23: f32 = 8_388_608.0;
 
 impl Costmap {
     /// Builds a map from `(name, row-major (rows, cols) data)` layers.
@@ -101,11 +106,11 @@ impl Costmap {
             ));
         }
         let cells = match rows.checked_mul(cols) {
-            Some(cells) if cells <= MAX_CELLS => cells,
+            Some(cells) if cells <= MAX_CELLS && rows <= MAX_SIDE && cols <= MAX_SIDE => cells,
             _ => {
                 return Err(Error::shape(
                     "layers",
-                    format!("at most {MAX_CELLS} cells"),
+                    format!("at most {MAX_SIDE} rows and columns, {MAX_CELLS} cells"),
                     format!("({rows}, {cols})"),
                 ))
             }
@@ -120,7 +125,10 @@ impl Costmap {
         for (name, data) in layers {
             let index = layer_index(name)?;
             if present[index] {
-                return Err(Error::config("layers", format!("layer {name:?} given twice")));
+                return Err(Error::config(
+                    "layers",
+                    format!("layer {name:?} given twice"),
+                ));
             }
             present[index] = true;
             if data.len() != cells {
@@ -179,7 +187,15 @@ impl Costmap {
     /// Bilinear sample of every layer at world `(x_m, y_m)`; absent layers read 0.
     pub fn sample(&self, x_m: f32, y_m: f32) -> LayerSample {
         let (mut stable, mut std, mut track, mut lethal) = ([0.0], [0.0], [0.0], [false]);
-        self.accumulate(&[x_m], &[y_m], &mut stable, &mut std, &mut track, f32::INFINITY, &mut lethal);
+        self.accumulate(
+            &[x_m],
+            &[y_m],
+            &mut stable,
+            &mut std,
+            &mut track,
+            f32::INFINITY,
+            &mut lethal,
+        );
         let mut out = [0.0; NUM_LAYERS];
         out[STABLE] = stable[0];
         out[STABLE_STD] = std[0];
@@ -202,7 +218,13 @@ impl Costmap {
         lethal: &mut [bool],
     ) {
         let n = xs.len();
-        assert!(ys.len() == n && stable.len() == n && stable_std.len() == n && track.len() == n && lethal.len() == n);
+        assert!(
+            ys.len() == n
+                && stable.len() == n
+                && stable_std.len() == n
+                && track.len() == n
+                && lethal.len() == n
+        );
         if let Some(sampler) = self.sampler() {
             let mut out = LayerAccumulators {
                 stable,
@@ -223,6 +245,7 @@ impl Costmap {
         let plane = |l: usize| &self.planes[l * cells..][..cells];
         Some(Sampler {
             planes: [plane(0), plane(1), plane(2)],
+            // cells <= MAX_CELLS = 2^31.
             last: (cells - 1) as u32,
             origin_m: self.origin_m,
             inv_res: 1.0 / self.resolution_m,
@@ -231,8 +254,8 @@ impl Costmap {
             // The lower-left centre is at most (rows - 2, cols - 2) so that the
             // upper-right one stays in the map; single-row / single-column maps use
             // offsets of 0.
-            j_max: self.cols.saturating_sub(2) as u32,
-            i_max: self.rows.saturating_sub(2) as u32,
+            j_max_f: self.cols.saturating_sub(2) as f32,
+            i_max_f: self.rows.saturating_sub(2) as f32,
             dj: u32::from(self.cols > 1),
             di: if self.rows > 1 { self.cols as u32 } else { 0 },
             cols: self.cols as u32,
@@ -262,8 +285,8 @@ pub(crate) struct Sampler<'a> {
     inv_res: f32,
     cols_f: f32,
     rows_f: f32,
-    j_max: u32,
-    i_max: u32,
+    j_max_f: f32,
+    i_max_f: f32,
     dj: u32,
     di: u32,
     cols: u32,
@@ -290,22 +313,29 @@ impl Sampler<'_> {
         let v = (y - self.origin_m[1]) * self.inv_res - 0.5;
         // False for NaN coordinates too.
         let inside = u >= -0.5 && u < self.cols_f - 0.5 && v >= -0.5 && v < self.rows_f - 0.5;
-        // `as u32` saturates (NaN -> 0), so the corners are always in the map; the
-        // `min(last)` is a no-op that lets the compiler drop the bounds checks.
-        let uc = u.clamp(0.0, self.cols_f - 1.0);
-        let vc = v.clamp(0.0, self.rows_f - 1.0);
-        let j0 = (uc as u32).min(self.j_max);
-        let i0 = (vc as u32).min(self.i_max);
-        let fu = (uc - j0 as f32).clamp(0.0, 1.0);
-        let fv = (vc - i0 as f32).clamp(0.0, 1.0);
-        let base = i0 * self.cols + j0;
-        let last = self.last;
+        // The lower-left centre `(i0, j0) = min(floor(clamped), max)`, in floats:
+        // a saturating float-to-int cast does not vectorise. The integers come out
+        // of the mantissa of `value + 2^23` (exact below 2^23, see `MAX_SIDE`).
+        // A NaN coordinate gives the corner `(i_max, j_max)` (in the map, read
+        // but unused: it is outside); `min(last)` is a no-op that lets the
+        // compiler drop the bounds checks.
+        let uc = clamp(u, 0.0, self.cols_f - 1.0);
+        let vc = clamp(v, 0.0, self.rows_f - 1.0);
+        let j0 = min_fast(uc.floor(), self.j_max_f);
+        let i0 = min_fast(vc.floor(), self.i_max_f);
+        let fu = clamp(uc - j0, 0.0, 1.0);
+        let fv = clamp(vc - i0, 0.0, 1.0);
+        let to_int = |value: f32| (value + TWO_POW_23).to_bits() & 0x007F_FFFF;
+        let base = to_int(i0) * self.cols + to_int(j0);
+        // The mask (a no-op: indices are below `MAX_CELLS`) tells the compiler the
+        // index fits in 31 bits, so the gathers use 32-bit indices.
+        let index = |i: u32| ((i & 0x7FFF_FFFF).min(self.last)) as usize;
         Corners {
             inside,
-            c00: base.min(last) as usize,
-            c01: (base + self.dj).min(last) as usize,
-            c10: (base + self.di).min(last) as usize,
-            c11: (base + self.di + self.dj).min(last) as usize,
+            c00: index(base),
+            c01: index(base + self.dj),
+            c10: index(base + self.di),
+            c11: index(base + self.di + self.dj),
             fu,
             fv,
         }
@@ -336,12 +366,35 @@ impl Sampler<'_> {
         out: &mut LayerAccumulators<'_>,
         track_lethal: f32,
     ) {
+        // Separate slice arguments: only those carry the no-alias facts the
+        // vectoriser needs to keep gathers apart from the stores.
+        self.accumulate_into::<S, D, T>(
+            xs,
+            ys,
+            out.stable,
+            out.stable_std,
+            out.track,
+            out.lethal,
+            track_lethal,
+        );
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn accumulate_into<const S: bool, const D: bool, const T: bool>(
+        &self,
+        xs: &[f32],
+        ys: &[f32],
+        stable: &mut [f32],
+        stable_std: &mut [f32],
+        track: &mut [f32],
+        lethal: &mut [bool],
+        track_lethal: f32,
+    ) {
         let n = xs.len();
         let ys = &ys[..n];
-        let stable = &mut out.stable[..n];
-        let stable_std = &mut out.stable_std[..n];
-        let track = &mut out.track[..n];
-        let lethal = &mut out.lethal[..n];
+        let (stable, stable_std) = (&mut stable[..n], &mut stable_std[..n]);
+        let (track, lethal) = (&mut track[..n], &mut lethal[..n]);
         let last = self.last as usize;
         let ps = &self.planes[STABLE][..=last];
         let pd = &self.planes[STABLE_STD][..=last];
@@ -363,8 +416,17 @@ impl Sampler<'_> {
     }
 }
 
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
-fn accumulate_kernel<'a>(sampler: &Sampler<'a>, xs: &[f32], ys: &[f32], out: &mut LayerAccumulators<'a>, track_lethal: f32) {
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+fn accumulate_kernel<'a>(
+    sampler: &Sampler<'a>,
+    xs: &[f32],
+    ys: &[f32],
+    out: &mut LayerAccumulators<'a>,
+    track_lethal: f32,
+) {
     sampler.accumulate::<true, true, true>(xs, ys, out, track_lethal);
 }
 
@@ -449,5 +511,170 @@ mod tests {
         let map = Costmap::new(&[("track", &one)], 1, 1, 2.0, [0.0, 0.0], -1.0).unwrap();
         assert_eq!(map.sample(0.1, 1.9)[TRACK], 4.0);
         assert_eq!(map.sample(2.1, 1.0)[TRACK], -1.0);
+    }
+
+    /// xorshift values in [0, 1).
+    fn uniform(state: &mut u64) -> f32 {
+        *state ^= *state << 13;
+        *state ^= *state >> 7;
+        *state ^= *state << 17;
+        (*state >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    /// Straightforward per-point bilinear sampling of the documented convention,
+    /// in f64 with explicit corner weights.
+    #[allow(clippy::too_many_arguments)]
+    fn naive_sample(
+        data: &[Vec<f32>],
+        rows: usize,
+        cols: usize,
+        res: f32,
+        origin: [f32; 2],
+        outside: f32,
+        x: f32,
+        y: f32,
+    ) -> [f64; 3] {
+        let (x, y) = (x as f64, y as f64);
+        let (x0, y0) = (origin[0] as f64, origin[1] as f64);
+        let inside = x >= x0
+            && x < x0 + cols as f64 * res as f64
+            && y >= y0
+            && y < y0 + rows as f64 * res as f64;
+        if !inside {
+            return [outside as f64; 3];
+        }
+        let u = ((x - x0) / res as f64 - 0.5).clamp(0.0, cols as f64 - 1.0);
+        let v = ((y - y0) / res as f64 - 0.5).clamp(0.0, rows as f64 - 1.0);
+        let (j0, i0) = (u.floor() as usize, v.floor() as usize);
+        let (j1, i1) = ((j0 + 1).min(cols - 1), (i0 + 1).min(rows - 1));
+        let (fu, fv) = (u - j0 as f64, v - i0 as f64);
+        std::array::from_fn(|l| {
+            let at = |i: usize, j: usize| data[l][i * cols + j] as f64;
+            at(i0, j0) * (1.0 - fu) * (1.0 - fv)
+                + at(i0, j1) * fu * (1.0 - fv)
+                + at(i1, j0) * (1.0 - fu) * fv
+                + at(i1, j1) * fu * fv
+        })
+    }
+
+    /// The batch sampler against the naive reference on random maps (including
+    /// single-row / single-column ones) and points inside, on the edges, outside
+    /// and NaN; and every layer subset against the all-layer pass, bit for bit.
+    #[test]
+    fn batch_sampler_matches_naive_bilinear() {
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        for (rows, cols, res) in [
+            (7usize, 11usize, 0.3f32),
+            (1, 9, 0.5),
+            (6, 1, 1.0),
+            (1, 1, 2.0),
+            (40, 33, 0.1),
+        ] {
+            let origin = [
+                uniform(&mut state) * 4.0 - 2.0,
+                uniform(&mut state) * 4.0 - 2.0,
+            ];
+            let data: Vec<Vec<f32>> = (0..3)
+                .map(|_| {
+                    (0..rows * cols)
+                        .map(|_| uniform(&mut state) * 10.0 - 3.0)
+                        .collect()
+                })
+                .collect();
+            let layers = [
+                ("stable", data[0].as_slice()),
+                ("stable_std", &data[1]),
+                ("track", &data[2]),
+            ];
+            let map = Costmap::new(&layers, rows, cols, res, origin, 42.0).unwrap();
+            let (w, h) = (cols as f32 * res, rows as f32 * res);
+            let mut xs: Vec<f32> = (0..300)
+                .map(|_| origin[0] - 0.2 * w + 1.4 * w * uniform(&mut state))
+                .collect();
+            let mut ys: Vec<f32> = (0..300)
+                .map(|_| origin[1] - 0.2 * h + 1.4 * h * uniform(&mut state))
+                .collect();
+            // Cell centres, the map's corners and edges, NaN.
+            xs.extend([
+                origin[0],
+                origin[0] + w,
+                origin[0] + 0.5 * res,
+                f32::NAN,
+                origin[0] + w - 1e-3,
+                0.0,
+            ]);
+            ys.extend([
+                origin[1],
+                origin[1] + 0.5 * res,
+                origin[1] + h - 1e-3,
+                origin[1],
+                f32::NAN,
+                f32::NAN,
+            ]);
+            let n = xs.len();
+            let (mut s, mut d, mut t, mut lethal) =
+                (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![false; n]);
+            map.accumulate(&xs, &ys, &mut s, &mut d, &mut t, 2.0, &mut lethal);
+            for k in 0..n {
+                // Within f32 rounding of the map's edge either answer is right.
+                let u = (xs[k] as f64 - origin[0] as f64) / res as f64;
+                let v = (ys[k] as f64 - origin[1] as f64) / res as f64;
+                let near_edge =
+                    |c: f64, size: usize| c.abs() < 1e-4 || (c - size as f64).abs() < 1e-4;
+                if near_edge(u, cols) || near_edge(v, rows) {
+                    continue;
+                }
+                let want = naive_sample(&data, rows, cols, res, origin, 42.0, xs[k], ys[k]);
+                for (got, want) in [s[k], d[k], t[k]].iter().zip(want) {
+                    assert!(
+                        (*got as f64 - want).abs() < 1e-4 * (1.0 + want.abs()),
+                        "({}, {}): {got} vs {want}",
+                        xs[k],
+                        ys[k]
+                    );
+                }
+                assert_eq!(lethal[k], t[k] >= 2.0);
+            }
+            let sampler = map.sampler().unwrap();
+            for mask in 0..8 {
+                let (mut s2, mut d2, mut t2, mut l2) =
+                    (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![false; n]);
+                let mut out = LayerAccumulators {
+                    stable: &mut s2,
+                    stable_std: &mut d2,
+                    track: &mut t2,
+                    lethal: &mut l2,
+                };
+                match mask {
+                    0 => sampler.accumulate::<false, false, false>(&xs, &ys, &mut out, 2.0),
+                    1 => sampler.accumulate::<true, false, false>(&xs, &ys, &mut out, 2.0),
+                    2 => sampler.accumulate::<false, true, false>(&xs, &ys, &mut out, 2.0),
+                    3 => sampler.accumulate::<true, true, false>(&xs, &ys, &mut out, 2.0),
+                    4 => sampler.accumulate::<false, false, true>(&xs, &ys, &mut out, 2.0),
+                    5 => sampler.accumulate::<true, false, true>(&xs, &ys, &mut out, 2.0),
+                    6 => sampler.accumulate::<false, true, true>(&xs, &ys, &mut out, 2.0),
+                    _ => sampler.accumulate::<true, true, true>(&xs, &ys, &mut out, 2.0),
+                }
+                for k in 0..n {
+                    let pick = |on: bool, v: f32| if on { v.to_bits() } else { 0.0f32.to_bits() };
+                    assert_eq!(s2[k].to_bits(), pick(mask & 1 != 0, s[k]));
+                    assert_eq!(d2[k].to_bits(), pick(mask & 2 != 0, d[k]));
+                    assert_eq!(t2[k].to_bits(), pick(mask & 4 != 0, t[k]));
+                    assert_eq!(l2[k], mask & 4 != 0 && lethal[k]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn oversized_maps_are_rejected() {
+        let data = vec![0.0; 4];
+        assert!(Costmap::new(&[("stable", &data)], 2, 2, 1.0, [0.0, 0.0], 0.0).is_ok());
+        let err =
+            Costmap::default().assign(&[("stable", &data)], MAX_SIDE + 1, 1, 1.0, [0.0, 0.0], 0.0);
+        assert!(err.is_err());
+        let err =
+            Costmap::default().assign(&[("stable", &data)], usize::MAX, 2, 1.0, [0.0, 0.0], 0.0);
+        assert!(err.is_err());
     }
 }

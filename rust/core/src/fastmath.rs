@@ -13,18 +13,44 @@ const ROUND_MAGIC: f32 = 12_582_912.0;
 /// `(sin x, cos x)`.
 #[inline(always)]
 pub fn sin_cos(x: f32) -> (f32, f32) {
-    let k = (x * FRAC_2_PI + ROUND_MAGIC) - ROUND_MAGIC;
+    let rounded = x * FRAC_2_PI + ROUND_MAGIC;
+    let k = rounded - ROUND_MAGIC;
     let r = ((x - k * PIO2_1) - k * PIO2_2) - k * PIO2_3;
     let r2 = r * r;
     let s = r + r * r2 * (-1.666_665_5e-1 + r2 * (8.332_161e-3 + r2 * -1.951_529_6e-4));
     let c =
         1.0 - 0.5 * r2 + r2 * r2 * (4.166_664_6e-2 + r2 * (-1.388_731_6e-3 + r2 * 2.443_315_7e-5));
-    let quadrant = (k as i32) & 3;
+    // `k mod 4` from the low mantissa bits of `rounded` (`1.5 * 2^23 + k`): the
+    // same as `(k as i32) & 3` for |x| < 2^22 * pi / 2 (beyond that the reduction
+    // has no precision left), and unlike a saturating `as i32` it vectorises.
+    let quadrant = (rounded.to_bits() & 3) as i32;
     let swap = quadrant & 1 != 0;
     let (s, c) = if swap { (c, s) } else { (s, c) };
     let sin = if quadrant & 2 != 0 { -s } else { s };
     let cos = if (quadrant + 1) & 2 != 0 { -c } else { c };
     (sin, cos)
+}
+
+/// `x.clamp(lo, hi)` for `lo <= hi` (NaN stays NaN), without `f32::clamp`'s
+/// `lo <= hi` assertion: a possible panic inside a loop stops it vectorising.
+#[inline(always)]
+pub fn clamp(x: f32, lo: f32, hi: f32) -> f32 {
+    let x = if x < lo { lo } else { x };
+    if x > hi {
+        hi
+    } else {
+        x
+    }
+}
+
+/// `a.min(b)` for non-NaN `a`, `b` (for a NaN `a` it returns `b`): one `minps`.
+#[inline(always)]
+pub fn min_fast(a: f32, b: f32) -> f32 {
+    if a < b {
+        a
+    } else {
+        b
+    }
 }
 
 /// Natural log of a positive, finite, normal `x`.
@@ -50,7 +76,7 @@ pub fn ln(x: f32) -> f32 {
     y = y * m - 1.666_805_8e-1;
     y = y * m + 2.000_071_4e-1;
     y = y * m - 2.499_999_4e-1;
-    y = y * m + 3.333_333_1e-1;
+    y = y * m + 3.333_333e-1;
     y = y * m * z;
     y += -2.121_944_4e-4 * e;
     y += -0.5 * z;
@@ -74,6 +100,65 @@ mod tests {
             x += 0.0137;
         }
         assert!(worst < 2e-6, "worst abs error {worst}");
+    }
+
+    /// The bit-trick quadrant against the plain `(k as i32) & 3` reference.
+    #[test]
+    fn sin_cos_quadrant_matches_integer_reference() {
+        let reference = |x: f32| {
+            let k = (x * FRAC_2_PI + ROUND_MAGIC) - ROUND_MAGIC;
+            let r = ((x - k * PIO2_1) - k * PIO2_2) - k * PIO2_3;
+            let r2 = r * r;
+            let s = r + r * r2 * (-1.666_665_5e-1 + r2 * (8.332_161e-3 + r2 * -1.951_529_6e-4));
+            let c = 1.0 - 0.5 * r2
+                + r2 * r2 * (4.166_664_6e-2 + r2 * (-1.388_731_6e-3 + r2 * 2.443_315_7e-5));
+            let quadrant = (k as i32) & 3;
+            let (s, c) = if quadrant & 1 != 0 { (c, s) } else { (s, c) };
+            let sin = if quadrant & 2 != 0 { -s } else { s };
+            let cos = if (quadrant + 1) & 2 != 0 { -c } else { c };
+            (sin, cos)
+        };
+        let mut x = -1.0e6f32;
+        while x < 1.0e6 {
+            for y in [x, x + 0.785, -x * 0.37] {
+                let (a, b) = (sin_cos(y), reference(y));
+                assert_eq!(
+                    (a.0.to_bits(), a.1.to_bits()),
+                    (b.0.to_bits(), b.1.to_bits()),
+                    "{y}"
+                );
+            }
+            x += 17.3;
+        }
+    }
+
+    #[test]
+    fn clamp_matches_std() {
+        let values = [
+            -3.0f32,
+            -0.0,
+            0.0,
+            0.5,
+            1.0,
+            2.5,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+        ];
+        for x in values {
+            for (lo, hi) in [
+                (0.0f32, 1.0f32),
+                (-1.0, -1.0),
+                (-0.0, 0.0),
+                (f32::NEG_INFINITY, 2.0),
+            ] {
+                assert_eq!(
+                    clamp(x, lo, hi).to_bits(),
+                    x.clamp(lo, hi).to_bits(),
+                    "{x} {lo} {hi}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -66,7 +66,10 @@ pub fn philox4x32_10_lanes(counter: [u32; 4], key: [u32; 2]) -> [u32; 4] {
 /// first two words. Inline so that loops over samples vectorise.
 #[inline(always)]
 pub fn normal_pair_at(key: [u32; 2], iteration: u64, step: u32, sample: u32) -> (f32, f32) {
-    let words = philox4x32_10_lanes([step, sample, iteration as u32, (iteration >> 32) as u32], key);
+    let words = philox4x32_10_lanes(
+        [step, sample, iteration as u32, (iteration >> 32) as u32],
+        key,
+    );
     normal_pair(words[0], words[1])
 }
 
@@ -142,7 +145,10 @@ mod tests {
                 .collect();
             let counter = [words[0], words[1], words[2], words[3]];
             let key = [words[4], words[5]];
-            assert_eq!(philox4x32_10_lanes(counter, key), philox4x32_10(counter, key));
+            assert_eq!(
+                philox4x32_10_lanes(counter, key),
+                philox4x32_10(counter, key)
+            );
         }
     }
 
@@ -151,11 +157,23 @@ mod tests {
     #[test]
     fn fill_normal_pairs_matches_scalar_reference() {
         let key = key_from_seed(0xDEAD_BEEF_0000_0042);
-        for (iteration, step, first, n) in [(0u64, 0u32, 0u32, 1usize), (3, 7, 64, 100), (1 << 40, 99, 1000, 257)] {
+        for (iteration, step, first, n) in [
+            (0u64, 0u32, 0u32, 1usize),
+            (3, 7, 64, 100),
+            (1 << 40, 99, 1000, 257),
+        ] {
             let (mut z0, mut z1) = (vec![0.0f32; n], vec![0.0f32; n]);
             fill_normal_pairs(key, iteration, step, first, &mut z0, &mut z1);
             for k in 0..n {
-                let w = philox4x32_10([step, first + k as u32, iteration as u32, (iteration >> 32) as u32], key);
+                let w = philox4x32_10(
+                    [
+                        step,
+                        first + k as u32,
+                        iteration as u32,
+                        (iteration >> 32) as u32,
+                    ],
+                    key,
+                );
                 let u0 = ((w[0] >> 8) + 1) as f32 * (1.0 / 16_777_216.0);
                 let u1 = ((w[1] >> 8) + 1) as f32 * (1.0 / 16_777_216.0);
                 let radius = (-2.0 * fastmath::ln(u0)).sqrt();

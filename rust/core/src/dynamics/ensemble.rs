@@ -486,7 +486,7 @@ fn dense_block(
     y_row: usize,
     width: usize,
 ) {
-    assert!(width % LANES == 0 && width <= BLOCK && width <= x_row && width <= y_row);
+    assert!(width.is_multiple_of(LANES) && width <= BLOCK && width <= x_row && width <= y_row);
     assert!(
         layer.weight.len() == layer.in_dim * layer.out_dim && layer.bias.len() == layer.out_dim
     );

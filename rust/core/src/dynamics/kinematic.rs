@@ -9,7 +9,7 @@
 use super::VY;
 use super::{Dynamics, RolloutChunk, RolloutStart, ACTION_DIM, SPEED_CMD, STATE_DIM, STEER};
 use crate::error::{ensure_positive, Result};
-use crate::fastmath::sin_cos;
+use crate::fastmath::{clamp, sin_cos};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KinematicBicycle {
@@ -57,7 +57,7 @@ impl KinematicBicycle {
         let (nvx, rest) = rest.split_at_mut(n);
         let (nvy, nrate) = rest.split_at_mut(n);
         for k in 0..n {
-            let delta = steer[k].clamp(-self.max_steer_rad, self.max_steer_rad);
+            let delta = clamp(steer[k], -self.max_steer_rad, self.max_steer_rad);
             let v = vx[k] + (speed_cmd[k] - vx[k]) * blend;
             let (sd, cd) = sin_cos(delta);
             let rate = v * (sd / cd) * inv_wheelbase;

@@ -13,7 +13,6 @@
 //! costmap gathers, term updates, path tracking) inside one multiversioned kernel
 //! per chunk, so every pass vectorises (gathers included) without a call per step.
 
-
 use super::{
     ChunkBuffers, DISAGREEMENT, NUM_TERMS, PATH, PROGRESS, SPEED, STABLE, TERMINAL, TRACK,
 };
@@ -21,7 +20,7 @@ use crate::costmap::{self, Costmap, LayerAccumulators, Sampler};
 use crate::dynamics::{STATE_DIM, VX, X, Y, YAW};
 use crate::fastmath::sin_cos;
 use crate::mppi::config::{ControllerConfig, Mode};
-use crate::mppi::path::ReferencePath;
+use crate::mppi::path::{ReferencePath, TrackWindow};
 
 pub(super) struct CostContext<'a> {
     pub config: &'a ControllerConfig,
@@ -45,6 +44,7 @@ pub(super) struct CostScratch {
     distance_sq: Vec<f32>,
     unresolved: Vec<bool>,
     arc: Vec<f32>,
+    window: TrackWindow,
 }
 
 impl CostScratch {
@@ -61,6 +61,7 @@ impl CostScratch {
             distance_sq: vec![0.0; n],
             unresolved: vec![false; n],
             arc: vec![0.0; n],
+            window: TrackWindow::new(n),
         }
     }
 }
@@ -154,6 +155,9 @@ fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut Chunk
         .layers
         .and_then(|layers| ctx.costmap.sampler().map(|s| (s, layers)));
     let scratch = &mut chunk.cost_scratch;
+    if let Some(path) = ctx.path {
+        path.fill_window(ctx.path_start.0 as u32, &mut scratch.window);
+    }
     for t in 1..=horizon {
         let state = &chunk.states[t * STATE_DIM * n..][..STATE_DIM * n];
         let (xs, ys, yaws, vxs) = (
@@ -213,18 +217,24 @@ fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut Chunk
             let hints = &mut chunk.path_segment[..n];
             let distance_sq = &mut scratch.distance_sq[..n];
             let unresolved = &mut scratch.unresolved[..n];
-            let open = path.track_batch(xs, ys, hints, distance_sq, unresolved);
+            let window = &mut scratch.window;
+            let open = path.track_batch(xs, ys, hints, window, distance_sq, unresolved);
             let path_row = &mut terms[PATH * n..][..n];
             // Adding +0 leaves the (never -0) row as it is: the unresolved samples
             // add their term below, so every row still sees one addition per step.
             for k in 0..n {
-                path_row[k] += if unresolved[k] { 0.0 } else { w.path * distance_sq[k] };
+                path_row[k] += if unresolved[k] {
+                    0.0
+                } else {
+                    w.path * distance_sq[k]
+                };
             }
             if open > 0 {
                 for k in 0..n {
                     if unresolved[k] {
                         let projection = path.track(hints[k] as usize, xs[k], ys[k]);
                         hints[k] = projection.segment as u32;
+                        path.set_window(k, projection.segment, window);
                         path_row[k] += w.path * projection.distance_sq_m2;
                     }
                 }
@@ -343,5 +353,170 @@ fn state_terms_pass(
         // `d <= reject` is false for NaN too; a non-finite pose is infeasible.
         let ok = d <= w.reject && xs[k].is_finite() && ys[k].is_finite() && vxs[k].is_finite();
         feasible[k] &= ok;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use crate::costmap::{self, Costmap};
+    use crate::dynamics::{KinematicBicycle, STATE_DIM, VX, X, Y, YAW};
+    use crate::fastmath::sin_cos;
+    use crate::mppi::config::WHEEL_FOOTPRINT_M;
+    use crate::mppi::{Controller, ControllerConfig, ReferencePath, CHUNK_SAMPLES};
+
+    fn test_map() -> Costmap {
+        let (rows, cols) = (60, 80);
+        let stable: Vec<f32> = (0..rows * cols)
+            .map(|c| ((c * 7919) % 101) as f32 / 100.0)
+            .collect();
+        let std: Vec<f32> = (0..rows * cols)
+            .map(|c| ((c * 104_729) % 13) as f32 / 50.0)
+            .collect();
+        let track: Vec<f32> = (0..rows * cols)
+            .map(|c| {
+                if (c % cols) > 50 && (c / cols) % 20 < 4 {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        Costmap::new(
+            &[("stable", &stable), ("stable_std", &std), ("track", &track)],
+            rows,
+            cols,
+            0.25,
+            [-5.0, -7.5],
+            1.0,
+        )
+        .unwrap()
+    }
+
+    fn controller(threads: usize, footprint: &[[f32; 2]]) -> Controller {
+        let mut config = ControllerConfig {
+            num_samples: 3 * CHUNK_SAMPLES + 37,
+            horizon_steps: 40,
+            num_threads: Some(threads),
+            footprint_m: footprint.to_vec(),
+            pure_noise_fraction: 0.05,
+            ..ControllerConfig::default()
+        };
+        config.weights.stable_std = 0.5;
+        config.weights.control = [0.1, 0.01];
+        config.weights.noise = 0.2;
+        config.weights.terminal = 0.3;
+        let model = Arc::new(KinematicBicycle::new(2.7, 0.6, 0.5).unwrap());
+        let mut ctrl = Controller::new(model, config).unwrap();
+        ctrl.set_costmap(test_map());
+        let points: Vec<[f32; 2]> = (0..120)
+            .map(|i| {
+                let a = i as f32 * 0.03;
+                [12.0 * a.sin() - 2.0, 6.0 - 6.0 * a.cos()]
+            })
+            .collect();
+        ctrl.set_reference_path(Some(ReferencePath::new(&points).unwrap()));
+        ctrl
+    }
+
+    /// Commands, costs and weights are bit-identical for 1 and 2 threads.
+    #[test]
+    fn commands_do_not_depend_on_the_thread_count() {
+        for footprint in [&[[1.35f32, 0.0]][..], &WHEEL_FOOTPRINT_M[..]] {
+            let (mut one, mut two) = (controller(1, footprint), controller(2, footprint));
+            let mut state = [0.0f32, 0.0, 0.1, 4.0, 0.0, 0.0];
+            for _ in 0..4 {
+                let (a, b) = (one.command(&state).unwrap(), two.command(&state).unwrap());
+                assert_eq!(a.command.map(f32::to_bits), b.command.map(f32::to_bits));
+                assert_eq!(
+                    a.term_costs.map(f32::to_bits),
+                    b.term_costs.map(f32::to_bits)
+                );
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(one.costs()), bits(two.costs()));
+                assert_eq!(bits(one.weights()), bits(two.weights()));
+                state = a.optimal_trajectory[1];
+            }
+        }
+    }
+
+    /// The fused cost kernel against a per-sample scalar reference of the terms
+    /// documented at the top of this module (per-point `Costmap::sample`, scalar
+    /// `ReferencePath::track`), rebuilt from the sampled rollouts: bit for bit.
+    #[test]
+    fn cost_kernel_matches_scalar_reference() {
+        for footprint in [&[[1.35f32, 0.0]][..], &WHEEL_FOOTPRINT_M[..]] {
+            let mut ctrl = controller(1, footprint);
+            let state = [0.5f32, -0.2, 0.05, 5.0, 0.0, 0.0];
+            let first = ctrl.command(&state).unwrap();
+            // The second command samples around the warm-started first result.
+            let mut nominal = first.optimal_controls.clone();
+            nominal.rotate_left(1);
+            let h = nominal.len();
+            nominal[h - 1] = nominal[h - 2];
+            ctrl.command(&state).unwrap();
+            let cfg = ctrl.config().clone();
+            let w = &cfg.weights;
+            let horizon = cfg.horizon_steps;
+            let (m, states, controls) = ctrl.sampled_rollouts(cfg.num_samples);
+            let map = ctrl.costmap().clone();
+            let path = ctrl.reference_path().unwrap().clone();
+            let start = path.project(state[0], state[1]);
+            let inv_points = 1.0 / footprint.len() as f32;
+            let inv_var = cfg.noise_std.map(|s| 1.0 / (s * s));
+            let mut feasible = 0;
+            for k in 0..m {
+                let s = |t: usize, i: usize| states[(k * (horizon + 1) + t) * STATE_DIM + i];
+                let v = |t: usize, a: usize| controls[(k * horizon + t) * 2 + a];
+                let mut terms = [0.0f32; 9];
+                for (t, base) in nominal.iter().enumerate() {
+                    let (v0, v1) = (v(t, 0), v(t, 1));
+                    terms[3] += 0.5 * (w.control[0] * v0 * v0 + w.control[1] * v1 * v1);
+                    let (e0, e1) = (v0 - base[0], v1 - base[1]);
+                    terms[4] += w.noise * (base[0] * inv_var[0] * e0 + base[1] * inv_var[1] * e1);
+                }
+                let mut projection = path.track(start.segment, s(0, X), s(0, Y));
+                let mut hint = start.segment;
+                let mut ok = true;
+                for t in 1..=horizon {
+                    let (x, y, yaw, vx) = (s(t, X), s(t, Y), s(t, YAW), s(t, VX));
+                    let (sn, cs) = sin_cos(yaw);
+                    let (mut stable, mut std, mut track) = (0.0f32, 0.0f32, 0.0f32);
+                    for p in footprint {
+                        let at = map.sample(x + cs * p[0] - sn * p[1], y + sn * p[0] + cs * p[1]);
+                        stable += at[costmap::STABLE];
+                        std += at[costmap::STABLE_STD];
+                        track += at[costmap::TRACK];
+                    }
+                    terms[0] += w.track * inv_points * track;
+                    terms[1] += w.stable * inv_points * (stable + w.stable_std * std);
+                    let dv = vx - w.target_speed_mps;
+                    terms[2] += w.speed * dv * dv;
+                    projection = path.track(hint, x, y);
+                    hint = projection.segment;
+                    terms[6] += w.path * projection.distance_sq_m2;
+                    ok &= x.is_finite() && y.is_finite() && vx.is_finite();
+                }
+                terms[7] = -w.progress * (projection.arc_m - start.arc_m);
+                let goal = path.goal();
+                let (xe, ye) = (s(horizon, X), s(horizon, Y));
+                terms[8] = w.terminal * ((xe - goal[0]).powi(2) + (ye - goal[1]).powi(2)).sqrt();
+                let total: f32 = terms.iter().sum();
+                let want = if ok && total.is_finite() {
+                    total
+                } else {
+                    f32::INFINITY
+                };
+                assert_eq!(
+                    ctrl.costs()[k].to_bits(),
+                    want.to_bits(),
+                    "sample {k}: {} vs {want}",
+                    ctrl.costs()[k]
+                );
+                feasible += usize::from(want.is_finite());
+            }
+            assert!(feasible > m / 2);
+        }
     }
 }

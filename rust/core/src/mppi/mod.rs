@@ -28,7 +28,7 @@ use crate::error::{ensure_finite, Error, Result};
 
 /// Samples per parallel work item. Fixed (not derived from the thread count) so
 /// that results do not depend on the thread count.
-pub const CHUNK_SAMPLES: usize = 64;
+pub const CHUNK_SAMPLES: usize = 128;
 
 /// The cost terms, in the order of `CommandInfo::term_costs`.
 pub const TERM_NAMES: [&str; 9] = [
@@ -526,27 +526,44 @@ fn write_controls(chunk: &mut ChunkBuffers, sequence: &[[f32; ACTION_DIM]]) {
     }
 }
 
-/// `sum_k w_k v_k[t][a]` and `sum_k w_k term_k` over one chunk.
+/// `sum_k w_k v_k[t][a]` and `sum_k w_k term_k` (over `w_k > 0`) over one chunk.
+/// Each row is summed in sample order from -0 (as `Iterator::sum` would), but
+/// `ROWS` rows at a time so that their dependent f64 additions overlap.
 fn weighted_sums(chunk: &ChunkBuffers, weights: &[f32]) -> (Vec<f64>, [f64; NUM_TERMS]) {
     let n = chunk.num_samples;
-    let mut sums = vec![0.0f64; chunk.horizon_steps * ACTION_DIM];
-    for (row, sum) in sums.iter_mut().enumerate() {
-        let controls = &chunk.controls[row * n..][..n];
-        *sum = controls
-            .iter()
-            .zip(weights)
-            .map(|(v, w)| (*v as f64) * (*w as f64))
-            .sum();
+    let weights = &weights[..n];
+    let num_rows = chunk.horizon_steps * ACTION_DIM;
+    let mut sums = vec![0.0f64; num_rows];
+    let controls = &chunk.controls[..num_rows * n];
+    let mut blocks = controls.chunks_exact(ROWS * n);
+    let mut out = sums.chunks_exact_mut(ROWS);
+    for (block, out) in (&mut blocks).zip(&mut out) {
+        let rows: [&[f32]; ROWS] = std::array::from_fn(|r| &block[r * n..][..n]);
+        out.copy_from_slice(&row_sums(rows, weights, false));
     }
-    let mut terms = [0.0f64; NUM_TERMS];
-    for (term, sum) in terms.iter_mut().enumerate() {
-        let row = &chunk.terms[term * n..][..n];
-        *sum = row
-            .iter()
-            .zip(weights)
-            .filter(|(_, w)| **w > 0.0)
-            .map(|(v, w)| (*v as f64) * (*w as f64))
-            .sum();
+    for (row, sum) in blocks.remainder().chunks_exact(n).zip(out.into_remainder()) {
+        *sum = row_sums([row], weights, false)[0];
     }
-    (sums, terms)
+    let rows: [&[f32]; NUM_TERMS] = std::array::from_fn(|term| &chunk.terms[term * n..][..n]);
+    (sums, row_sums(rows, weights, true))
+}
+
+const ROWS: usize = 8;
+
+/// `sum_k rows[r][k] * weights[k]` in f64 for each row, skipping `weights[k] <= 0`
+/// if `positive_only`.
+#[inline(always)]
+fn row_sums<const R: usize>(rows: [&[f32]; R], weights: &[f32], positive_only: bool) -> [f64; R] {
+    let mut sums = [-0.0f64; R];
+    for (k, w) in weights.iter().enumerate() {
+        let keep = !positive_only || *w > 0.0;
+        if !keep {
+            continue;
+        }
+        let w = *w as f64;
+        for (sum, row) in sums.iter_mut().zip(&rows) {
+            *sum += (row[k] as f64) * w;
+        }
+    }
+    sums
 }

@@ -3,10 +3,11 @@
 //! by a local search from the previous step's, O(1) amortised per step.
 
 use crate::error::{ensure_finite, Error, Result};
+use crate::fastmath::clamp;
 
 /// The most distinct waypoints a path may have: the batch tracker indexes segments
 /// with `u32`.
-pub const MAX_POINTS: usize = 1 << 31;
+pub const MAX_POINTS: usize = 1 << 30;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReferencePath {
@@ -20,17 +21,53 @@ pub struct ReferencePath {
     lanes: SegmentLanes,
 }
 
-/// `Segment` fields as one array each (same values bit for bit).
+/// The segments again, laid out for the batch tracker's gathers (same values bit
+/// for bit).
 #[derive(Debug, Clone, PartialEq, Default)]
 struct SegmentLanes {
-    start_x: Vec<f32>,
-    start_y: Vec<f32>,
-    dir_x: Vec<f32>,
-    dir_y: Vec<f32>,
+    /// Segment `i` runs from point `i` to point `i + 1` (so its direction is their
+    /// difference, as in `Segment`). Padded with the last point to
+    /// `num_segments + 4` entries for the tracker's window.
+    point_x: Vec<f32>,
+    point_y: Vec<f32>,
     inv_len_sq: Vec<f32>,
     len: Vec<f32>,
     /// Arc length at each segment's start.
     arc: Vec<f32>,
+}
+
+/// Per-sample cache of the batch tracker, `n` values each: around the sample's
+/// current segment `h`, the points `h - 1 ..= h + 3` (`p[j]` is point `h - 1 + j`)
+/// and the inverse squared lengths of segments `h - 1 ..= h + 2` (`inv[j]` of
+/// segment `h - 1 + j`), indices clamped to the path. A step needs only these; as
+/// it moves at most one segment, the window then shifts by one and gathers the
+/// one point and length it adds, which nothing in the step waits for.
+#[derive(Debug, Default)]
+pub(crate) struct TrackWindow {
+    px: [Vec<f32>; 5],
+    py: [Vec<f32>; 5],
+    inv: [Vec<f32>; 4],
+}
+
+impl TrackWindow {
+    pub fn new(n: usize) -> Self {
+        Self {
+            px: std::array::from_fn(|_| vec![0.0; n]),
+            py: std::array::from_fn(|_| vec![0.0; n]),
+            inv: std::array::from_fn(|_| vec![0.0; n]),
+        }
+    }
+}
+
+/// Squared distance from `(x, y)` to the segment from `a` to `b`: the same
+/// arithmetic as `ReferencePath::project_on`.
+#[inline(always)]
+fn distance_sq_to(a: (f32, f32), b: (f32, f32), inv_len_sq: f32, x: f32, y: f32) -> f32 {
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    let (rx, ry) = (x - a.0, y - a.1);
+    let s = clamp((rx * dx + ry * dy) * inv_len_sq, 0.0, 1.0);
+    let (px, py) = (s * dx - rx, s * dy - ry);
+    px * px + py * py
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -89,11 +126,10 @@ impl ReferencePath {
                 }
             })
             .collect();
+        let padded = |i: usize| kept[i.min(kept.len() - 1)];
         let lanes = SegmentLanes {
-            start_x: segments.iter().map(|s| s.start[0]).collect(),
-            start_y: segments.iter().map(|s| s.start[1]).collect(),
-            dir_x: segments.iter().map(|s| s.direction[0]).collect(),
-            dir_y: segments.iter().map(|s| s.direction[1]).collect(),
+            point_x: (0..segments.len() + 4).map(|i| padded(i)[0]).collect(),
+            point_y: (0..segments.len() + 4).map(|i| padded(i)[1]).collect(),
             inv_len_sq: segments.iter().map(|s| s.inv_len_sq).collect(),
             len: segments.iter().map(|s| s.len).collect(),
             arc: arc_m[..segments.len()].to_vec(),
@@ -166,11 +202,49 @@ impl ReferencePath {
         best
     }
 
+    /// Point `i` (clamped to the padding) and the inverse squared length of
+    /// segment `i` (clamped to the path), for signed `i`.
+    fn window_values(&self, i: isize) -> (f32, f32, f32) {
+        let lanes = &self.lanes;
+        let last = lanes.inv_len_sq.len() as isize - 1;
+        let p = i.clamp(0, last + 4) as usize;
+        let s = i.clamp(0, last) as usize;
+        (lanes.point_x[p], lanes.point_y[p], lanes.inv_len_sq[s])
+    }
+
+    /// Sets every sample's window (see `TrackWindow`) to segment `segment`.
+    pub(crate) fn fill_window(&self, segment: u32, window: &mut TrackWindow) {
+        let h = segment.min(self.lanes.inv_len_sq.len() as u32 - 1) as isize;
+        for j in 0..5 {
+            let (x, y, inv) = self.window_values(h - 1 + j as isize);
+            window.px[j].fill(x);
+            window.py[j].fill(y);
+            if j < 4 {
+                window.inv[j].fill(inv);
+            }
+        }
+    }
+
+    /// Sets sample `k`'s window to segment `segment`.
+    pub(crate) fn set_window(&self, k: usize, segment: usize, window: &mut TrackWindow) {
+        let h = segment.min(self.lanes.inv_len_sq.len() - 1) as isize;
+        for j in 0..5 {
+            let (x, y, inv) = self.window_values(h - 1 + j as isize);
+            window.px[j][k] = x;
+            window.py[j][k] = y;
+            if j < 4 {
+                window.inv[j][k] = inv;
+            }
+        }
+    }
+
     /// One tracking step for a batch of samples: the same result as
     /// `track(hints[k], xs[k], ys[k])` for every `k`, written back into `hints[k]`
     /// (segment) and `distance_sq_m2[k]`, except for samples whose walk goes on past
-    /// two segments: those are flagged in `unresolved[k]` with `hints[k]` left as it
-    /// was, for the caller to finish with `track`. Returns the number flagged.
+    /// two segments: those are flagged in `unresolved[k]` with `hints[k]` and their
+    /// window left as they were, for the caller to finish with `track` and
+    /// `set_window`. Returns the number flagged. `window` must hold each sample's
+    /// window of segment `hints[k]`.
     ///
     /// Branch-free so that it vectorises in the caller's kernel: every sample
     /// projects on its hint, the next segment, and the one after the next (moving
@@ -182,37 +256,129 @@ impl ReferencePath {
         xs: &[f32],
         ys: &[f32],
         hints: &mut [u32],
+        window: &mut TrackWindow,
+        distance_sq_m2: &mut [f32],
+        unresolved: &mut [bool],
+    ) -> u32 {
+        let [x0, x1, x2, x3, x4] = &mut window.px;
+        let [y0, y1, y2, y3, y4] = &mut window.py;
+        let [i0, i1, i2, i3] = &mut window.inv;
+        self.track_lanes(
+            xs,
+            ys,
+            hints,
+            x0,
+            x1,
+            x2,
+            x3,
+            x4,
+            y0,
+            y1,
+            y2,
+            y3,
+            y4,
+            i0,
+            i1,
+            i2,
+            i3,
+            distance_sq_m2,
+            unresolved,
+        )
+    }
+
+    /// The loop. Every slice is a separate function argument: only those carry
+    /// the no-alias facts the vectoriser needs (a tuple or struct of them does
+    /// not).
+    // `!(a > b)` is deliberate: it is `track`'s NaN behaviour.
+    #[allow(clippy::too_many_arguments, clippy::neg_cmp_op_on_partial_ord)]
+    #[inline(always)]
+    fn track_lanes(
+        &self,
+        xs: &[f32],
+        ys: &[f32],
+        hints: &mut [u32],
+        x0: &mut [f32],
+        x1: &mut [f32],
+        x2: &mut [f32],
+        x3: &mut [f32],
+        x4: &mut [f32],
+        y0: &mut [f32],
+        y1: &mut [f32],
+        y2: &mut [f32],
+        y3: &mut [f32],
+        y4: &mut [f32],
+        i0: &mut [f32],
+        i1: &mut [f32],
+        i2: &mut [f32],
+        i3: &mut [f32],
         distance_sq_m2: &mut [f32],
         unresolved: &mut [bool],
     ) -> u32 {
         let n = xs.len();
-        let (ys, hints, distance_sq_m2, unresolved) =
-            (&ys[..n], &mut hints[..n], &mut distance_sq_m2[..n], &mut unresolved[..n]);
+        let (ys, hints, distance_sq_m2, unresolved) = (
+            &ys[..n],
+            &mut hints[..n],
+            &mut distance_sq_m2[..n],
+            &mut unresolved[..n],
+        );
+        let (x0, x1, x2, x3, x4) = (
+            &mut x0[..n],
+            &mut x1[..n],
+            &mut x2[..n],
+            &mut x3[..n],
+            &mut x4[..n],
+        );
+        let (y0, y1, y2, y3, y4) = (
+            &mut y0[..n],
+            &mut y1[..n],
+            &mut y2[..n],
+            &mut y3[..n],
+            &mut y4[..n],
+        );
+        let (i0, i1, i2, i3) = (&mut i0[..n], &mut i1[..n], &mut i2[..n], &mut i3[..n]);
         let lanes = &self.lanes;
-        let m = lanes.start_x.len();
+        let m = lanes.inv_len_sq.len();
+        // A path has at least one segment, and segment counts fit in 30 bits;
+        // stated here (outside the loop) so that the compiler drops the bounds
+        // checks after the `min`s below. The (no-op) masks tell it the indices fit
+        // in 31 bits, so that the gathers use 32-bit indices.
+        assert!(m > 0 && m <= MAX_POINTS);
         let last = (m - 1) as u32;
-        let (sx, sy) = (&lanes.start_x[..m], &lanes.start_y[..m]);
-        let (dx, dy, inv) = (&lanes.dir_x[..m], &lanes.dir_y[..m], &lanes.inv_len_sq[..m]);
-        // The same arithmetic as `project_on`; `i <= last` always, `min` drops the
-        // bounds checks.
-        let distance_sq = |i: u32, x: f32, y: f32| {
-            let i = i.min(last) as usize;
-            let (rx, ry) = (x - sx[i], y - sy[i]);
-            let s = ((rx * dx[i] + ry * dy[i]) * inv[i]).clamp(0.0, 1.0);
-            let (px, py) = (s * dx[i] - rx, s * dy[i] - ry);
-            px * px + py * py
-        };
+        let (px, py) = (
+            &lanes.point_x[..=last as usize + 4],
+            &lanes.point_y[..=last as usize + 4],
+        );
+        let inv = &lanes.inv_len_sq[..=last as usize];
         let mut count = 0u32;
         for k in 0..n {
             let (x, y) = (xs[k], ys[k]);
             let h = hints[k].min(last);
-            let d0 = distance_sq(h, x, y);
+            let p = [
+                (x0[k], y0[k]),
+                (x1[k], y1[k]),
+                (x2[k], y2[k]),
+                (x3[k], y3[k]),
+                (x4[k], y4[k]),
+            ];
+            let q = [i0[k], i1[k], i2[k], i3[k]];
+            let d0 = distance_sq_to(p[1], p[2], q[1], x, y);
+            // Segment h + 1 (unused when h == last).
             let next = (h + 1).min(last);
-            let d1 = distance_sq(next, x, y);
+            let d1 = distance_sq_to(p[2], p[3], q[2], x, y);
             // `!(a > b)` rather than `a <= b`: `track` walks on over NaN distances.
             let forward = h < last && !(d1 > d0);
-            let third = if forward { (h + 2).min(last) } else { h.saturating_sub(1) };
-            let d3 = distance_sq(third, x, y);
+            let third = if forward {
+                (h + 2).min(last)
+            } else {
+                h.saturating_sub(1)
+            };
+            // Forward: segment h + 2; otherwise segment h - 1. Only used where that
+            // segment exists.
+            let d3 = if forward {
+                distance_sq_to(p[3], p[4], q[3], x, y)
+            } else {
+                distance_sq_to(p[0], p[1], q[0], x, y)
+            };
             let backward = !forward && h > 0 && d3 < d0;
             // Forward stops at `next` unless the one after is no farther; backward
             // stops at `third` only on segment 0.
@@ -224,6 +390,43 @@ impl ReferencePath {
             } else {
                 (h, d0)
             };
+            // Shift the window by the move: it gains point h + 4 and segment
+            // h + 3 (forward) or point and segment h - 2 (backward).
+            let ahead = forward && !open;
+            let behind = backward && !open;
+            let gained = if ahead { h + 4 } else { h.saturating_sub(2) };
+            let gained_p = (gained & 0x7FFF_FFFF).min(last + 4) as usize;
+            let gained_s = ((if ahead { h + 3 } else { gained }) & 0x7FFF_FFFF).min(last) as usize;
+            let (gx, gy, gi) = (px[gained_p], py[gained_p], inv[gained_s]);
+            let shifted_p = if ahead {
+                [p[1], p[2], p[3], p[4], (gx, gy)]
+            } else if behind {
+                [(gx, gy), p[0], p[1], p[2], p[3]]
+            } else {
+                p
+            };
+            let shifted_q = if ahead {
+                [q[1], q[2], q[3], gi]
+            } else if behind {
+                [gi, q[0], q[1], q[2]]
+            } else {
+                q
+            };
+            (x0[k], x1[k], x2[k], x3[k], x4[k]) = (
+                shifted_p[0].0,
+                shifted_p[1].0,
+                shifted_p[2].0,
+                shifted_p[3].0,
+                shifted_p[4].0,
+            );
+            (y0[k], y1[k], y2[k], y3[k], y4[k]) = (
+                shifted_p[0].1,
+                shifted_p[1].1,
+                shifted_p[2].1,
+                shifted_p[3].1,
+                shifted_p[4].1,
+            );
+            (i0[k], i1[k], i2[k], i3[k]) = (shifted_q[0], shifted_q[1], shifted_q[2], shifted_q[3]);
             hints[k] = if open { hints[k] } else { segment };
             distance_sq_m2[k] = d;
             unresolved[k] = open;
@@ -239,15 +442,23 @@ impl ReferencePath {
         let n = xs.len();
         let (ys, segments, arc_m) = (&ys[..n], &segments[..n], &mut arc_m[..n]);
         let lanes = &self.lanes;
-        let m = lanes.start_x.len();
+        let m = lanes.inv_len_sq.len();
+        assert!(m > 0 && m <= MAX_POINTS);
         let last = (m - 1) as u32;
-        let (sx, sy) = (&lanes.start_x[..m], &lanes.start_y[..m]);
-        let (dx, dy, inv) = (&lanes.dir_x[..m], &lanes.dir_y[..m], &lanes.inv_len_sq[..m]);
-        let (len, arc) = (&lanes.len[..m], &lanes.arc[..m]);
+        let end = last as usize;
+        let (px, py) = (&lanes.point_x[..=end + 4], &lanes.point_y[..=end + 4]);
+        let (inv, len, arc) = (
+            &lanes.inv_len_sq[..=end],
+            &lanes.len[..=end],
+            &lanes.arc[..=end],
+        );
         for k in 0..n {
-            let i = segments[k].min(last) as usize;
-            let (rx, ry) = (xs[k] - sx[i], ys[k] - sy[i]);
-            let s = ((rx * dx[i] + ry * dy[i]) * inv[i]).clamp(0.0, 1.0);
+            let i = (segments[k] & 0x7FFF_FFFF).min(last);
+            let j = (i + 1).min(last + 4) as usize;
+            let i = i as usize;
+            let (dx, dy) = (px[j] - px[i], py[j] - py[i]);
+            let (rx, ry) = (xs[k] - px[i], ys[k] - py[i]);
+            let s = clamp((rx * dx + ry * dy) * inv[i], 0.0, 1.0);
             arc_m[k] = arc[i] + s * len[i];
         }
     }
@@ -298,5 +509,157 @@ mod tests {
         assert!((p.distance_sq_m2 - 25.0).abs() < 1e-5);
         assert!(ReferencePath::new(&[]).is_err());
         assert!(ReferencePath::new(&[[f32::NAN, 0.0]]).is_err());
+    }
+
+    /// Runs the batch tracker as the cost pass does (batch step, then `track` for
+    /// the unresolved samples) and checks every step against the scalar `track`
+    /// from the same hints, bit for bit, and the final arc lengths; returns the
+    /// final segments.
+    fn check_batch_against_track(
+        path: &ReferencePath,
+        start: usize,
+        trajectories: &[Vec<[f32; 2]>],
+    ) -> Vec<u32> {
+        let n = trajectories.len();
+        let steps = trajectories[0].len();
+        let mut hints = vec![start as u32; n];
+        let mut window = TrackWindow::new(n);
+        path.fill_window(start as u32, &mut window);
+        let (mut distance, mut unresolved) = (vec![0.0; n], vec![false; n]);
+        let mut scalar: Vec<Projection> = vec![path.track(start, 0.0, 0.0); n];
+        let mut scalar_hint = vec![start; n];
+        for t in 0..steps {
+            let xs: Vec<f32> = trajectories.iter().map(|p| p[t][0]).collect();
+            let ys: Vec<f32> = trajectories.iter().map(|p| p[t][1]).collect();
+            let open = path.track_batch(
+                &xs,
+                &ys,
+                &mut hints,
+                &mut window,
+                &mut distance,
+                &mut unresolved,
+            );
+            assert_eq!(open as usize, unresolved.iter().filter(|u| **u).count());
+            for k in 0..n {
+                if unresolved[k] {
+                    let p = path.track(hints[k] as usize, xs[k], ys[k]);
+                    hints[k] = p.segment as u32;
+                    distance[k] = p.distance_sq_m2;
+                    path.set_window(k, p.segment, &mut window);
+                }
+                scalar[k] = path.track(scalar_hint[k], xs[k], ys[k]);
+                scalar_hint[k] = scalar[k].segment;
+                assert_eq!(hints[k] as usize, scalar[k].segment, "t {t} k {k}");
+                assert_eq!(
+                    distance[k].to_bits(),
+                    scalar[k].distance_sq_m2.to_bits(),
+                    "t {t} k {k}"
+                );
+            }
+            let mut arc = vec![0.0; n];
+            path.arc_batch(&xs, &ys, &hints, &mut arc);
+            for k in 0..n {
+                assert_eq!(arc[k].to_bits(), scalar[k].arc_m.to_bits(), "t {t} k {k}");
+            }
+        }
+        hints
+    }
+
+    fn wobbly_trajectories(
+        n: usize,
+        steps: usize,
+        speed: f32,
+        seed: u64,
+        origin: [f32; 2],
+    ) -> Vec<Vec<[f32; 2]>> {
+        let mut state = seed;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        };
+        (0..n)
+            .map(|_| {
+                let (mut x, mut y, mut heading) = (origin[0], origin[1], next());
+                let v = speed * (1.0 + next());
+                (0..steps)
+                    .map(|_| {
+                        heading += 0.6 * next();
+                        x += v * heading.cos();
+                        y += v * heading.sin();
+                        [x, y]
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn batch_tracking_matches_scalar_tracking() {
+        let arc: Vec<[f32; 2]> = (0..300)
+            .map(|i| {
+                let a = i as f32 * 0.02;
+                [15.0 * a.sin(), 15.0 - 15.0 * a.cos()]
+            })
+            .collect();
+        let zigzag: Vec<[f32; 2]> = (0..80)
+            .map(|i| [i as f32 * 0.3, if i % 2 == 0 { 0.0 } else { 0.4 }])
+            .collect();
+        let hairpin = vec![
+            [0.0, 0.0],
+            [20.0, 0.0],
+            [20.0, 3.0],
+            [0.0, 3.0],
+            [0.0, 6.0],
+            [30.0, 6.0],
+        ];
+        let straight: Vec<[f32; 2]> = (0..100)
+            .map(|i| [i as f32 - 10.0, 0.1 * i as f32])
+            .collect();
+        for (points, speed) in [
+            (arc, 0.8f32),
+            (zigzag, 0.5),
+            (hairpin, 1.5),
+            (straight, 0.9),
+            (vec![[3.0, 4.0]], 1.0),
+        ] {
+            let path = ReferencePath::new(&points).unwrap();
+            for (seed, origin) in [(1u64, [0.0f32, 0.0]), (7, [2.0, 1.0]), (99, [10.0, 3.0])] {
+                let start = path.project(origin[0], origin[1]).segment;
+                let trajectories = wobbly_trajectories(37, 60, speed, seed, origin);
+                check_batch_against_track(&path, start, &trajectories);
+            }
+        }
+    }
+
+    /// Along a smooth curve the tracked projection is the global one.
+    #[test]
+    fn batch_tracking_agrees_with_global_projection_along_a_curve() {
+        let points: Vec<[f32; 2]> = (0..200)
+            .map(|i| {
+                let a = i as f32 * 0.02;
+                [20.0 * a.cos(), 20.0 * a.sin()]
+            })
+            .collect();
+        let path = ReferencePath::new(&points).unwrap();
+        let trajectories: Vec<Vec<[f32; 2]>> = [19.5f32, 20.0, 20.7, 21.3]
+            .iter()
+            .map(|r| {
+                (0..300)
+                    .map(|i| {
+                        let a = i as f32 * 0.012;
+                        [r * a.cos(), r * a.sin()]
+                    })
+                    .collect()
+            })
+            .collect();
+        let start = path.project(20.5, 0.0).segment;
+        let hints = check_batch_against_track(&path, start, &trajectories);
+        for (k, trajectory) in trajectories.iter().enumerate() {
+            let end = trajectory[trajectory.len() - 1];
+            let global = path.project(end[0], end[1]);
+            assert_eq!(hints[k] as usize, global.segment);
+        }
     }
 }

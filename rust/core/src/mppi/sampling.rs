@@ -7,6 +7,7 @@
 
 use super::{ChunkBuffers, CONTROL, NOISE};
 use crate::dynamics::ACTION_DIM;
+use crate::fastmath::clamp;
 use crate::mppi::config::ControllerConfig;
 use crate::rng::{key_from_seed, normal_pair_at};
 
@@ -91,7 +92,9 @@ fn sample_step<const COSTS: bool>(
     let cfg = ctx.config;
     let key = key_from_seed(cfg.seed);
     let base = ctx.nominal[t];
-    let inv_var = cfg.noise_std.map(|s| if s > 0.0 { 1.0 / (s * s) } else { 0.0 });
+    let inv_var = cfg
+        .noise_std
+        .map(|s| if s > 0.0 { 1.0 / (s * s) } else { 0.0 });
     let max_step = cfg.action_rate_max.map(|r| r * cfg.dt_secs);
     let gamma = cfg.weights.noise;
     let r_diag = cfg.weights.control;
@@ -107,12 +110,13 @@ fn sample_step<const COSTS: bool>(
             (z0, z1) = (0.0, 0.0);
         }
         let mean = if k >= pure_from { [0.0, 0.0] } else { base };
-        let v0 = (mean[0] + z0 * cfg.noise_std[0])
-            .clamp(prev_steer[k] - max_step[0], prev_steer[k] + max_step[0])
-            .clamp(cfg.action_min[0], cfg.action_max[0]);
-        let v1 = (mean[1] + z1 * cfg.noise_std[1])
-            .clamp(prev_speed[k] - max_step[1], prev_speed[k] + max_step[1])
-            .clamp(cfg.action_min[1], cfg.action_max[1]);
+        // Rate limit, then box limit (`clamp` as `f32::clamp`, vectorisable).
+        let (lo, hi) = (prev_steer[k] - max_step[0], prev_steer[k] + max_step[0]);
+        let v0 = clamp(mean[0] + z0 * cfg.noise_std[0], lo, hi);
+        let v0 = clamp(v0, cfg.action_min[0], cfg.action_max[0]);
+        let (lo, hi) = (prev_speed[k] - max_step[1], prev_speed[k] + max_step[1]);
+        let v1 = clamp(mean[1] + z1 * cfg.noise_std[1], lo, hi);
+        let v1 = clamp(v1, cfg.action_min[1], cfg.action_max[1]);
         steer[k] = v0;
         speed[k] = v1;
         if COSTS {
@@ -146,7 +150,9 @@ mod tests {
             },
             ..ControllerConfig::default()
         };
-        let nominal: Vec<[f32; 2]> = (0..horizon).map(|t| [0.05 * t as f32 - 0.2, 3.0 + t as f32]).collect();
+        let nominal: Vec<[f32; 2]> = (0..horizon)
+            .map(|t| [0.05 * t as f32 - 0.2, 3.0 + t as f32])
+            .collect();
         for first in [0, first] {
             let ctx = SamplingContext {
                 config: &config,
@@ -160,7 +166,14 @@ mod tests {
             start[n..].fill(4.0);
             let mut controls = vec![0.0; horizon * 2 * n];
             let (mut control_cost, mut noise_cost) = (vec![0.0; n], vec![0.0; n]);
-            sample_kernel(&ctx, first, &start, &mut controls, &mut control_cost, &mut noise_cost);
+            sample_kernel(
+                &ctx,
+                first,
+                &start,
+                &mut controls,
+                &mut control_cost,
+                &mut noise_cost,
+            );
             let key = key_from_seed(config.seed);
             for k in 0..n {
                 let mut prev = [0.1f32, 4.0];
@@ -178,7 +191,11 @@ mod tests {
                         v[a] = (mean[a] + z * config.noise_std[a])
                             .clamp(prev[a] - step, prev[a] + step)
                             .clamp(config.action_min[a], config.action_max[a]);
-                        assert_eq!(controls[(t * 2 + a) * n + k].to_bits(), v[a].to_bits(), "t {t} k {k} a {a}");
+                        assert_eq!(
+                            controls[(t * 2 + a) * n + k].to_bits(),
+                            v[a].to_bits(),
+                            "t {t} k {k} a {a}"
+                        );
                     }
                     let r = config.weights.control;
                     cc += 0.5 * (r[0] * v[0] * v[0] + r[1] * v[1] * v[1]);
