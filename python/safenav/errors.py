@@ -7,6 +7,7 @@ __all__ = [
     "CheckpointError",
     "ConfigError",
     "InvalidValueError",
+    "RecordingError",
     "SafenavError",
     "ShapeError",
     "SimulationError",
@@ -35,3 +36,8 @@ class CheckpointError(SafenavError):
 
 class SimulationError(SafenavError):
     """The simulator could not continue (e.g. a physics blow-up)."""
+
+
+class RecordingError(SafenavError):
+    """A recorded episode that cannot be read: truncated, corrupted or of an unknown
+    format version. The message names the file."""

@@ -22,6 +22,7 @@ fn exception_class<'py>(
 static SHAPE_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 static VALUE_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 static CONFIG_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
+static SIMULATION_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 
 pub fn shape_error(message: String) -> PyErr {
     Python::attach(|py| PyErr::from_type(exception_class(py, &SHAPE_ERROR, "ShapeError"), message))
@@ -40,6 +41,33 @@ pub fn config_error(message: String) -> PyErr {
     Python::attach(|py| {
         PyErr::from_type(exception_class(py, &CONFIG_ERROR, "ConfigError"), message)
     })
+}
+
+pub fn simulation_error(message: String) -> PyErr {
+    Python::attach(|py| {
+        PyErr::from_type(
+            exception_class(py, &SIMULATION_ERROR, "SimulationError"),
+            message,
+        )
+    })
+}
+
+/// Converts a simulator error into its `safenav.errors` class.
+pub fn sim_to_py(error: safenav_sim::Error) -> PyErr {
+    use safenav_sim::Error as E;
+    let message = error.to_string();
+    match error {
+        E::Shape { .. } => shape_error(message),
+        E::Value { .. } => value_error(message),
+        E::Config { .. } => config_error(message),
+        E::Simulation { .. } => simulation_error(message),
+    }
+}
+
+impl<T> IntoPyResult<T> for safenav_sim::Result<T> {
+    fn into_py_result(self) -> PyResult<T> {
+        self.map_err(sim_to_py)
+    }
 }
 
 /// Converts a core error into its `safenav.errors` class.

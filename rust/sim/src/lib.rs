@@ -9,6 +9,8 @@
 //! - [`imu`]: body-frame specific force, angular rate and acceleration with noise.
 //! - [`lidar`]: an Ouster OS1-128-like ray-cast LiDAR, parallel over columns.
 //! - [`scenario`]: built-in terrains, courses and start poses.
+//! - [`sim`]: the control-rate loop (physics steps, IMU, LiDAR per control period).
+//! - [`params`]: configuration fields set by name (scenario files, bindings).
 //!
 //! Frames: world z-up (ENU), body x forward / y left / z up; SI units throughout.
 
@@ -16,11 +18,15 @@ pub mod collider;
 pub mod error;
 pub mod imu;
 pub mod lidar;
+pub mod params;
 pub mod raycast;
 pub mod rng;
 pub mod scenario;
+pub mod sim;
 pub mod terrain;
 pub mod vehicle;
 pub mod world;
 
 pub use error::{Error, Result};
+/// The glam-based math types of the rapier version in use (poses of sweeps).
+pub use rapier3d::math;

@@ -87,37 +87,42 @@ fn dda(
     }
 }
 
-/// Möller-Trumbore; returns t of the hit within [lo, hi].
+/// The ray's hit with the plane of one of a cell's two triangles (through `a`, normal
+/// `n`), if it lies within `[lo, hi]` and on that triangle's side of the cell diagonal
+/// (`upper`: `fy >= fx`, the (0,0)-(1,1)-(0,1) triangle). Deciding the side from the
+/// hit's cell coordinates, with a tolerance, is watertight along the shared diagonal;
+/// barycentric tests on each triangle (Möller-Trumbore) lose rays that hit the
+/// diagonal, because their f32 error far from the origin exceeds any tight epsilon.
 #[inline]
-fn ray_triangle(
+#[allow(clippy::too_many_arguments)]
+fn ray_half_cell(
     o: Vector,
     d: Vector,
     a: Vector,
-    b: Vector,
-    c: Vector,
+    n: Vector,
+    res: f32,
     lo: f32,
     hi: f32,
+    upper: bool,
 ) -> Option<f32> {
-    let e1 = b - a;
-    let e2 = c - a;
-    let pv = d.cross(e2);
-    let det = e1.dot(pv);
-    if det.abs() < 1e-12 {
+    const EPS: f32 = 1e-3;
+    let denom = n.dot(d);
+    if denom.abs() < 1e-12 {
         return None;
     }
-    let inv = 1.0 / det;
-    let tv = o - a;
-    let u = tv.dot(pv) * inv;
-    if !(-1e-6..=1.0 + 1e-6).contains(&u) {
+    let t = n.dot(a - o) / denom;
+    if !(t >= lo && t <= hi) {
         return None;
     }
-    let qv = tv.cross(e1);
-    let v = d.dot(qv) * inv;
-    if v < -1e-6 || u + v > 1.0 + 1e-6 {
-        return None;
-    }
-    let t = e2.dot(qv) * inv;
-    (t >= lo && t <= hi).then_some(t)
+    let fx = (o.x + d.x * t - a.x) / res;
+    let fy = (o.y + d.y * t - a.y) / res;
+    let inside = (-EPS..=1.0 + EPS).contains(&fx) && (-EPS..=1.0 + EPS).contains(&fy);
+    let side = if upper {
+        fy >= fx - EPS
+    } else {
+        fx >= fy - EPS
+    };
+    (inside && side).then_some(t)
 }
 
 impl TerrainRayCaster {
@@ -222,12 +227,14 @@ impl TerrainRayCaster {
                     let e = Vector::new(x0, y0 + res, h01);
                     let eps = 1e-4 * (1.0 + tc1);
                     let (lo, hi) = ((tc0 - eps).max(0.0), tc1 + eps);
-                    let t_abc = ray_triangle(origin, dir, a, b, c, lo, hi);
-                    let t_ace = ray_triangle(origin, dir, a, c, e, lo, hi);
+                    let n_abc = (b - a).cross(c - a);
+                    let n_ace = (c - a).cross(e - a);
+                    let t_abc = ray_half_cell(origin, dir, a, n_abc, res, lo, hi, false);
+                    let t_ace = ray_half_cell(origin, dir, a, n_ace, res, lo, hi, true);
                     let hit = match (t_abc, t_ace) {
-                        (Some(t1), Some(t2)) if t2 < t1 => Some((t2, (c - a).cross(e - a))),
-                        (Some(t1), _) => Some((t1, (b - a).cross(c - a))),
-                        (None, Some(t2)) => Some((t2, (c - a).cross(e - a))),
+                        (Some(t1), Some(t2)) if t2 < t1 => Some((t2, n_ace)),
+                        (Some(t1), _) => Some((t1, n_abc)),
+                        (None, Some(t2)) => Some((t2, n_ace)),
                         (None, None) => None,
                     };
                     match hit {
@@ -341,5 +348,48 @@ mod tests {
         assert!(c
             .cast_ray(Vector::new(0.0, 0.0, 3.0), Vector::new(0.0, 0.0, -1.0), 2.0)
             .is_none());
+    }
+}
+
+#[cfg(test)]
+mod diagonal_tests {
+    use super::*;
+    use crate::terrain::TerrainSpec;
+
+    /// Rays that hit a cell's diagonal far from the sensor were lost by per-triangle
+    /// barycentric tests; on a flat plane every downward ray must return its range.
+    #[test]
+    fn no_ray_is_lost_on_a_cell_diagonal() {
+        let spec = TerrainSpec {
+            origin_xy_m: [-10.0, -20.0],
+            ..TerrainSpec::flat([200.0, 40.0], 0.2)
+        };
+        let c = TerrainRayCaster::new(Arc::new(Terrain::generate(&spec, 0).unwrap()));
+        let o = Vector::new(3.0, -2.0, 1.9);
+        let mut checked = 0;
+        for k in 0..20_000 {
+            let az = k as f32 * 0.000_314_159 * 20.0;
+            let el = -0.05 - 0.3 * ((k * 7919) % 1000) as f32 / 1000.0;
+            let d = Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+            let expected = 1.9 / (-el).sin();
+            let hit = o + d * expected;
+            if expected > 99.0 || hit.y.abs() > 19.9 || hit.x < -9.9 {
+                continue;
+            }
+            let (t, n) = c
+                .cast_ray(o, d, 100.0)
+                .unwrap_or_else(|| panic!("ray {k} lost"));
+            assert!(
+                (t - expected).abs() < 1e-3 * expected,
+                "ray {k}: {t} vs {expected}"
+            );
+            assert!((n.z - 1.0).abs() < 1e-5);
+            checked += 1;
+        }
+        assert!(checked > 10_000);
+        // The ray found by the Python flat-plane test: it hits cell (24, 54) on its
+        // diagonal.
+        let d = Vector::new(-0.740_763_4, -0.648_479_4, -0.175_339_64);
+        assert!(c.cast_ray(o, d, 100.0).is_some());
     }
 }

@@ -36,6 +36,7 @@ fn straight_course(goal_x_m: f32, half_width_m: f32) -> Course {
         half_width_m,
         goal_xy_m: [goal_x_m, 0.0],
         goal_radius_m: 3.0,
+        goal_min_travel_m: 0.0,
     }
 }
 
@@ -101,6 +102,7 @@ pub fn q2_like() -> Scenario {
                 width_m: 3.0,
                 height_m: 4.0,
             }),
+            corridor: None,
             family: EnvironmentFamily::Rough,
             num_classes: 4,
             class_override: None,

@@ -203,7 +203,101 @@ pub enum BumpShape {
 /// Width over which the straight-edged bumps taper to zero at their sides, metres.
 const SIDE_TAPER_M: f32 = 0.3;
 
+/// Named parameters of one bump, consumed key by key so leftovers can be reported.
+struct Params<'a> {
+    shape: &'a str,
+    params: &'a [(String, f32)],
+    used: Vec<bool>,
+}
+
+impl Params<'_> {
+    fn get(&mut self, key: &str) -> Result<f32> {
+        match self.params.iter().position(|(k, _)| k == key) {
+            Some(i) => {
+                self.used[i] = true;
+                Ok(self.params[i].1)
+            }
+            None => Err(Error::config(
+                "bump",
+                format!("shape {:?} needs the parameter {key:?}", self.shape),
+            )),
+        }
+    }
+
+    fn finish(self, shape: BumpShape) -> Result<BumpShape> {
+        if let Some(i) = self.used.iter().position(|u| !u) {
+            return Err(Error::config(
+                "bump",
+                format!(
+                    "unknown parameter {:?} for shape {:?}",
+                    self.params[i].0, self.shape
+                ),
+            ));
+        }
+        shape.validate()?;
+        Ok(shape)
+    }
+}
+
 impl BumpShape {
+    /// Shape names as [`BumpShape::from_named`] takes them.
+    pub const NAMES: [&'static str; 6] = [
+        "speed_bump",
+        "gaussian_mound",
+        "ramp",
+        "pothole",
+        "rock",
+        "washboard",
+    ];
+
+    /// A shape from its snake-case name and named parameters (the field names of the
+    /// variant), as scenario files give them; unknown or missing keys are errors.
+    pub fn from_named(shape: &str, params: &[(String, f32)]) -> Result<Self> {
+        let mut p = Params {
+            shape,
+            params,
+            used: vec![false; params.len()],
+        };
+        let built = match shape {
+            "speed_bump" => BumpShape::SpeedBump {
+                height_m: p.get("height_m")?,
+                length_m: p.get("length_m")?,
+                width_m: p.get("width_m")?,
+            },
+            "gaussian_mound" => BumpShape::GaussianMound {
+                height_m: p.get("height_m")?,
+                sigma_m: p.get("sigma_m")?,
+            },
+            "ramp" => BumpShape::Ramp {
+                height_m: p.get("height_m")?,
+                ramp_length_m: p.get("ramp_length_m")?,
+                plateau_length_m: p.get("plateau_length_m")?,
+                width_m: p.get("width_m")?,
+            },
+            "pothole" => BumpShape::Pothole {
+                depth_m: p.get("depth_m")?,
+                radius_m: p.get("radius_m")?,
+            },
+            "rock" => BumpShape::Rock {
+                height_m: p.get("height_m")?,
+                radius_m: p.get("radius_m")?,
+            },
+            "washboard" => BumpShape::Washboard {
+                amplitude_m: p.get("amplitude_m")?,
+                wavelength_m: p.get("wavelength_m")?,
+                length_m: p.get("length_m")?,
+                width_m: p.get("width_m")?,
+            },
+            other => {
+                return Err(Error::config(
+                    "bump.shape",
+                    format!("unknown shape {other:?}; expected one of {:?}", Self::NAMES),
+                ))
+            }
+        };
+        p.finish(built)
+    }
+
     fn validate(&self) -> Result<()> {
         let fields: Vec<(&str, f32)> = match *self {
             BumpShape::SpeedBump {
@@ -397,6 +491,55 @@ pub struct BankSpec {
     pub height_m: f32,
 }
 
+/// Banks along a course: outside `half_width_m` of the centreline polyline the ground
+/// rises by `bank_height_m` over `bank_width_m` and stays there (a non-traversable
+/// boundary that follows a curved or looped track, unlike [`BankSpec`]'s map edges).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CorridorSpec {
+    pub centreline_xy_m: Vec<[f32; 2]>,
+    pub half_width_m: f32,
+    pub bank_width_m: f32,
+    pub bank_height_m: f32,
+}
+
+impl CorridorSpec {
+    fn validate(&self) -> Result<()> {
+        if self.centreline_xy_m.len() < 2 {
+            return Err(Error::value(
+                "corridor.centreline_xy_m",
+                format!(
+                    "needs at least 2 points, got {}",
+                    self.centreline_xy_m.len()
+                ),
+            ));
+        }
+        for (i, p) in self.centreline_xy_m.iter().enumerate() {
+            ensure_finite(&format!("corridor.centreline_xy_m[{i}]"), p)?;
+        }
+        ensure_positive("corridor.half_width_m", self.half_width_m)?;
+        ensure_positive("corridor.bank_width_m", self.bank_width_m)?;
+        ensure_finite("corridor.bank_height_m", &[self.bank_height_m])
+    }
+}
+
+/// Distance from a point to a polyline (at least two points).
+pub fn distance_to_polyline_m(polyline: &[[f32; 2]], x_m: f32, y_m: f32) -> f32 {
+    polyline
+        .windows(2)
+        .map(|w| {
+            let ([ax, ay], [bx, by]) = (w[0], w[1]);
+            let (dx, dy) = (bx - ax, by - ay);
+            let len2 = dx * dx + dy * dy;
+            let t = if len2 > 0.0 {
+                (((x_m - ax) * dx + (y_m - ay) * dy) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            ((x_m - ax - t * dx).powi(2) + (y_m - ay - t * dy).powi(2)).sqrt()
+        })
+        .fold(f32::INFINITY, f32::min)
+}
+
 /// Everything the generator needs besides the seed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TerrainSpec {
@@ -412,6 +555,8 @@ pub struct TerrainSpec {
     pub bumps: Vec<Bump>,
     pub rough_patches: Option<RoughPatchSpec>,
     pub bank: Option<BankSpec>,
+    /// Banks that follow a course's centreline.
+    pub corridor: Option<CorridorSpec>,
     pub family: EnvironmentFamily,
     /// Number of distinct classes drawn from the family.
     pub num_classes: u32,
@@ -435,6 +580,7 @@ impl TerrainSpec {
             bumps: Vec::new(),
             rough_patches: None,
             bank: None,
+            corridor: None,
             family: EnvironmentFamily::Synthetic,
             num_classes: 1,
             class_override: Some(vec![ClassProperties::ideal()]),
@@ -512,6 +658,9 @@ impl TerrainSpec {
         if let Some(b) = &self.bank {
             ensure_positive("bank.width_m", b.width_m)?;
             ensure_finite("bank.height_m", &[b.height_m])?;
+        }
+        if let Some(c) = &self.corridor {
+            c.validate()?;
         }
         Ok(())
     }
@@ -656,6 +805,12 @@ impl Terrain {
                             let w =
                                 0.5 * (1.0 + (std::f32::consts::PI * r2.sqrt() / p.radius).cos());
                             z += w * waves_at(&p.waves, x, y);
+                        }
+                    }
+                    if let Some(c) = &spec.corridor {
+                        let d = distance_to_polyline_m(&c.centreline_xy_m, x, y) - c.half_width_m;
+                        if d > 0.0 {
+                            z += c.bank_height_m * (d / c.bank_width_m).min(1.0);
                         }
                     }
                     if let Some(bank) = &spec.bank {

@@ -25,6 +25,9 @@ pub struct Course {
     pub half_width_m: f32,
     pub goal_xy_m: [f32; 2],
     pub goal_radius_m: f32,
+    /// The goal counts only after the car has driven this far (odometry): a loop
+    /// course whose goal is its start line, driven over laps.
+    pub goal_min_travel_m: f32,
 }
 
 impl Course {
@@ -43,7 +46,8 @@ impl Course {
         }
         ensure_positive("course.half_width_m", self.half_width_m)?;
         ensure_finite("course.goal_xy_m", &self.goal_xy_m)?;
-        ensure_positive("course.goal_radius_m", self.goal_radius_m)
+        ensure_positive("course.goal_radius_m", self.goal_radius_m)?;
+        ensure_non_negative("course.goal_min_travel_m", self.goal_min_travel_m)
     }
 
     /// Distance from a point to the centreline polyline.
@@ -246,6 +250,7 @@ pub struct SimWorld {
     prev_angvel_body: Vector,
     prev_com_vel: Vector,
     stuck_secs: f32,
+    travel_m: f32,
     termination: Option<Termination>,
     blown_up: bool,
     last_state: VehicleState,
@@ -368,6 +373,7 @@ impl SimWorld {
             prev_angvel_body: Vector::ZERO,
             prev_com_vel: Vector::ZERO,
             stuck_secs: 0.0,
+            travel_m: 0.0,
             termination: None,
             blown_up: false,
             last_state: VehicleState::default(),
@@ -405,6 +411,11 @@ impl SimWorld {
 
     pub fn step_index(&self) -> u64 {
         self.step_index
+    }
+
+    /// Distance driven so far (planar odometry of the CoM), metres.
+    pub fn travel_m(&self) -> f32 {
+        self.travel_m
     }
 
     pub fn termination(&self) -> Option<Termination> {
@@ -673,6 +684,7 @@ impl SimWorld {
             || s.pitch_rad.abs() > limits.max_tilt_rad
             || up.z < limits.max_tilt_rad.cos();
         let speed = s.linvel_in_body_mps[0].abs();
+        self.travel_m += s.linvel_in_body_mps[0].hypot(s.linvel_in_body_mps[1]) * dt;
         if speed_cmd.abs() > 2.0 * limits.stuck_speed_mps && speed < limits.stuck_speed_mps {
             self.stuck_secs += dt;
         } else {
@@ -684,8 +696,11 @@ impl SimWorld {
             .course
             .as_ref()
             .is_some_and(|c| c.distance_to_centreline_m(x, y) > c.half_width_m);
+        let travel_m = self.travel_m;
         let at_goal = self.course.as_ref().is_some_and(|c| {
-            ((x - c.goal_xy_m[0]).powi(2) + (y - c.goal_xy_m[1]).powi(2)).sqrt() < c.goal_radius_m
+            travel_m >= c.goal_min_travel_m
+                && ((x - c.goal_xy_m[0]).powi(2) + (y - c.goal_xy_m[1]).powi(2)).sqrt()
+                    < c.goal_radius_m
         });
         self.termination = if tilted {
             Some(Termination::Rollover)
@@ -1034,6 +1049,7 @@ mod tests {
             half_width_m: 3.0,
             goal_xy_m: [30.0, 0.0],
             goal_radius_m: 2.0,
+            goal_min_travel_m: 0.0,
         };
         let terrain = flat_terrain(100.0, 40.0);
         let mut w = SimWorld::new(
@@ -1104,6 +1120,7 @@ mod tests {
             half_width_m: 3.0,
             goal_xy_m: [1.0, 0.0],
             goal_radius_m: 1.0,
+            goal_min_travel_m: 0.0,
         };
         assert!(SimWorld::new(
             terrain.clone(),

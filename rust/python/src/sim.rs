@@ -1,0 +1,907 @@
+//! Bindings of safenav-sim: `Terrain`, `Simulator` and `Lidar`. Specs cross as dicts of
+//! numbers (the Python dataclasses' `to_dict()`), arrays come back as numpy; every
+//! method that simulates or casts rays releases the GIL.
+
+use std::sync::Arc;
+
+use numpy::{PyArray1, PyArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+use safenav_sim::imu::ImuSample;
+use safenav_sim::lidar::{Lidar, LidarConfig, LidarSweep};
+use safenav_sim::math::{Pose, Rotation, Vector};
+use safenav_sim::params::SetByName;
+use safenav_sim::raycast::TerrainRayCaster;
+use safenav_sim::sim::{Simulator, SimulatorConfig};
+use safenav_sim::terrain::{
+    BankSpec, Bump, BumpShape, ClassProperties, CorridorSpec, EnvironmentFamily, RoughPatchSpec,
+    Terrain, TerrainSpec,
+};
+use safenav_sim::world::{Course, StartPose, Termination, VehicleState};
+
+use crate::conv::f32_shaped;
+use crate::errors::{config_error, shape_error, IntoPyResult};
+
+/// Columns of the `(n, 10)` IMU array.
+pub const IMU_COLUMNS: [&str; 10] = [
+    "time_secs",
+    "specific_force_x_mps2",
+    "specific_force_y_mps2",
+    "specific_force_z_mps2",
+    "angular_velocity_x_radps",
+    "angular_velocity_y_radps",
+    "angular_velocity_z_radps",
+    "angular_accel_x_radps2",
+    "angular_accel_y_radps2",
+    "angular_accel_z_radps2",
+];
+
+/// Columns of the `(n, 22)` ground-truth array.
+pub const TRUTH_COLUMNS: [&str; 22] = [
+    "time_secs",
+    "x_m",
+    "y_m",
+    "z_m",
+    "qx",
+    "qy",
+    "qz",
+    "qw",
+    "roll_rad",
+    "pitch_rad",
+    "yaw_rad",
+    "vx_mps",
+    "vy_mps",
+    "vz_mps",
+    "roll_rate_radps",
+    "pitch_rate_radps",
+    "yaw_rate_radps",
+    "vertical_velocity_mps",
+    "vertical_accel_mps2",
+    "roll_accel_radps2",
+    "pitch_accel_radps2",
+    "wheels_in_contact",
+];
+
+fn array2<'py>(py: Python<'py>, data: Vec<f32>, cols: usize) -> PyResult<Bound<'py, PyAny>> {
+    let rows = data.len().checked_div(cols).unwrap_or(0);
+    Ok(PyArray1::from_vec(py, data)
+        .reshape([rows, cols])?
+        .into_any())
+}
+
+// ---- dict reading -------------------------------------------------------------
+
+/// A number or a flat sequence of numbers.
+fn numbers(value: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f32>> {
+    if let Ok(v) = value.extract::<f32>() {
+        return Ok(vec![v]);
+    }
+    value.extract::<Vec<f32>>().map_err(|_| {
+        shape_error(format!(
+            "{name}: expected a number or a list of numbers, got {}",
+            value
+                .get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_default()
+        ))
+    })
+}
+
+fn number(value: &Bound<'_, PyAny>, name: &str) -> PyResult<f32> {
+    match numbers(value, name)?.as_slice() {
+        [v] => Ok(*v),
+        other => Err(shape_error(format!(
+            "{name}: expected one number, got {} numbers",
+            other.len()
+        ))),
+    }
+}
+
+fn pair(value: &Bound<'_, PyAny>, name: &str) -> PyResult<[f32; 2]> {
+    let v = numbers(value, name)?;
+    <[f32; 2]>::try_from(v.as_slice()).map_err(|_| {
+        shape_error(format!(
+            "{name}: expected 2 numbers, got {} numbers",
+            v.len()
+        ))
+    })
+}
+
+fn points(value: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<[f32; 2]>> {
+    let rows: Vec<Bound<'_, PyAny>> = value
+        .try_iter()
+        .map_err(|_| shape_error(format!("{name}: expected a list of [x, y] points")))?
+        .collect::<PyResult<_>>()?;
+    rows.iter()
+        .enumerate()
+        .map(|(i, r)| pair(r, &format!("{name}[{i}]")))
+        .collect()
+}
+
+fn dict<'py>(value: &Bound<'py, PyAny>, name: &str) -> PyResult<Bound<'py, PyDict>> {
+    value
+        .cast::<PyDict>()
+        .cloned()
+        .map_err(|_| config_error(format!("{name}: expected a dict")))
+}
+
+fn key_str(key: &Bound<'_, PyAny>, name: &str) -> PyResult<String> {
+    key.extract()
+        .map_err(|_| config_error(format!("{name}: keys must be str")))
+}
+
+/// Applies a dict of `name -> number(s)` through `SetByName`.
+fn set_from_dict<T: SetByName>(target: &mut T, d: &Bound<'_, PyDict>, name: &str) -> PyResult<()> {
+    for (k, v) in d.iter() {
+        let key = key_str(&k, name)?;
+        let value = numbers(&v, &format!("{name}.{key}"))?;
+        target.set(&key, &value).into_py_result()?;
+    }
+    Ok(())
+}
+
+fn unknown_key(what: &str, key: &str, known: &[&str]) -> PyErr {
+    config_error(format!(
+        "{what}: unknown key {key:?}; expected one of {known:?}"
+    ))
+}
+
+fn parse_bump(value: &Bound<'_, PyAny>, index: usize) -> PyResult<Bump> {
+    let label = format!("terrain.bumps[{index}]");
+    let d = dict(value, &label)?;
+    let mut shape_name: Option<String> = None;
+    let mut center = None;
+    let mut yaw = 0.0;
+    let mut params: Vec<(String, f32)> = Vec::new();
+    for (k, v) in d.iter() {
+        let key = key_str(&k, &label)?;
+        match key.as_str() {
+            "shape" => {
+                shape_name = Some(
+                    v.extract()
+                        .map_err(|_| config_error(format!("{label}.shape: expected a str")))?,
+                )
+            }
+            "center_xy_m" => center = Some(pair(&v, &format!("{label}.center_xy_m"))?),
+            "yaw_rad" => yaw = number(&v, &format!("{label}.yaw_rad"))?,
+            _ => params.push((key.clone(), number(&v, &format!("{label}.{key}"))?)),
+        }
+    }
+    let shape_name =
+        shape_name.ok_or_else(|| config_error(format!("{label}: missing key \"shape\"")))?;
+    let center =
+        center.ok_or_else(|| config_error(format!("{label}: missing key \"center_xy_m\"")))?;
+    let shape = BumpShape::from_named(&shape_name, &params)
+        .map_err(|e| crate::errors::sim_to_py(prefix(e, &label)))?;
+    Ok(Bump {
+        shape,
+        center_xy_m: center,
+        yaw_rad: yaw,
+    })
+}
+
+/// Prefixes an error's name with where it came from.
+fn prefix(error: safenav_sim::Error, label: &str) -> safenav_sim::Error {
+    use safenav_sim::Error as E;
+    match error {
+        E::Value { name, message } => E::Value {
+            name: format!("{label}: {name}"),
+            message,
+        },
+        E::Config { name, message } => E::Config {
+            name: format!("{label}: {name}"),
+            message,
+        },
+        other => other,
+    }
+}
+
+const TERRAIN_KEYS: [&str; 14] = [
+    "size_xy_m",
+    "resolution_m",
+    "origin_xy_m",
+    "undulation_amplitude_m",
+    "undulation_wavelength_m",
+    "slope_xy",
+    "bumps",
+    "rough_patches",
+    "bank",
+    "corridor",
+    "family",
+    "num_classes",
+    "classes",
+    "class_region_size_m",
+];
+
+/// A `TerrainSpec` from its dict form (keys as the Rust fields; `classes` is the
+/// class override). Missing keys keep the flat plane's defaults.
+pub fn parse_terrain_spec(d: &Bound<'_, PyDict>) -> PyResult<TerrainSpec> {
+    let mut spec = TerrainSpec::flat([100.0, 100.0], 0.2);
+    let mut origin_given = false;
+    let mut classes_given = false;
+    for (k, v) in d.iter() {
+        let key = key_str(&k, "terrain")?;
+        let n = format!("terrain.{key}");
+        match key.as_str() {
+            "size_xy_m" => spec.size_xy_m = pair(&v, &n)?,
+            "resolution_m" => spec.resolution_m = number(&v, &n)?,
+            "origin_xy_m" => {
+                spec.origin_xy_m = pair(&v, &n)?;
+                origin_given = true;
+            }
+            "undulation_amplitude_m" => spec.undulation_amplitude_m = number(&v, &n)?,
+            "undulation_wavelength_m" => spec.undulation_wavelength_m = number(&v, &n)?,
+            "slope_xy" => spec.slope_xy = pair(&v, &n)?,
+            "bumps" => {
+                let items: Vec<Bound<'_, PyAny>> = v
+                    .try_iter()
+                    .map_err(|_| config_error(format!("{n}: expected a list of dicts")))?
+                    .collect::<PyResult<_>>()?;
+                spec.bumps = items
+                    .iter()
+                    .enumerate()
+                    .map(|(i, b)| parse_bump(b, i))
+                    .collect::<PyResult<_>>()?;
+            }
+            "rough_patches" if v.is_none() => spec.rough_patches = None,
+            "rough_patches" => {
+                let p = dict(&v, &n)?;
+                let mut r = RoughPatchSpec {
+                    count: 0,
+                    amplitude_range_m: [0.02, 0.05],
+                    wavelength_range_m: [0.5, 2.0],
+                    radius_range_m: [2.0, 5.0],
+                };
+                for (k, v) in p.iter() {
+                    let key = key_str(&k, &n)?;
+                    let m = format!("{n}.{key}");
+                    match key.as_str() {
+                        "count" => {
+                            r.count = v.extract().map_err(|_| {
+                                config_error(format!("{m}: expected a non-negative integer"))
+                            })?
+                        }
+                        "amplitude_range_m" => r.amplitude_range_m = pair(&v, &m)?,
+                        "wavelength_range_m" => r.wavelength_range_m = pair(&v, &m)?,
+                        "radius_range_m" => r.radius_range_m = pair(&v, &m)?,
+                        _ => {
+                            return Err(unknown_key(
+                                &n,
+                                &key,
+                                &[
+                                    "count",
+                                    "amplitude_range_m",
+                                    "wavelength_range_m",
+                                    "radius_range_m",
+                                ],
+                            ))
+                        }
+                    }
+                }
+                spec.rough_patches = Some(r);
+            }
+            "bank" if v.is_none() => spec.bank = None,
+            "bank" => {
+                let p = dict(&v, &n)?;
+                let mut b = BankSpec {
+                    width_m: 3.0,
+                    height_m: 3.0,
+                };
+                for (k, v) in p.iter() {
+                    let key = key_str(&k, &n)?;
+                    let m = format!("{n}.{key}");
+                    match key.as_str() {
+                        "width_m" => b.width_m = number(&v, &m)?,
+                        "height_m" => b.height_m = number(&v, &m)?,
+                        _ => return Err(unknown_key(&n, &key, &["width_m", "height_m"])),
+                    }
+                }
+                spec.bank = Some(b);
+            }
+            "corridor" if v.is_none() => spec.corridor = None,
+            "corridor" => {
+                let p = dict(&v, &n)?;
+                let mut c = CorridorSpec {
+                    centreline_xy_m: Vec::new(),
+                    half_width_m: 10.0,
+                    bank_width_m: 3.0,
+                    bank_height_m: 3.0,
+                };
+                for (k, v) in p.iter() {
+                    let key = key_str(&k, &n)?;
+                    let m = format!("{n}.{key}");
+                    match key.as_str() {
+                        "centreline_xy_m" => c.centreline_xy_m = points(&v, &m)?,
+                        "half_width_m" => c.half_width_m = number(&v, &m)?,
+                        "bank_width_m" => c.bank_width_m = number(&v, &m)?,
+                        "bank_height_m" => c.bank_height_m = number(&v, &m)?,
+                        _ => {
+                            return Err(unknown_key(
+                                &n,
+                                &key,
+                                &[
+                                    "centreline_xy_m",
+                                    "half_width_m",
+                                    "bank_width_m",
+                                    "bank_height_m",
+                                ],
+                            ))
+                        }
+                    }
+                }
+                spec.corridor = Some(c);
+            }
+            "family" => {
+                let name: String = v
+                    .extract()
+                    .map_err(|_| config_error(format!("{n}: expected a str")))?;
+                spec.family = EnvironmentFamily::from_name(&name).into_py_result()?;
+            }
+            "num_classes" => {
+                spec.num_classes = v
+                    .extract()
+                    .map_err(|_| config_error(format!("{n}: expected a positive integer")))?
+            }
+            "classes" if v.is_none() => {
+                spec.class_override = None;
+                classes_given = true;
+            }
+            "classes" => {
+                let items: Vec<Bound<'_, PyAny>> = v
+                    .try_iter()
+                    .map_err(|_| config_error(format!("{n}: expected a list of dicts")))?
+                    .collect::<PyResult<_>>()?;
+                let mut classes = Vec::with_capacity(items.len());
+                for (i, item) in items.iter().enumerate() {
+                    let mut c = ClassProperties::ideal();
+                    set_from_dict(&mut c, &dict(item, &format!("{n}[{i}]"))?, &n)?;
+                    classes.push(c);
+                }
+                spec.class_override = Some(classes);
+                classes_given = true;
+            }
+            "class_region_size_m" => spec.class_region_size_m = number(&v, &n)?,
+            _ => return Err(unknown_key("terrain", &key, &TERRAIN_KEYS)),
+        }
+    }
+    if !origin_given {
+        spec.origin_xy_m = [-spec.size_xy_m[0] / 2.0, -spec.size_xy_m[1] / 2.0];
+    }
+    if !classes_given && spec.num_classes != 1 {
+        // The flat default's single ideal class does not fit other counts: draw them.
+        spec.class_override = None;
+    }
+    Ok(spec)
+}
+
+fn parse_course(d: &Bound<'_, PyDict>) -> PyResult<Course> {
+    let mut c = Course {
+        centreline_xy_m: Vec::new(),
+        half_width_m: 10.0,
+        goal_xy_m: [0.0, 0.0],
+        goal_radius_m: 3.0,
+        goal_min_travel_m: 0.0,
+    };
+    let mut goal_given = false;
+    for (k, v) in d.iter() {
+        let key = key_str(&k, "course")?;
+        let n = format!("course.{key}");
+        match key.as_str() {
+            "centreline_xy_m" => c.centreline_xy_m = points(&v, &n)?,
+            "half_width_m" => c.half_width_m = number(&v, &n)?,
+            "goal_xy_m" => {
+                c.goal_xy_m = pair(&v, &n)?;
+                goal_given = true;
+            }
+            "goal_radius_m" => c.goal_radius_m = number(&v, &n)?,
+            "goal_min_travel_m" => c.goal_min_travel_m = number(&v, &n)?,
+            _ => {
+                return Err(unknown_key(
+                    "course",
+                    &key,
+                    &[
+                        "centreline_xy_m",
+                        "half_width_m",
+                        "goal_xy_m",
+                        "goal_radius_m",
+                        "goal_min_travel_m",
+                    ],
+                ))
+            }
+        }
+    }
+    if !goal_given {
+        if let Some(last) = c.centreline_xy_m.last() {
+            c.goal_xy_m = *last;
+        }
+    }
+    c.validate().into_py_result()?;
+    Ok(c)
+}
+
+fn parse_start(d: &Bound<'_, PyDict>) -> PyResult<StartPose> {
+    let mut s = StartPose {
+        xy_m: [0.0, 0.0],
+        yaw_rad: 0.0,
+        speed_mps: 0.0,
+    };
+    for (k, v) in d.iter() {
+        let key = key_str(&k, "start")?;
+        let n = format!("start.{key}");
+        match key.as_str() {
+            "xy_m" => s.xy_m = pair(&v, &n)?,
+            "yaw_rad" => s.yaw_rad = number(&v, &n)?,
+            "speed_mps" => s.speed_mps = number(&v, &n)?,
+            _ => {
+                return Err(unknown_key(
+                    "start",
+                    &key,
+                    &["xy_m", "yaw_rad", "speed_mps"],
+                ))
+            }
+        }
+    }
+    Ok(s)
+}
+
+fn parse_lidar(d: &Bound<'_, PyDict>) -> PyResult<LidarConfig> {
+    let mut l = LidarConfig::default();
+    set_from_dict(&mut l, d, "lidar")?;
+    l.validate().into_py_result()?;
+    Ok(l)
+}
+
+/// `SimulatorConfig` from `{physics_rate_hz, solver_iterations, control_period_secs,
+/// vehicle: {...}, imu: {...}, limits: {...}, lidar: {...} | None}`; missing keys keep
+/// the defaults (the LiDAR is on unless `lidar` is None).
+fn parse_sim_config(d: &Bound<'_, PyDict>) -> PyResult<SimulatorConfig> {
+    let mut c = SimulatorConfig::default();
+    for (k, v) in d.iter() {
+        let key = key_str(&k, "config")?;
+        let n = format!("config.{key}");
+        match key.as_str() {
+            "control_period_secs" => c.control_period_secs = number(&v, &n)?,
+            "physics_rate_hz" | "solver_iterations" => {
+                c.world.set(&key, &numbers(&v, &n)?).into_py_result()?
+            }
+            "vehicle" => set_from_dict(&mut c.world.vehicle, &dict(&v, &n)?, "vehicle")?,
+            "imu" => set_from_dict(&mut c.world.imu, &dict(&v, &n)?, "imu")?,
+            "limits" => set_from_dict(&mut c.world.limits, &dict(&v, &n)?, "limits")?,
+            "lidar" if v.is_none() => c.lidar = None,
+            "lidar" => c.lidar = Some(parse_lidar(&dict(&v, &n)?)?),
+            _ => {
+                return Err(unknown_key(
+                    "config",
+                    &key,
+                    &[
+                        "control_period_secs",
+                        "physics_rate_hz",
+                        "solver_iterations",
+                        "vehicle",
+                        "imu",
+                        "limits",
+                        "lidar",
+                    ],
+                ))
+            }
+        }
+    }
+    c.validate().into_py_result()?;
+    Ok(c)
+}
+
+// ---- conversions back -------------------------------------------------------------
+
+fn pose7(p: &Pose) -> [f32; 7] {
+    let t = p.translation;
+    let q = p.rotation;
+    [t.x, t.y, t.z, q.x, q.y, q.z, q.w]
+}
+
+fn imu_row(s: &ImuSample, out: &mut Vec<f32>) {
+    out.push(s.time_secs);
+    out.extend(s.specific_force_in_body_mps2);
+    out.extend(s.angular_velocity_in_body_radps);
+    out.extend(s.angular_accel_in_body_radps2);
+}
+
+fn truth_row(s: &VehicleState, out: &mut Vec<f32>) {
+    out.push(s.time_secs);
+    out.extend(s.position_m);
+    out.extend(s.orientation_xyzw);
+    out.extend([s.roll_rad, s.pitch_rad, s.yaw_rad]);
+    out.extend(s.linvel_in_body_mps);
+    out.extend(s.angvel_in_body_radps);
+    out.extend([
+        s.vertical_velocity_mps,
+        s.vertical_accel_mps2,
+        s.roll_accel_radps2,
+        s.pitch_accel_radps2,
+        s.wheels_in_contact as f32,
+    ]);
+}
+
+fn termination_name(t: Option<Termination>) -> Option<&'static str> {
+    t.map(|t| match t {
+        Termination::Rollover => "rollover",
+        Termination::Stuck => "stuck",
+        Termination::OffCourse => "off_course",
+        Termination::GoalReached => "goal_reached",
+        Termination::PhysicsBlowUp => "physics_blow_up",
+    })
+}
+
+/// `(points (N, 4) float32, world_from_sensor (7,) [x, y, z, qx, qy, qz, qw], index)`.
+fn sweep_tuple<'py>(
+    py: Python<'py>,
+    sweep: LidarSweep,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, u64)> {
+    let flat: Vec<f32> = sweep.points_in_sensor.into_iter().flatten().collect();
+    Ok((
+        array2(py, flat, 4)?,
+        PyArray1::from_vec(py, pose7(&sweep.world_from_sensor).to_vec()).into_any(),
+        sweep.sweep_index,
+    ))
+}
+
+// ---- classes ---------------------------------------------------------------------
+
+#[pyclass(name = "Terrain", module = "safenav._core", frozen)]
+pub struct PyTerrain {
+    terrain: Arc<Terrain>,
+}
+
+#[pymethods]
+impl PyTerrain {
+    /// Generates the terrain of `spec` (a dict, see `safenav.sim.TerrainSpec.to_dict`).
+    #[new]
+    #[pyo3(signature = (spec, *, seed))]
+    fn new(py: Python<'_>, spec: &Bound<'_, PyDict>, seed: u64) -> PyResult<Self> {
+        let spec = parse_terrain_spec(spec)?;
+        let terrain = py
+            .detach(|| Terrain::generate(&spec, seed))
+            .into_py_result()?;
+        Ok(Self {
+            terrain: Arc::new(terrain),
+        })
+    }
+
+    /// `(nx, ny)` grid nodes.
+    #[getter]
+    fn grid_shape_xy(&self) -> (usize, usize) {
+        self.terrain.grid_shape_xy()
+    }
+    #[getter]
+    fn resolution_m(&self) -> f32 {
+        self.terrain.resolution_m()
+    }
+    /// World `(x, y)` of node (0, 0).
+    #[getter]
+    fn origin_xy_m(&self) -> (f32, f32) {
+        let o = self.terrain.origin_xy_m();
+        (o[0], o[1])
+    }
+    #[getter]
+    fn seed(&self) -> u64 {
+        self.terrain.seed()
+    }
+
+    /// Heights, `(ny, nx)` float32; node `(iy, ix)` at `origin + (ix, iy) * res`.
+    fn heights_m<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let (nx, _) = self.terrain.grid_shape_xy();
+        array2(py, self.terrain.heights_m().to_vec(), nx)
+    }
+
+    /// Class ids, `(ny, nx)` uint8, indices into `classes()`.
+    fn class_ids<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let (nx, ny) = self.terrain.grid_shape_xy();
+        Ok(PyArray1::from_vec(py, self.terrain.class_ids().to_vec())
+            .reshape([ny, nx])?
+            .into_any())
+    }
+
+    /// The hidden class properties, one dict per class.
+    fn classes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let list = PyList::empty(py);
+        for c in self.terrain.classes() {
+            let d = PyDict::new(py);
+            d.set_item("grip", c.grip)?;
+            d.set_item("side_friction_stiffness", c.side_friction_stiffness)?;
+            d.set_item("micro_roughness_m", c.micro_roughness_m)?;
+            d.set_item("micro_wavelength_m", c.micro_wavelength_m)?;
+            d.set_item("compliance", c.compliance)?;
+            d.set_item("reflectivity", c.reflectivity)?;
+            list.append(d)?;
+        }
+        Ok(list)
+    }
+
+    /// Bilinear heights at world points `(N, 2)` -> `(N,)`.
+    fn height_at<'py>(
+        &self,
+        py: Python<'py>,
+        points_xy: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        let (p, _) = f32_shaped(points_xy, "points_xy", &[None, Some(2)], "(N, 2)")?;
+        let t = &self.terrain;
+        let out = py.detach(|| {
+            p.chunks_exact(2)
+                .map(|q| t.height_at(q[0], q[1]))
+                .collect::<Vec<f32>>()
+        });
+        Ok(PyArray1::from_vec(py, out))
+    }
+}
+
+#[pyclass(name = "Simulator", module = "safenav._core")]
+pub struct PySimulator {
+    inner: Simulator,
+}
+
+#[pymethods]
+impl PySimulator {
+    #[new]
+    #[pyo3(signature = (terrain, *, course, start, config, seed))]
+    fn new(
+        py: Python<'_>,
+        terrain: &Bound<'_, PyTerrain>,
+        course: Option<&Bound<'_, PyDict>>,
+        start: &Bound<'_, PyDict>,
+        config: &Bound<'_, PyDict>,
+        seed: u64,
+    ) -> PyResult<Self> {
+        let course = course.map(parse_course).transpose()?;
+        let start = parse_start(start)?;
+        let config = parse_sim_config(config)?;
+        let terrain = terrain.get().terrain.clone();
+        let inner = py
+            .detach(|| Simulator::new(terrain, course, start, config, seed))
+            .into_py_result()?;
+        Ok(Self { inner })
+    }
+
+    /// A new episode on the same terrain with noise seed `seed`.
+    fn reset(&mut self, py: Python<'_>, seed: u64) -> PyResult<()> {
+        let inner = &mut self.inner;
+        py.detach(|| inner.reset(seed)).into_py_result()
+    }
+
+    /// One control period under `action` `(2,)` `[steer_rad, speed_cmd_mps]`.
+    ///
+    /// Returns a dict: `state` (6,), `imu` (n, 10) (`IMU_COLUMNS`), `truth` (n, 22)
+    /// (`TRUTH_COLUMNS`), `sweeps` (list of `(points (N, 4), pose (7,), index)`),
+    /// `termination` (str or None), `applied_action` (2,), `clamped` (bool),
+    /// `time_secs`, `travel_m`.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        action: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let (a, _) = f32_shaped(
+            action,
+            "action",
+            &[Some(2)],
+            "(2,) [steer_rad, speed_cmd_mps]",
+        )?;
+        let action = [a[0], a[1]];
+        let inner = &mut self.inner;
+        let (out, imu, truth) = py
+            .detach(|| {
+                inner.step(action).map(|out| {
+                    let mut imu = Vec::with_capacity(out.imu.len() * IMU_COLUMNS.len());
+                    out.imu.iter().for_each(|s| imu_row(s, &mut imu));
+                    let mut truth = Vec::with_capacity(out.states.len() * TRUTH_COLUMNS.len());
+                    out.states.iter().for_each(|s| truth_row(s, &mut truth));
+                    (out, imu, truth)
+                })
+            })
+            .into_py_result()?;
+        let d = PyDict::new(py);
+        d.set_item(
+            "state",
+            PyArray1::from_vec(py, self.inner.world().state().planar().to_vec()),
+        )?;
+        d.set_item("imu", array2(py, imu, IMU_COLUMNS.len())?)?;
+        d.set_item("truth", array2(py, truth, TRUTH_COLUMNS.len())?)?;
+        let sweeps = PyList::empty(py);
+        for s in out.sweeps {
+            sweeps.append(sweep_tuple(py, s)?)?;
+        }
+        d.set_item("sweeps", sweeps)?;
+        d.set_item("termination", termination_name(out.termination))?;
+        d.set_item(
+            "applied_action",
+            PyArray1::from_vec(py, out.applied_action.to_vec()),
+        )?;
+        d.set_item("clamped", out.clamped)?;
+        d.set_item("time_secs", self.inner.world().time_secs())?;
+        d.set_item("travel_m", self.inner.world().travel_m())?;
+        Ok(d)
+    }
+
+    /// A sweep from the current pose, `(points (N, 4), pose (7,), index)`, or None
+    /// without a LiDAR.
+    #[allow(clippy::type_complexity)]
+    fn sweep_now<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<Option<(Bound<'py, PyAny>, Bound<'py, PyAny>, u64)>> {
+        let inner = &self.inner;
+        match py.detach(|| inner.sweep_now()) {
+            None => Ok(None),
+            Some(s) => sweep_tuple(py, s).map(Some),
+        }
+    }
+
+    /// The controller state `(6,)` `[x_m, y_m, yaw_rad, vx_mps, vy_mps, yaw_rate_radps]`.
+    fn state<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        PyArray1::from_vec(py, self.inner.world().state().planar().to_vec())
+    }
+
+    /// Ground truth now, `(22,)` (`TRUTH_COLUMNS`).
+    fn truth<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        let mut row = Vec::with_capacity(TRUTH_COLUMNS.len());
+        truth_row(self.inner.world().state(), &mut row);
+        PyArray1::from_vec(py, row)
+    }
+
+    #[getter]
+    fn time_secs(&self) -> f32 {
+        self.inner.world().time_secs()
+    }
+    #[getter]
+    fn travel_m(&self) -> f32 {
+        self.inner.world().travel_m()
+    }
+    #[getter]
+    fn termination(&self) -> Option<&'static str> {
+        termination_name(self.inner.world().termination())
+    }
+    #[getter]
+    fn physics_steps_per_control(&self) -> u64 {
+        self.inner.physics_steps_per_control()
+    }
+    #[getter]
+    fn physics_dt_secs(&self) -> f32 {
+        self.inner.config().world.dt_secs()
+    }
+    #[getter]
+    fn control_period_secs(&self) -> f32 {
+        self.inner.config().control_period_secs
+    }
+    /// `(channels, columns)` of the LiDAR, or None.
+    #[getter]
+    fn lidar_shape(&self) -> Option<(usize, usize)> {
+        self.inner
+            .lidar()
+            .map(|l| (l.config().channels, l.config().columns))
+    }
+    /// The action bounds `([steer_min, speed_min], [steer_max, speed_max])`.
+    #[getter]
+    fn action_bounds(&self) -> ([f32; 2], [f32; 2]) {
+        let p = &self.inner.config().world.vehicle;
+        (
+            [-p.max_steer_rad, -p.max_reverse_speed_mps],
+            [p.max_steer_rad, p.max_forward_speed_mps],
+        )
+    }
+
+    /// Test hook: makes the next step blow up.
+    fn _inject_blow_up_for_tests(&mut self) {
+        self.inner.inject_non_finite_velocity_for_tests();
+    }
+}
+
+#[pyclass(name = "Lidar", module = "safenav._core", frozen)]
+pub struct PyLidar {
+    lidar: Lidar,
+}
+
+#[pymethods]
+impl PyLidar {
+    /// An Ouster-like LiDAR from a dict of `LidarConfig` fields (missing = default).
+    #[new]
+    #[pyo3(signature = (config, *, seed))]
+    fn new(config: &Bound<'_, PyDict>, seed: u64) -> PyResult<Self> {
+        let lidar = Lidar::new(parse_lidar(config)?, seed).into_py_result()?;
+        Ok(Self { lidar })
+    }
+
+    #[getter]
+    fn shape(&self) -> (usize, usize) {
+        (self.lidar.config().channels, self.lidar.config().columns)
+    }
+    #[getter]
+    fn max_range_m(&self) -> f32 {
+        self.lidar.config().max_range_m
+    }
+    #[getter]
+    fn min_range_m(&self) -> f32 {
+        self.lidar.config().min_range_m
+    }
+
+    /// Channel elevations `(channels,)`, radians, channel 0 on top.
+    fn elevations_rad<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        let c = self.lidar.config();
+        PyArray1::from_vec(py, (0..c.channels).map(|k| c.elevation_rad(k)).collect())
+    }
+
+    /// Column azimuths `(columns,)`, radians counter-clockwise from sensor +x.
+    fn azimuths_rad<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        let c = self.lidar.config();
+        PyArray1::from_vec(py, (0..c.columns).map(|k| c.azimuth_rad(k)).collect())
+    }
+
+    /// One sweep from `world_from_sensor` `(7,)` `[x, y, z, qx, qy, qz, qw]`:
+    /// `(points (N, 4) [x, y, z, intensity] in the sensor frame, range image
+    /// (channels, columns), 0 = no return)`.
+    #[pyo3(signature = (terrain, world_from_sensor, *, sweep_index = 0))]
+    fn sweep<'py>(
+        &self,
+        py: Python<'py>,
+        terrain: &Bound<'py, PyTerrain>,
+        world_from_sensor: &Bound<'py, PyAny>,
+        sweep_index: u64,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let (p, _) = f32_shaped(
+            world_from_sensor,
+            "world_from_sensor",
+            &[Some(7)],
+            "(7,) [x, y, z, qx, qy, qz, qw]",
+        )?;
+        crate::conv::ensure_finite(&p, "world_from_sensor")?;
+        let norm = (p[3] * p[3] + p[4] * p[4] + p[5] * p[5] + p[6] * p[6]).sqrt();
+        if (norm - 1.0).abs() > 1e-3 {
+            return Err(crate::errors::value_error(format!(
+                "world_from_sensor: the quaternion must be unit length, got norm {norm}"
+            )));
+        }
+        let pose = Pose::from_parts(
+            Vector::new(p[0], p[1], p[2]),
+            Rotation::from_xyzw(p[3], p[4], p[5], p[6]).normalize(),
+        );
+        let terrain = terrain.get().terrain.clone();
+        let lidar = &self.lidar;
+        let sweep = py.detach(|| {
+            let caster = TerrainRayCaster::new(terrain);
+            lidar.sweep(&caster, pose, sweep_index)
+        });
+        let columns = self.lidar.config().columns;
+        let flat: Vec<f32> = sweep.points_in_sensor.into_iter().flatten().collect();
+        Ok((
+            array2(py, flat, 4)?,
+            array2(py, sweep.range_image_m, columns)?,
+        ))
+    }
+}
+
+/// Checks a terrain spec, a vehicle override dict and a course without generating
+/// anything (scenario loading); raises the matching `SafenavError`.
+#[pyfunction]
+#[pyo3(signature = (terrain, *, vehicle, course))]
+pub fn validate_sim_spec(
+    terrain: &Bound<'_, PyDict>,
+    vehicle: &Bound<'_, PyDict>,
+    course: Option<&Bound<'_, PyDict>>,
+) -> PyResult<()> {
+    parse_terrain_spec(terrain)?.validate().into_py_result()?;
+    let mut v = safenav_sim::vehicle::VehicleParams::default();
+    set_from_dict(&mut v, vehicle, "vehicle")?;
+    v.validate().into_py_result()?;
+    if let Some(c) = course {
+        parse_course(c)?;
+    }
+    Ok(())
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("IMU_COLUMNS", IMU_COLUMNS.to_vec())?;
+    m.add("TRUTH_COLUMNS", TRUTH_COLUMNS.to_vec())?;
+    m.add("BUMP_SHAPES", BumpShape::NAMES.to_vec())?;
+    m.add_class::<PyTerrain>()?;
+    m.add_class::<PySimulator>()?;
+    m.add_class::<PyLidar>()?;
+    m.add_function(wrap_pyfunction!(validate_sim_spec, m)?)?;
+    Ok(())
+}
