@@ -14,14 +14,26 @@ from safenav.cli import main
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
-def test_demo_writes_a_png_and_reports(tmp_path, capsys) -> None:
+def test_costmap_demo_writes_a_png_and_reports(tmp_path, capsys) -> None:
     out = tmp_path / "drive.png"
-    code = main(["demo", "--out", str(out), "--num-samples", "512", "--max-steps", "250"])
+    args = ["demo", "--scenario", "wall_course", "--out", str(out), "--num-samples", "512"]
+    code = main([*args, "--max-steps", "250"])
     text = capsys.readouterr().out
     assert code == 0, text
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "reached goal    yes" in text
     assert not list(tmp_path.glob(".*.tmp")), "the atomic write left a temporary file"
+
+
+def test_simulator_demo_reaches_the_goal_and_reports_table_ii_motion(tmp_path, capsys) -> None:
+    out = tmp_path / "sim.png"
+    code = main(["demo", "--out", str(out), "--num-samples", "512"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "outcome         goal_reached" in text
+    for quantity in ("vertical_velocity_mps", "vertical_accel_mps2", "roll_accel_radps2"):
+        assert quantity in text
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_version_flag() -> None:

@@ -5,8 +5,8 @@ disagreement term, on BEV traversability costmaps, with a Rust core."""
 from safenav._core import __version__
 from safenav.control import (
     CENTRE_FOOTPRINT_M,
-    WHEEL_FOOTPRINT_M,
     TERM_NAMES,
+    WHEEL_FOOTPRINT_M,
     CommandInfo,
     Controller,
     ControllerConfig,
@@ -19,6 +19,7 @@ from safenav.errors import (
     CheckpointError,
     ConfigError,
     InvalidValueError,
+    RecordingError,
     SafenavError,
     ShapeError,
     SimulationError,
@@ -26,9 +27,9 @@ from safenav.errors import (
 
 __all__ = [
     "CENTRE_FOOTPRINT_M",
-    "WHEEL_FOOTPRINT_M",
     "LAYER_NAMES",
     "TERM_NAMES",
+    "WHEEL_FOOTPRINT_M",
     "CheckpointError",
     "CommandInfo",
     "ConfigError",
@@ -39,6 +40,7 @@ __all__ = [
     "EnsembleDynamics",
     "InvalidValueError",
     "KinematicBicycle",
+    "RecordingError",
     "SafenavError",
     "ShapeError",
     "SimulationError",
