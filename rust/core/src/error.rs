@@ -18,6 +18,9 @@ pub enum Error {
     /// An inconsistent configuration (several values that disagree).
     #[error("{name}: {message}")]
     Config { name: String, message: String },
+    /// The simulator's physics produced a non-finite state; the episode cannot go on.
+    #[error("simulation: {message}")]
+    Simulation { message: String },
 }
 
 impl Error {
@@ -39,6 +42,12 @@ impl Error {
     pub fn config(name: &str, message: impl Into<String>) -> Self {
         Error::Config {
             name: name.to_owned(),
+            message: message.into(),
+        }
+    }
+
+    pub fn simulation(message: impl Into<String>) -> Self {
+        Error::Simulation {
             message: message.into(),
         }
     }
@@ -66,5 +75,49 @@ pub fn ensure_positive(name: &str, value: f32) -> Result<()> {
             name,
             format!("must be finite and > 0, got {value}"),
         ))
+    }
+}
+
+/// Checks that a scalar is finite and >= 0.
+pub fn ensure_non_negative(name: &str, value: f32) -> Result<()> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(Error::value(
+            name,
+            format!("must be finite and >= 0, got {value}"),
+        ))
+    }
+}
+
+/// Checks `lo <= value <= hi` (and finiteness).
+pub fn ensure_in_range(name: &str, value: f32, lo: f32, hi: f32) -> Result<()> {
+    if value.is_finite() && (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(Error::value(
+            name,
+            format!("must be in [{lo}, {hi}], got {value}"),
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn validators_name_the_argument() {
+        assert!(ensure_positive("mass_kg", 1.0).is_ok());
+        let err = ensure_positive("mass_kg", -1.0).unwrap_err();
+        assert!(matches!(err, Error::Value { ref name, .. } if name == "mass_kg"));
+        assert!(ensure_positive("x", f32::NAN).is_err());
+        assert!(ensure_non_negative("x", 0.0).is_ok());
+        assert!(ensure_non_negative("x", -0.1).is_err());
+        assert!(ensure_in_range("p", 1.5, 0.0, 1.0).is_err());
+        assert!(ensure_in_range("p", 0.5, 0.0, 1.0).is_ok());
+        let err = ensure_finite("v", &[0.0, f32::INFINITY]).unwrap_err();
+        assert!(err.to_string().contains("flat index 1"));
+        assert_eq!(Error::simulation("NaN pose").to_string(), "simulation: NaN pose");
     }
 }

@@ -52,24 +52,6 @@ pub fn simulation_error(message: String) -> PyErr {
     })
 }
 
-/// Converts a simulator error into its `safenav.errors` class.
-pub fn sim_to_py(error: safenav_sim::Error) -> PyErr {
-    use safenav_sim::Error as E;
-    let message = error.to_string();
-    match error {
-        E::Shape { .. } => shape_error(message),
-        E::Value { .. } => value_error(message),
-        E::Config { .. } => config_error(message),
-        E::Simulation { .. } => simulation_error(message),
-    }
-}
-
-impl<T> IntoPyResult<T> for safenav_sim::Result<T> {
-    fn into_py_result(self) -> PyResult<T> {
-        self.map_err(sim_to_py)
-    }
-}
-
 /// Converts a core error into its `safenav.errors` class.
 pub fn to_py(error: Error) -> PyErr {
     let message = error.to_string();
@@ -77,6 +59,7 @@ pub fn to_py(error: Error) -> PyErr {
         Error::Shape { .. } => shape_error(message),
         Error::Value { .. } => value_error(message),
         Error::Config { .. } => config_error(message),
+        Error::Simulation { .. } => simulation_error(message),
     }
 }
 

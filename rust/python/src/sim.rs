@@ -173,7 +173,7 @@ fn parse_bump(value: &Bound<'_, PyAny>, index: usize) -> PyResult<Bump> {
     let center =
         center.ok_or_else(|| config_error(format!("{label}: missing key \"center_xy_m\"")))?;
     let shape = BumpShape::from_named(&shape_name, &params)
-        .map_err(|e| crate::errors::sim_to_py(prefix(e, &label)))?;
+        .map_err(|e| crate::errors::to_py(prefix(e, &label)))?;
     Ok(Bump {
         shape,
         center_xy_m: center,
