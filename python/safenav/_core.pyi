@@ -7,22 +7,34 @@ import numpy.typing as npt
 _F32 = npt.NDArray[np.float32]
 
 __all__ = [
+    "BUMP_SHAPES",
     "CHUNK_SAMPLES",
+    "IMU_COLUMNS",
     "LAYER_NAMES",
+    "PILLAR_FEATURE_NAMES",
     "TERM_NAMES",
+    "TRUTH_COLUMNS",
     "Controller",
     "Costmap",
     "EnsembleDynamics",
     "KinematicBicycle",
+    "Lidar",
+    "Simulator",
+    "Terrain",
     "__version__",
     "default_config",
     "jensen_renyi_divergence",
+    "pillarize",
+    "validate_sim_spec",
 ]
 
 __version__: str
 TERM_NAMES: list[str]
 LAYER_NAMES: list[str]
 CHUNK_SAMPLES: int
+IMU_COLUMNS: list[str]
+TRUTH_COLUMNS: list[str]
+BUMP_SHAPES: list[str]
 
 @final
 class KinematicBicycle:
@@ -116,3 +128,87 @@ class Controller:
 
 def jensen_renyi_divergence(means: _F32, variances: _F32) -> _F32: ...
 def default_config() -> dict[str, Any]: ...
+
+_Sweep = tuple[_F32, _F32, int]
+
+@final
+class Terrain:
+    def __new__(cls, spec: dict[str, Any], *, seed: int) -> Self: ...
+    @property
+    def grid_shape_xy(self) -> tuple[int, int]: ...
+    @property
+    def resolution_m(self) -> float: ...
+    @property
+    def origin_xy_m(self) -> tuple[float, float]: ...
+    @property
+    def seed(self) -> int: ...
+    def heights_m(self) -> _F32: ...
+    def class_ids(self) -> npt.NDArray[np.uint8]: ...
+    def classes(self) -> list[dict[str, float]]: ...
+    def height_at(self, points_xy: _F32) -> _F32: ...
+
+@final
+class Simulator:
+    def __new__(
+        cls,
+        terrain: Terrain,
+        *,
+        course: dict[str, Any] | None,
+        start: dict[str, Any],
+        config: dict[str, Any],
+        seed: int,
+    ) -> Self: ...
+    def reset(self, seed: int) -> None: ...
+    def step(self, action: _F32) -> dict[str, Any]: ...
+    def sweep_now(self) -> _Sweep | None: ...
+    def state(self) -> _F32: ...
+    def truth(self) -> _F32: ...
+    @property
+    def time_secs(self) -> float: ...
+    @property
+    def travel_m(self) -> float: ...
+    @property
+    def termination(self) -> str | None: ...
+    @property
+    def physics_steps_per_control(self) -> int: ...
+    @property
+    def physics_dt_secs(self) -> float: ...
+    @property
+    def control_period_secs(self) -> float: ...
+    @property
+    def lidar_shape(self) -> tuple[int, int] | None: ...
+    @property
+    def action_bounds(self) -> tuple[list[float], list[float]]: ...
+    def _inject_blow_up_for_tests(self) -> None: ...
+
+@final
+class Lidar:
+    def __new__(cls, config: dict[str, Any], *, seed: int) -> Self: ...
+    @property
+    def shape(self) -> tuple[int, int]: ...
+    @property
+    def max_range_m(self) -> float: ...
+    @property
+    def min_range_m(self) -> float: ...
+    def elevations_rad(self) -> _F32: ...
+    def azimuths_rad(self) -> _F32: ...
+    def sweep(
+        self, terrain: Terrain, world_from_sensor: _F32, *, sweep_index: int = 0
+    ) -> tuple[_F32, _F32]: ...
+
+def validate_sim_spec(
+    terrain: dict[str, Any], *, vehicle: dict[str, Any], course: dict[str, Any] | None
+) -> None: ...
+
+# Perception (safenav.perception.pillars wraps these).
+PILLAR_FEATURE_NAMES: list[str]
+
+def pillarize(
+    points: _F32,
+    *,
+    x_range_m: tuple[float, float],
+    y_range_m: tuple[float, float],
+    z_range_m: tuple[float, float],
+    resolution_m: float,
+    max_points_per_pillar: int | None = None,
+) -> dict[str, Any]: ...

@@ -11,6 +11,7 @@ pub mod error;
 pub mod fastmath;
 pub mod jrd;
 pub mod mppi;
+pub mod pillars;
 pub mod rng;
 
 pub use error::{Error, Result};

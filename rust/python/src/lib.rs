@@ -3,6 +3,8 @@
 
 mod conv;
 mod errors;
+mod perception;
+mod sim;
 
 use std::sync::Arc;
 
@@ -777,5 +779,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyController>()?;
     m.add_function(wrap_pyfunction!(jensen_renyi_divergence, m)?)?;
     m.add_function(wrap_pyfunction!(default_config, m)?)?;
+    sim::register(m)?;
+    m.add_function(wrap_pyfunction!(perception::pillarize, m)?)?;
+    m.add("PILLAR_FEATURE_NAMES", safenav_core::pillars::FEATURE_NAMES.to_vec())?;
     Ok(())
 }
