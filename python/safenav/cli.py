@@ -121,6 +121,258 @@ def _sim_demo(args: argparse.Namespace) -> int:
     return 0 if log.reached_goal else 1
 
 
+# --- safenav dynamics ---------------------------------------------------------------------
+
+
+def _torch_one_thread(args: argparse.Namespace) -> None:
+    import torch
+
+    if args.torch_threads is not None:
+        torch.set_num_threads(args.torch_threads)
+
+
+def _dynamics_collect(args: argparse.Namespace) -> int:
+    from safenav.dynamics.collect import (
+        ActiveExplorationPolicy,
+        CollectionPolicy,
+        RandomPolicy,
+        SinusoidalPolicy,
+        collect_episodes,
+    )
+    from safenav.errors import ConfigError
+
+    policy: CollectionPolicy
+    if args.policy == "active":
+        if args.checkpoint is None:
+            raise ConfigError("--policy active needs --checkpoint (the ensemble to explore with)")
+        policy = ActiveExplorationPolicy(
+            safenav.EnsembleDynamics.from_checkpoint(args.checkpoint),
+            disagreement_weight=args.disagreement_weight,
+            num_threads=args.num_threads,
+        )
+    elif args.policy == "sinusoidal":
+        policy = SinusoidalPolicy()
+    else:
+        policy = RandomPolicy()
+    episodes = collect_episodes(
+        policy,
+        scenario=args.scenario,
+        num_episodes=args.episodes,
+        steps_per_episode=args.steps,
+        seed=args.seed,
+        save_dir=args.out,
+    )
+    steps = sum(episode.num_steps for episode in episodes)
+    print(f"policy          {args.policy} on {args.scenario} (seed {args.seed})")
+    print(f"episodes        {len(episodes)} kept of {args.episodes}, {steps} transitions")
+    print(f"written to      {args.out}")
+    return 0 if episodes else 1
+
+
+def _dynamics_train(args: argparse.Namespace) -> int:
+    from safenav.dynamics.checkpoint import save_checkpoint
+    from safenav.dynamics.collect import read_episodes
+    from safenav.dynamics.data import build_transitions, split_episodes
+    from safenav.dynamics.penn import PENN
+    from safenav.dynamics.training import TrainingConfig, train_penn
+
+    _torch_one_thread(args)
+    episodes = read_episodes(args.data)
+    train, held_out = split_episodes(
+        episodes, held_out_fraction=args.held_out_fraction, seed=args.seed
+    )
+    config = TrainingConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        learning_rate=args.learning_rate,
+        patience=args.patience,
+        seed=args.seed,
+        device=args.device,
+        progress=not args.quiet,
+    )
+    result = train_penn(
+        PENN(num_members=args.members),
+        build_transitions(train),
+        held_out=build_transitions(held_out) if held_out else None,
+        config=config,
+    )
+    path = save_checkpoint(
+        result.model,
+        args.out,
+        training_config=config,
+        extra={
+            "train_episodes": [e.name for e in train],
+            "held_out_episodes": [e.name for e in held_out],
+        },
+    )
+    print(f"episodes        {len(train)} train, {len(held_out)} held out")
+    print(f"samples         {result.num_train_samples} train")
+    print(
+        f"epochs          {len(result.train_loss)} (best {result.best_epoch}), "
+        f"{result.duration_secs:.1f} s"
+    )
+    if result.held_out_nll:
+        print(f"held-out NLL    {result.held_out_nll[result.best_epoch]:.4f}")
+    print(f"checkpoint      {path}")
+    return 0
+
+
+def _dynamics_evaluate(args: argparse.Namespace) -> int:
+    from safenav.dynamics.checkpoint import load_checkpoint
+    from safenav.dynamics.collect import read_episodes
+    from safenav.dynamics.experiments import aggressive_mask
+    from safenav.dynamics.training import evaluate_multi_step, evaluate_one_step
+
+    _torch_one_thread(args)
+    model, _ = load_checkpoint(args.checkpoint)
+    episodes = read_episodes(args.data)
+    from safenav.dynamics.data import build_transitions
+
+    dataset = build_transitions(episodes, history_steps=model.history_steps)
+    one = evaluate_one_step(model, dataset)
+    print(f"episodes        {len(episodes)}, {one.num_samples} samples")
+    print("one-step RMSE   vx {:.4f} m/s, vy {:.4f} m/s, yaw_rate {:.4f} rad/s".format(*one.rmse))
+    print(f"NLL             {one.nll:.4f}")
+    print(f"mean JRD        {one.mean_jrd:.5f}")
+    mask = aggressive_mask(dataset)
+    if mask.any():
+        from safenav.dynamics.experiments import _subset
+
+        aggressive = evaluate_one_step(model, _subset(dataset, mask))
+        print(
+            f"aggressive      {aggressive.num_samples} samples: mean JRD "
+            f"{aggressive.mean_jrd:.5f}, NLL {aggressive.nll:.4f}"
+        )
+    longest = max(episode.num_steps for episode in episodes)
+    if longest >= model.history_steps - 1 + args.horizon_steps:
+        multi = evaluate_multi_step(model, episodes, horizon_steps=args.horizon_steps)
+        print(
+            f"{args.horizon_steps}-step RMSE    vx {multi.rmse[0]:.4f} m/s, vy {multi.rmse[1]:.4f} "
+            f"m/s, yaw_rate {multi.rmse[2]:.4f} rad/s ({multi.num_windows} windows)"
+        )
+    else:
+        print(f"{args.horizon_steps}-step RMSE    n/a (no episode has enough steps)")
+    return 0
+
+
+def _dynamics_experiment(args: argparse.Namespace) -> int:
+    from safenav.dynamics.experiments import run_learning_curves
+
+    _torch_one_thread(args)
+    result = run_learning_curves(
+        budget_steps=args.budget_steps,
+        rounds=args.rounds,
+        seed=args.seed,
+        out_dir=args.out,
+        epochs=args.epochs,
+        steps_per_episode=args.steps_per_episode,
+        disagreement_weight=args.disagreement_weight,
+        held_out_episodes_per_kind=args.held_out_episodes,
+    )
+    print(result.verdict)
+    print(f"csv             {result.csv_path}")
+    print(f"figure          {result.png_path}")
+    print(f"summary         {result.summary_path}")
+    return 0
+
+
+def _dynamics_deploy(args: argparse.Namespace) -> int:
+    from safenav.dynamics.experiments import run_deployment_comparison
+
+    _torch_one_thread(args)
+    results = run_deployment_comparison(
+        args.checkpoint,
+        seed=args.seed,
+        scenario=args.scenario,
+        disagreement_weight=args.disagreement_weight,
+        disagreement_reject=args.disagreement_reject,
+        num_runs=args.runs,
+        max_steps=args.max_steps,
+        num_samples=args.num_samples,
+        num_threads=args.num_threads,
+    )
+    print(f"{'setting':32s} {'mean JRD':>9s} {'failures':>8s} {'speed m/s':>9s}  terminations")
+    for r in results:
+        print(
+            f"{r.label:32s} {np.nanmean(r.mean_jrd):9.5f} {r.failures:5d}/{len(r.terminations):<2d}"
+            f" {np.mean(r.mean_speed_mps):9.2f}  {', '.join(r.terminations)}"
+        )
+    return 0
+
+
+def _add_dynamics(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    dynamics = commands.add_parser(
+        "dynamics", help="collect driving data, train and evaluate the PENN dynamics model"
+    )
+    sub = dynamics.add_subparsers(dest="dynamics_command", required=True)
+
+    def common(parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("--seed", type=int, default=0)
+        parser.add_argument(
+            "--torch-threads", type=int, default=1, help="torch CPU threads (default: 1)"
+        )
+
+    collect = sub.add_parser("collect", help="drive episodes in the simulator and record them")
+    collect.add_argument("--policy", choices=["random", "sinusoidal", "active"], required=True)
+    collect.add_argument("--episodes", type=int, default=10)
+    collect.add_argument("--steps", type=int, default=200, help="control steps per episode")
+    collect.add_argument("--out", required=True, help="folder for the recordings")
+    collect.add_argument("--checkpoint", default=None, help="the PENN for --policy active")
+    collect.add_argument("--scenario", default="open_ground")
+    collect.add_argument("--disagreement-weight", type=float, default=5.0)
+    collect.add_argument("--num-threads", type=int, default=None)
+    common(collect)
+    collect.set_defaults(run=_dynamics_collect)
+
+    train = sub.add_parser("train", help="train a PENN on recorded episodes")
+    train.add_argument("--data", required=True, help="folder of recordings")
+    train.add_argument("--out", required=True, help="checkpoint (.safetensors) to write")
+    train.add_argument("--epochs", type=int, default=100)
+    train.add_argument("--batch-size", type=int, default=256)
+    train.add_argument("--learning-rate", type=float, default=1e-3)
+    train.add_argument("--patience", type=int, default=10)
+    train.add_argument("--members", type=int, default=5)
+    train.add_argument("--held-out-fraction", type=float, default=0.2)
+    train.add_argument("--device", default=None)
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    common(train)
+    train.set_defaults(run=_dynamics_train)
+
+    evaluate = sub.add_parser("evaluate", help="held-out metrics of a checkpoint on recordings")
+    evaluate.add_argument("--checkpoint", required=True)
+    evaluate.add_argument("--data", required=True)
+    evaluate.add_argument("--horizon-steps", type=int, default=30)
+    common(evaluate)
+    evaluate.set_defaults(run=_dynamics_evaluate)
+
+    experiment = sub.add_parser(
+        "experiment", help="learning curves: active vs random vs sinusoidal at equal data"
+    )
+    experiment.add_argument("--out", required=True, help="folder for the CSV, PNG and models")
+    experiment.add_argument("--budget-steps", type=int, default=1500)
+    experiment.add_argument("--rounds", type=int, default=3)
+    experiment.add_argument("--epochs", type=int, default=30)
+    experiment.add_argument("--steps-per-episode", type=int, default=150)
+    experiment.add_argument("--held-out-episodes", type=int, default=3, help="per kind")
+    experiment.add_argument("--disagreement-weight", type=float, default=5.0)
+    common(experiment)
+    experiment.set_defaults(run=_dynamics_experiment)
+
+    deploy = sub.add_parser(
+        "deploy", help="closed loop with the learned PENN: w_D = 0 vs +w_D (deployment)"
+    )
+    deploy.add_argument("--checkpoint", required=True)
+    deploy.add_argument("--scenario", default="q2")
+    deploy.add_argument("--disagreement-weight", type=float, default=5.0)
+    deploy.add_argument("--disagreement-reject", type=float, default=None)
+    deploy.add_argument("--runs", type=int, default=2)
+    deploy.add_argument("--max-steps", type=int, default=400)
+    deploy.add_argument("--num-samples", type=int, default=512)
+    deploy.add_argument("--num-threads", type=int, default=None)
+    common(deploy)
+    deploy.set_defaults(run=_dynamics_deploy)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="safenav", description=safenav.__doc__)
     parser.add_argument("--version", action="version", version=f"safenav {safenav.__version__}")
@@ -149,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="draw sampled rollouts every N steps (default: %(default)s)",
     )
     demo.set_defaults(run=_demo)
+    _add_dynamics(commands)
     return parser
 
 
@@ -157,7 +410,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.run(args))
-    except SafenavError as error:
+    except (SafenavError, FileNotFoundError) as error:
         print(f"safenav: error: {error}", file=sys.stderr)
         return 2
 
