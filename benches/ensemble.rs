@@ -149,6 +149,27 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // The controller's serial rollout of its optimal sequence: one sample.
+    let one_controls: Vec<f32> = (0..HORIZON).flat_map(|t| [steer[t], speed[t]]).collect();
+    let mut one_states = vec![0.0f32; (HORIZON + 1) * STATE_DIM];
+    let mut one_disagreement = vec![0.0f32; HORIZON];
+    group.throughput(Throughput::Elements(HORIZON as u64));
+    group.bench_function("rollout_1x30_e5", |b| {
+        b.iter(|| {
+            let mut chunk = RolloutChunk {
+                num_samples: 1,
+                horizon_steps: HORIZON,
+                first_sample: 0,
+                iteration: 7,
+                seed: 42,
+                controls: black_box(&one_controls),
+                states: &mut one_states,
+                disagreement: &mut one_disagreement,
+            };
+            model.rollout(&start, 0.05, &mut chunk);
+            black_box(&one_states);
+        })
+    });
     group.finish();
 }
 

@@ -42,7 +42,10 @@
 //! AVX-512F the kernel is explicit intrinsics (runtime-detected); elsewhere a portable
 //! version (`multiversion` AVX2+FMA clone or baseline) computes the same fused
 //! multiply-add chain, so every output is bit-identical whatever the chunk size or
-//! path. The per-step JRD is the vectorised SoA kernel in [`crate::jrd`]. Scratch
+//! path. A one-sample rollout (the controller's optimal sequence) runs the layers
+//! vectorised over outputs instead (`dense_single`, the same FMA chains, so the same
+//! bits), not on 15 wasted lanes. The per-step JRD is the vectorised SoA kernel in
+//! [`crate::jrd`]. Scratch
 //! buffers are allocated once per rollout call; the per-step loop does not allocate.
 //! Single thread, 1024 samples x 30 steps x 5 members of 20-40-80-120-40-6: ~43 ms
 //! (~130 GFLOP/s) on one Sapphire Rapids core (`benches/ensemble.rs`).
@@ -319,7 +322,7 @@ impl EnsembleModel {
             }
         }
         ws.block_input(input_dim);
-        self.forward_members(&mut ws);
+        self.forward_members(&mut ws, batch);
         let newest = (self.spec.history_steps - 1) * STEP_FEATURES;
         for m in 0..e {
             let out = &ws.out[m * OUTPUT_DIM * stride..(m + 1) * OUTPUT_DIM * stride];
@@ -336,9 +339,10 @@ impl EnsembleModel {
         Ok(())
     }
 
-    /// Runs every member on the blocked, normalised `ws.input` into `ws.out`
-    /// (`(num_members, OUTPUT_DIM, stride)`, network units, log-std clamped).
-    fn forward_members(&self, ws: &mut Workspace) {
+    /// Runs every member on the blocked, normalised `ws.input` of `samples` samples
+    /// into `ws.out` (`(num_members, OUTPUT_DIM, stride)`, network units, log-std
+    /// clamped). Columns past `samples` are unspecified.
+    fn forward_members(&self, ws: &mut Workspace, samples: usize) {
         let hidden_act = match self.spec.activation {
             Activation::Relu => Act::Relu,
             Activation::Silu => Act::Silu,
@@ -362,10 +366,17 @@ impl EnsembleModel {
                         act: if l == last { Act::Identity } else { hidden_act },
                     };
                     let x: &[f32] = if l == 0 { block_input } else { &ws.cur };
-                    if l == last {
-                        dense_block(view, x, width, &mut out[s0..], stride, width);
+                    let (y, y_row): (&mut [f32], usize) = if l == last {
+                        (&mut out[s0..], stride)
                     } else {
-                        dense_block(view, x, width, &mut ws.next, width, width);
+                        (&mut ws.next, width)
+                    };
+                    if samples == 1 {
+                        dense_single(view, x, width, y, y_row);
+                    } else {
+                        dense_block(view, x, width, y, y_row, width);
+                    }
+                    if l != last {
                         std::mem::swap(&mut ws.cur, &mut ws.next);
                     }
                 }
@@ -681,6 +692,59 @@ fn tile_portable<const R: usize>(
     }
 }
 
+/// One layer for a single sample, column 0 of `x` / `y` (row strides `x_row`, `y_row`):
+/// vectorised over outputs instead of samples, where a [`LANES`]-wide block would
+/// waste all but one lane (the controller's serial rollout of its optimal sequence).
+/// Each output is the same chain `fma(w_i, x_i, ...)` over `i` in order from the bias
+/// as in [`dense_block`], so it is bit-identical to that sample's column there.
+#[multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2+fma"))]
+fn dense_single<'a>(layer: Layer<'a>, x: &[f32], x_row: usize, y: &mut [f32], y_row: usize) {
+    // Wide tiles first: each tile's accumulators form independent FMA chains.
+    let mut o0 = 0;
+    while o0 + 64 <= layer.out_dim {
+        single_tile::<64>(&layer, x, x_row, y, y_row, o0);
+        o0 += 64;
+    }
+    if o0 + 32 <= layer.out_dim {
+        single_tile::<32>(&layer, x, x_row, y, y_row, o0);
+        o0 += 32;
+    }
+    if o0 + 16 <= layer.out_dim {
+        single_tile::<16>(&layer, x, x_row, y, y_row, o0);
+        o0 += 16;
+    }
+    if o0 + 8 <= layer.out_dim {
+        single_tile::<8>(&layer, x, x_row, y, y_row, o0);
+        o0 += 8;
+    }
+    for o in o0..layer.out_dim {
+        single_tile::<1>(&layer, x, x_row, y, y_row, o);
+    }
+}
+
+/// Outputs `o0..o0 + W` of [`dense_single`], accumulators by value (in registers).
+#[inline(always)]
+fn single_tile<const W: usize>(
+    l: &Layer<'_>,
+    x: &[f32],
+    x_row: usize,
+    y: &mut [f32],
+    y_row: usize,
+    o0: usize,
+) {
+    let mut acc: [f32; W] = l.bias[o0..][..W].try_into().expect("W values");
+    for i in 0..l.in_dim {
+        let xi = x[i * x_row];
+        let w: &[f32; W] = l.weight[i * l.out_dim + o0..][..W]
+            .try_into()
+            .expect("W values");
+        acc = std::array::from_fn(|k| w[k].mul_add(xi, acc[k]));
+    }
+    for (k, &a) in acc.iter().enumerate() {
+        y[(o0 + k) * y_row] = activate(l.act, a);
+    }
+}
+
 /// splitmix64 finaliser: a bijective 64-bit mixer.
 fn mix64(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -810,7 +874,7 @@ impl Dynamics for EnsembleModel {
             }
 
             ws.block_input(hist * STEP_FEATURES);
-            self.forward_members(&mut ws);
+            self.forward_members(&mut ws, n);
 
             let gaussians = SoaGaussians {
                 mean: &ws.out,
@@ -938,6 +1002,7 @@ mod tests {
             Error::Shape { name, .. } | Error::Value { name, .. } | Error::Config { name, .. } => {
                 name
             }
+            other => panic!("expected an argument error, got {other:?}"),
         }
     }
 
@@ -1106,6 +1171,9 @@ mod tests {
             (Act::Identity, 40, 6, 48),
             (Act::Silu, 7, 13, 16),
             (Act::Tanh, 33, 17, 32),
+            (Act::Relu, 40, 120, 16),
+            (Act::Identity, 80, 25, 16),
+            (Act::Relu, 20, 127, 16),
         ] {
             let weight = values(1, i * o, 1.0);
             let bias = values(2, o, 1.0);
@@ -1121,6 +1189,15 @@ mod tests {
             dense_block(layer, &x, width, &mut fast, width, width);
             dense_block_portable(layer, &x, width, &mut portable, width, width);
             assert_eq!(fast, portable, "{act:?}");
+            let mut single = vec![f32::NAN; o * width];
+            dense_single(layer, &x, width, &mut single, width);
+            for r in 0..o {
+                assert_eq!(
+                    single[r * width].to_bits(),
+                    fast[r * width].to_bits(),
+                    "{act:?} row {r}"
+                );
+            }
         }
     }
 
@@ -1319,7 +1396,8 @@ mod tests {
             let st = start();
             let (whole_states, whole_d) =
                 run_rollout(&model, &st, &controls_for(0, 128, horizon), 128, horizon, 0);
-            for (first, n) in [(0, 64), (64, 64)] {
+            // n = 1 takes the single-sample kernel.
+            for (first, n) in [(0, 64), (64, 64), (0, 1), (77, 1)] {
                 let (states, d) = run_rollout(
                     &model,
                     &st,
@@ -1374,7 +1452,7 @@ mod tests {
             }
         }
         stride_ws.block_input(input_dim);
-        model.forward_members(&mut stride_ws);
+        model.forward_members(&mut stride_ws, n);
         let stride = stride_ws.stride;
         let (mut means, mut vars) = (vec![0.0; 4 * n * 3], vec![0.0; 4 * n * 3]);
         for m in 0..4 {

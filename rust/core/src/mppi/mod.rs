@@ -526,9 +526,10 @@ fn write_controls(chunk: &mut ChunkBuffers, sequence: &[[f32; ACTION_DIM]]) {
     }
 }
 
-/// `sum_k w_k v_k[t][a]` and `sum_k w_k term_k` (over `w_k > 0`) over one chunk.
-/// Each row is summed in sample order from -0 (as `Iterator::sum` would), but
-/// `ROWS` rows at a time so that their dependent f64 additions overlap.
+/// `sum_k w_k v_k[t][a]` and `sum_k w_k term_k` (over `w_k > 0`) over one chunk, each
+/// row summed as in [`row_sums`], `ROWS` rows at a time so that their additions
+/// overlap. The order of additions is fixed by the code, so every clone agrees.
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2+fma"))]
 fn weighted_sums(chunk: &ChunkBuffers, weights: &[f32]) -> (Vec<f64>, [f64; NUM_TERMS]) {
     let n = chunk.num_samples;
     let weights = &weights[..n];
@@ -549,21 +550,107 @@ fn weighted_sums(chunk: &ChunkBuffers, weights: &[f32]) -> (Vec<f64>, [f64; NUM_
 }
 
 const ROWS: usize = 8;
+/// Partial sums per row in [`row_sums`]: sample `k` goes to lane `k % SUM_LANES`.
+const SUM_LANES: usize = 8;
 
-/// `sum_k rows[r][k] * weights[k]` in f64 for each row, skipping `weights[k] <= 0`
-/// if `positive_only`.
+/// `sum_k rows[r][k] * weights[k]` in f64 for each row, counting only `weights[k] > 0`
+/// if `positive_only` (their rows may hold infinities). Lane `j` sums samples
+/// `k = j (mod SUM_LANES)` in order from -0, then the lanes are added pairwise,
+/// `((l0 + l1) + (l2 + l3)) + ((l4 + l5) + (l6 + l7))`: vector-friendly, and a pure
+/// function of the chunk's values, so independent of threads and of the target.
 #[inline(always)]
 fn row_sums<const R: usize>(rows: [&[f32]; R], weights: &[f32], positive_only: bool) -> [f64; R] {
-    let mut sums = [-0.0f64; R];
-    for (k, w) in weights.iter().enumerate() {
-        let keep = !positive_only || *w > 0.0;
-        if !keep {
-            continue;
-        }
-        let w = *w as f64;
-        for (sum, row) in sums.iter_mut().zip(&rows) {
-            *sum += (row[k] as f64) * w;
+    let n = weights.len();
+    let rows = rows.map(|row| &row[..n]);
+    let mut acc = [[-0.0f64; SUM_LANES]; R];
+    let full = n - n % SUM_LANES;
+    for k0 in (0..full).step_by(SUM_LANES) {
+        let w32: &[f32; SUM_LANES] = weights[k0..][..SUM_LANES].try_into().expect("lanes");
+        let w: [f64; SUM_LANES] = std::array::from_fn(|j| w32[j] as f64);
+        // A select, not a skip, so the loop vectorises; it still drops `inf * 0`.
+        let keep: [bool; SUM_LANES] = std::array::from_fn(|j| !positive_only || w32[j] > 0.0);
+        for (acc_r, row) in acc.iter_mut().zip(&rows) {
+            let x: &[f32; SUM_LANES] = row[k0..][..SUM_LANES].try_into().expect("lanes");
+            *acc_r = std::array::from_fn(|j| {
+                let term = x[j] as f64 * w[j];
+                acc_r[j] + if keep[j] { term } else { 0.0 }
+            });
         }
     }
-    sums
+    for k in full..n {
+        let (w, j) = (weights[k], k - full);
+        for (acc_r, row) in acc.iter_mut().zip(&rows) {
+            let term = row[k] as f64 * w as f64;
+            acc_r[j] += if !positive_only || w > 0.0 { term } else { 0.0 };
+        }
+    }
+    acc.map(|a| ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7])))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Scalar reference of the documented lane order.
+    fn lane_reference(row: &[f32], weights: &[f32], positive_only: bool) -> f64 {
+        let mut lanes = [-0.0f64; SUM_LANES];
+        for (k, (&x, &w)) in row.iter().zip(weights).enumerate() {
+            if !positive_only || w > 0.0 {
+                lanes[k % SUM_LANES] += x as f64 * w as f64;
+            } else {
+                lanes[k % SUM_LANES] += 0.0;
+            }
+        }
+        let l = lanes;
+        ((l[0] + l[1]) + (l[2] + l[3])) + ((l[4] + l[5]) + (l[6] + l[7]))
+    }
+
+    #[test]
+    fn row_sums_match_lane_reference_and_exact_sum() {
+        let mut state = 0x9E37_79B9u64;
+        let mut next = || {
+            state = crate::rng::mix64(state);
+            (state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+        };
+        for n in [0usize, 1, 7, 8, 9, 37, 128] {
+            let weights: Vec<f32> = (0..n)
+                .map(|k| if k % 5 == 3 { 0.0 } else { next().abs() })
+                .collect();
+            let rows: Vec<Vec<f32>> = (0..3)
+                .map(|r| {
+                    (0..n)
+                        .map(|k| {
+                            // Infinite costs only where the weight is 0 (infeasible).
+                            if r == 2 && k % 5 == 3 {
+                                f32::INFINITY
+                            } else {
+                                10.0 * next()
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            let refs: [&[f32]; 3] = std::array::from_fn(|r| rows[r].as_slice());
+            let got = row_sums(refs, &weights, true);
+            let got_all = row_sums([refs[0]], &weights, false);
+            assert_eq!(
+                got_all[0].to_bits(),
+                lane_reference(&rows[0], &weights, false).to_bits()
+            );
+            for r in 0..3 {
+                let want = lane_reference(&rows[r], &weights, true);
+                assert_eq!(got[r].to_bits(), want.to_bits(), "n {n} row {r}");
+                let exact: f64 = rows[r]
+                    .iter()
+                    .zip(&weights)
+                    .filter(|(_, &w)| w > 0.0)
+                    .map(|(&x, &w)| x as f64 * w as f64)
+                    .sum();
+                assert!(
+                    (got[r] - exact).abs() <= 1e-12 * (1.0 + exact.abs()),
+                    "n {n}"
+                );
+            }
+        }
+    }
 }
