@@ -11,37 +11,25 @@
 //! read off one run. `SAFENAV_BENCH_CHECKPOINT`, if set, is ignored here: the
 //! Python benchmark covers trained checkpoints.
 
+mod common;
+
 use std::hint::black_box;
 use std::sync::Arc;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use safenav_core::costmap::Costmap;
-use safenav_core::dynamics::{
-    Activation, Dynamics, EnsembleLayer, EnsembleModel, EnsembleSpec, KinematicBicycle, Propagation,
-};
+use safenav_core::dynamics::{Dynamics, KinematicBicycle, Propagation};
 use safenav_core::mppi::config::WHEEL_FOOTPRINT_M;
 use safenav_core::mppi::{Controller, ControllerConfig, ReferencePath};
-
-/// Deterministic values in `[-scale, scale)` (xorshift; benches need no quality).
-fn fill(state: &mut u64, len: usize, scale: f32) -> Vec<f32> {
-    (0..len)
-        .map(|_| {
-            *state ^= *state << 13;
-            *state ^= *state >> 7;
-            *state ^= *state << 17;
-            ((*state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
-        })
-        .collect()
-}
 
 fn costmap() -> Costmap {
     let (rows, cols) = (200, 200);
     let mut rng = 42u64;
-    let stable: Vec<f32> = fill(&mut rng, rows * cols, 0.5)
+    let stable: Vec<f32> = common::fill(&mut rng, rows * cols, 0.5)
         .iter()
         .map(|v| v + 0.5)
         .collect();
-    let std: Vec<f32> = fill(&mut rng, rows * cols, 0.1)
+    let std: Vec<f32> = common::fill(&mut rng, rows * cols, 0.1)
         .iter()
         .map(|v| v + 0.1)
         .collect();
@@ -63,34 +51,6 @@ fn costmap() -> Costmap {
         1.0,
     )
     .expect("valid map")
-}
-
-fn kim_penn() -> EnsembleModel {
-    let widths = [20usize, 40, 80, 120, 40, 6];
-    let members = 5;
-    let mut rng = 7u64;
-    let layers = widths
-        .windows(2)
-        .map(|w| EnsembleLayer {
-            in_dim: w[0],
-            out_dim: w[1],
-            weight: fill(&mut rng, members * w[0] * w[1], (1.0 / w[0] as f32).sqrt()),
-            bias: fill(&mut rng, members * w[1], 0.05),
-        })
-        .collect();
-    let spec = EnsembleSpec {
-        num_members: members,
-        history_steps: 4,
-        activation: Activation::Relu,
-        input_mean: vec![0.0; 20],
-        input_std: [10.0, 5.0, 1.0, 1.0, 10.0].repeat(4),
-        output_mean: vec![0.0; 3],
-        output_std: vec![1.0, 0.5, 0.2],
-        log_std_min: -20.0,
-        log_std_max: 1.0,
-        propagation: Propagation::Mean,
-    };
-    EnsembleModel::new(spec, layers).expect("valid ensemble")
 }
 
 fn controller(
@@ -122,7 +82,7 @@ fn bench(c: &mut Criterion) {
     group.sample_size(30);
     let kinematic: Arc<dyn Dynamics> =
         Arc::new(KinematicBicycle::new(2.7, 0.6, 0.5).expect("valid"));
-    let penn: Arc<dyn Dynamics> = Arc::new(kim_penn());
+    let penn: Arc<dyn Dynamics> = Arc::new(common::kim_penn(7, Propagation::Mean));
     let centre = ControllerConfig::default().footprint_m;
     let cases = [
         (

@@ -6,56 +6,20 @@
 //! the threads). `ensemble/rollout_1024x30_e5_one_chunk` runs the same work as a single
 //! chunk of 1024. The achieved network GFLOP/s is printed once per bench.
 
+mod common;
+
 use std::hint::black_box;
 use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use safenav_core::dynamics::ensemble::{
-    Activation, EnsembleLayer, EnsembleModel, EnsembleSpec, Propagation,
-};
+use safenav_core::dynamics::ensemble::{EnsembleModel, Propagation};
 use safenav_core::dynamics::{Dynamics, RolloutChunk, RolloutStart, ACTION_DIM, STATE_DIM};
 
 const SAMPLES: usize = 1024;
 const HORIZON: usize = 30;
-const MEMBERS: usize = 5;
-const WIDTHS: [usize; 6] = [20, 40, 80, 120, 40, 6];
-
-/// Deterministic uniform values in `[-scale, scale)` (xorshift; benches need no quality).
-fn fill(state: &mut u64, len: usize, scale: f32) -> Vec<f32> {
-    (0..len)
-        .map(|_| {
-            *state ^= *state << 13;
-            *state ^= *state >> 7;
-            *state ^= *state << 17;
-            ((*state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
-        })
-        .collect()
-}
 
 fn model() -> EnsembleModel {
-    let mut rng = 0x1234_5678_9abc_def0u64;
-    let layers = WIDTHS
-        .windows(2)
-        .map(|w| EnsembleLayer {
-            in_dim: w[0],
-            out_dim: w[1],
-            weight: fill(&mut rng, MEMBERS * w[0] * w[1], (1.0 / w[0] as f32).sqrt()),
-            bias: fill(&mut rng, MEMBERS * w[1], 0.1),
-        })
-        .collect();
-    let spec = EnsembleSpec {
-        num_members: MEMBERS,
-        history_steps: 4,
-        activation: Activation::Relu,
-        input_mean: vec![0.0; 20],
-        input_std: [10.0, 5.0, 1.0, 0.5, 10.0].repeat(4),
-        output_mean: vec![0.0; 3],
-        output_std: vec![0.1, 0.05, 0.02],
-        log_std_min: -20.0,
-        log_std_max: 1.0,
-        propagation: Propagation::RandomMemberPerStep,
-    };
-    EnsembleModel::new(spec, layers).expect("valid bench model")
+    common::kim_penn(0x1234_5678_9abc_def0, Propagation::RandomMemberPerStep)
 }
 
 fn run(
@@ -86,8 +50,8 @@ fn run(
 fn bench(c: &mut Criterion) {
     let model = model();
     let mut rng = 99u64;
-    let steer = fill(&mut rng, SAMPLES * HORIZON, 0.4);
-    let speed: Vec<f32> = fill(&mut rng, SAMPLES * HORIZON, 1.0)
+    let steer = common::fill(&mut rng, SAMPLES * HORIZON, 0.4);
+    let speed: Vec<f32> = common::fill(&mut rng, SAMPLES * HORIZON, 1.0)
         .iter()
         .map(|v| 6.0 + v)
         .collect();
