@@ -118,6 +118,9 @@ mod tests {
         assert!(ensure_in_range("p", 0.5, 0.0, 1.0).is_ok());
         let err = ensure_finite("v", &[0.0, f32::INFINITY]).unwrap_err();
         assert!(err.to_string().contains("flat index 1"));
-        assert_eq!(Error::simulation("NaN pose").to_string(), "simulation: NaN pose");
+        assert_eq!(
+            Error::simulation("NaN pose").to_string(),
+            "simulation: NaN pose"
+        );
     }
 }

@@ -781,6 +781,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(default_config, m)?)?;
     sim::register(m)?;
     m.add_function(wrap_pyfunction!(perception::pillarize, m)?)?;
-    m.add("PILLAR_FEATURE_NAMES", safenav_core::pillars::FEATURE_NAMES.to_vec())?;
+    m.add(
+        "PILLAR_FEATURE_NAMES",
+        safenav_core::pillars::FEATURE_NAMES.to_vec(),
+    )?;
     Ok(())
 }

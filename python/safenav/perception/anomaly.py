@@ -1,0 +1,482 @@
+"""Unfamiliar-terrain detection by positive-unlabeled learning (Seo et al., ScaTE-like;
+REFERENCE §5): cells the vehicle drove over are positive, every other observed cell is
+unlabeled; a small classifier on per-cell geometry, trained with the non-negative PU
+risk (nnPU, Kiryo et al. 2017), scores how much a cell looks like driven terrain. The
+`track` layer is `1 - p(familiar)`; cells with no points read 1 (nothing seen).
+
+Per-cell features (`FEATURE_NAMES`) from one sweep, in the sweep's own (sensor) grid:
+the cell's mean, std and `max - min` of point z, the slope and plane-residual
+roughness of a least-squares plane over the 3 x 3 window of cell-top heights, the
+window's step (`max - min` of cell-top heights) and `log(1 + point count)`.
+
+The nnPU risk with the sigmoid loss `l(z, y) = sigmoid(-y z)` and class prior `pi`
+(the share of positives among the unlabeled cells):
+`R = pi E_p[l(g, +1)] + max(0, E_u[l(g, -1)] - pi E_p[l(g, -1)])`; when the negative
+part drops below `-beta` the step instead descends `-gamma` times it (Kiryo et al.'s
+Algorithm 1), which stops the flexible model from overfitting the positives. The score
+`sigmoid(g)` ranks cells; it is not a calibrated probability.
+
+Checkpoints: one safetensors file (float32 tensors, JSON metadata, a sha256 of the
+tensors), written atomically; `AnomalyModel.load` raises `CheckpointError` for a
+truncated, corrupted or foreign file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import itertools
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import safetensors
+import safetensors.numpy
+import torch
+from torch import Tensor, nn
+
+import safenav
+from safenav.dynamics.checkpoint import _check_container, _digest
+from safenav.errors import CheckpointError, ConfigError, ShapeError
+from safenav.io import atomic_write
+from safenav.perception.baselines import SweepStats, checked_sweep, surface_terms
+from safenav.perception.pillars import PillarConfig
+
+__all__ = [
+    "FEATURE_NAMES",
+    "AnomalyConfig",
+    "AnomalyModel",
+    "CellFeatures",
+    "auroc",
+    "cell_features",
+    "nnpu_risk",
+]
+
+FEATURE_NAMES: tuple[str, ...] = (
+    "mean_z_m",
+    "std_z_m",
+    "cell_step_m",
+    "slope_rad",
+    "roughness_m",
+    "window_step_m",
+    "log_count",
+)
+NUM_CELL_FEATURES = len(FEATURE_NAMES)
+KIND = "safenav.anomaly"
+FORMAT_VERSION = "1"
+
+_F32 = npt.NDArray[np.float32]
+_F64 = npt.NDArray[np.float64]
+_BOOL = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True, eq=False)
+class CellFeatures:
+    """`values` `(rows, cols, 7)` float32 (`FEATURE_NAMES`; 0 where unobserved),
+    `observed` `(rows, cols)` bool (cells with at least one point), and the sweep's
+    point accounting."""
+
+    values: _F32
+    observed: _BOOL
+    stats: SweepStats
+
+
+def cell_features(
+    points: Any, *, grid: PillarConfig | None = None, window_cells: int = 3
+) -> CellFeatures:
+    """Per-cell geometric features of one sweep `(N, 4)` on `grid` (its frame; the
+    `PillarConfig` window and z range). NaN / inf points are dropped and counted.
+
+    Raises:
+        ShapeError: `points` is not `(N, 4)`.
+    """
+    grid = PillarConfig() if grid is None else grid
+    sweep, num_non_finite = checked_sweep(points)
+    rows, cols = grid.grid_shape
+    res = float(grid.resolution_m)
+    x0, y0 = grid.origin_m
+    xyz = sweep[:, :3].astype(np.float64)
+    col = np.floor((xyz[:, 0] - x0) / res)
+    row = np.floor((xyz[:, 1] - y0) / res)
+    z = xyz[:, 2]
+    inside = (
+        (col >= 0)
+        & (col < cols)
+        & (row >= 0)
+        & (row < rows)
+        & (z >= grid.z_range_m[0])
+        & (z < grid.z_range_m[1])
+    )
+    cell = (row[inside] * cols + col[inside]).astype(np.int64)
+    z = z[inside]
+    size = rows * cols
+    count = np.bincount(cell, minlength=size).astype(np.float64)
+    observed = count > 0
+    safe = np.maximum(count, 1.0)
+    mean = np.bincount(cell, weights=z, minlength=size) / safe
+    second = np.bincount(cell, weights=(z - mean[cell]) ** 2, minlength=size) / safe
+    top = np.full(size, -np.inf)
+    bottom = np.full(size, np.inf)
+    np.maximum.at(top, cell, z)
+    np.minimum.at(bottom, cell, z)
+    heights = np.where(observed, top, np.nan).reshape(rows, cols)
+    terms = surface_terms(heights, resolution_m=res, window_cells=window_cells)
+    features = np.stack(
+        [
+            mean,
+            np.sqrt(second),
+            np.where(observed, top - bottom, 0.0),
+            terms.slope_rad.reshape(-1),
+            terms.roughness_m.reshape(-1),
+            terms.step_m.reshape(-1),
+            np.log1p(count),
+        ],
+        axis=1,
+    )
+    # Slope / roughness need 3 known neighbours; an isolated cell reads as flat there.
+    features = np.where(observed[:, None] & np.isfinite(features), features, 0.0)
+    stats = SweepStats(
+        num_points=int(sweep.shape[0]) + num_non_finite,
+        num_non_finite=num_non_finite,
+        num_outside=int(sweep.shape[0] - cell.size),
+        num_used=int(cell.size),
+    )
+    return CellFeatures(
+        values=features.reshape(rows, cols, NUM_CELL_FEATURES).astype(np.float32),
+        observed=observed.reshape(rows, cols),
+        stats=stats,
+    )
+
+
+def auroc(scores: Any, labels: Any) -> float:
+    """Area under the ROC curve of `scores` `(N,)` for binary `labels` `(N,)` (1 =
+    positive): the Mann-Whitney probability that a positive outscores a negative,
+    ties counting one half. NaN if either class is empty."""
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    y = np.asarray(labels).reshape(-1).astype(bool)
+    if s.shape != y.shape:
+        raise ShapeError(f"scores/labels: expected one shape, got {s.shape} and {y.shape}")
+    num_pos, num_neg = int(y.sum()), int((~y).sum())
+    if num_pos == 0 or num_neg == 0:
+        return float("nan")
+    order = np.argsort(s, kind="stable")
+    sorted_s = s[order]
+    ranks = np.empty(s.size)
+    # Average ranks (1-based) over ties.
+    boundaries = np.r_[0, np.flatnonzero(np.diff(sorted_s)) + 1, s.size]
+    for start, stop in itertools.pairwise(boundaries):
+        ranks[order[start:stop]] = 0.5 * (start + 1 + stop)
+    u = ranks[y].sum() - num_pos * (num_pos + 1) / 2
+    return float(u / (num_pos * num_neg))
+
+
+def nnpu_risk(
+    positive_logits: Tensor,
+    unlabeled_logits: Tensor,
+    *,
+    class_prior: float,
+    beta: float = 0.0,
+    gamma: float = 1.0,
+) -> tuple[Tensor, Tensor]:
+    """`(risk, objective)`: the nnPU risk (sigmoid loss) and what to descend, which
+    is `-gamma * (negative part)` when the negative part is below `-beta` (Kiryo et
+    al.), else the risk itself."""
+    risk_positive = class_prior * torch.sigmoid(-positive_logits).mean()
+    negative = (
+        torch.sigmoid(unlabeled_logits).mean() - class_prior * torch.sigmoid(positive_logits).mean()
+    )
+    risk = risk_positive + torch.clamp(negative, min=0.0)
+    objective = -gamma * negative if bool(negative < -beta) else risk_positive + negative
+    return risk, objective
+
+
+@dataclass(frozen=True)
+class AnomalyConfig:
+    """Classifier and training settings. `hidden_units = 0` is logistic regression;
+    `class_prior` is the share of familiar cells among the unlabeled ones."""
+
+    hidden_units: int = 16
+    class_prior: float = 0.5
+    num_steps: int = 400
+    batch_size: int = 1024
+    learning_rate: float = 1e-2
+    weight_decay: float = 1e-4
+    beta: float = 0.0
+    gamma: float = 1.0
+    window_cells: int = 3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.class_prior < 1.0:
+            raise ConfigError(f"class_prior: must be in (0, 1), got {self.class_prior}")
+        if self.hidden_units < 0 or self.num_steps < 0 or self.batch_size < 1:
+            raise ConfigError(
+                "hidden_units, num_steps must be >= 0 and batch_size >= 1, got "
+                f"{self.hidden_units}, {self.num_steps}, {self.batch_size}"
+            )
+        if self.window_cells < 3 or self.window_cells % 2 == 0:
+            raise ConfigError(f"window_cells: must be odd and >= 3, got {self.window_cells}")
+
+
+class _Classifier(nn.Module):
+    feature_mean: Tensor
+    feature_std: Tensor
+
+    def __init__(self, hidden_units: int) -> None:
+        super().__init__()
+        if hidden_units > 0:
+            self.net: nn.Module = nn.Sequential(
+                nn.Linear(NUM_CELL_FEATURES, hidden_units),
+                nn.ReLU(),
+                nn.Linear(hidden_units, 1),
+            )
+        else:
+            self.net = nn.Linear(NUM_CELL_FEATURES, 1)
+        self.register_buffer("feature_mean", torch.zeros(NUM_CELL_FEATURES))
+        self.register_buffer("feature_std", torch.ones(NUM_CELL_FEATURES))
+
+    def forward(self, features: Tensor) -> Tensor:
+        """`(N, 7)` -> logits `(N,)` (positive: familiar)."""
+        out: Tensor = self.net((features - self.feature_mean) / self.feature_std)
+        return out[:, 0]
+
+
+def _features(name: str, value: Any) -> Tensor:
+    array = np.asarray(value, dtype=np.float32)
+    if array.ndim != 2 or array.shape[1] != NUM_CELL_FEATURES:
+        raise ShapeError(f"{name}: expected shape (N, {NUM_CELL_FEATURES}), got {array.shape}")
+    if not np.isfinite(array).all():
+        raise ShapeError(f"{name}: must be finite")
+    return torch.from_numpy(np.ascontiguousarray(array))
+
+
+class AnomalyModel:
+    """The PU classifier: `fit` on positive and unlabeled cell features, then
+    `unfamiliar(features)` or `track_layer(points)`."""
+
+    def __init__(self, config: AnomalyConfig | None = None) -> None:
+        self.config = AnomalyConfig() if config is None else config
+        torch.manual_seed(self.config.seed)
+        self._classifier = _Classifier(self.config.hidden_units).eval()
+        self.history: list[float] = []
+        """The nnPU risk at each training step."""
+
+    @classmethod
+    def fit(
+        cls, positive: Any, unlabeled: Any, *, config: AnomalyConfig | None = None
+    ) -> AnomalyModel:
+        """Trains on positive `(P, 7)` and unlabeled `(U, 7)` cell features (e.g.
+        `CellFeatures.values[mask]`): Adam on mini-batches drawn from both sets."""
+        model = cls(config)
+        cfg = model.config
+        xp, xu = _features("positive", positive), _features("unlabeled", unlabeled)
+        if xp.shape[0] == 0 or xu.shape[0] == 0:
+            raise ShapeError("positive/unlabeled: need at least one cell of each")
+        classifier = model._classifier
+        both = torch.cat([xp, xu])
+        classifier.feature_mean.copy_(both.mean(dim=0))
+        if both.shape[0] > 1:
+            classifier.feature_std.copy_(both.std(dim=0).clamp_min(1e-6))
+        generator = torch.Generator().manual_seed(cfg.seed)
+        optimiser = torch.optim.Adam(
+            classifier.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay
+        )
+        classifier.train()
+        # A tiny model: thread hand-offs cost more than they save, and on a busy
+        # machine far more, so it trains on one thread (restored afterwards).
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            model._train(xp, xu, generator, optimiser)
+        finally:
+            torch.set_num_threads(threads)
+        classifier.eval()
+        return model
+
+    def _train(
+        self, xp: Tensor, xu: Tensor, generator: torch.Generator, optimiser: torch.optim.Optimizer
+    ) -> None:
+        cfg, classifier = self.config, self._classifier
+        for _ in range(cfg.num_steps):
+            bp = torch.randint(
+                0, xp.shape[0], (min(cfg.batch_size, xp.shape[0]),), generator=generator
+            )
+            bu = torch.randint(
+                0, xu.shape[0], (min(cfg.batch_size, xu.shape[0]),), generator=generator
+            )
+            risk, objective = nnpu_risk(
+                classifier(xp[bp]),
+                classifier(xu[bu]),
+                class_prior=cfg.class_prior,
+                beta=cfg.beta,
+                gamma=cfg.gamma,
+            )
+            optimiser.zero_grad()
+            objective.backward()  # type: ignore[no-untyped-call]
+            optimiser.step()
+            self.history.append(float(risk.detach()))
+
+    def familiar(self, features: Any) -> _F32:
+        """`p(familiar)` `(N,)` float32 of cell features `(N, 7)`."""
+        x = _features("features", features)
+        with torch.no_grad():
+            return torch.sigmoid(self._classifier(x)).numpy().astype(np.float32)
+
+    def unfamiliar(self, features: Any) -> _F32:
+        """`1 - p(familiar)` `(N,)` float32."""
+        return np.asarray(1.0 - self.familiar(features), dtype=np.float32)
+
+    def track_layer(
+        self, points: Any, *, grid: PillarConfig | None = None
+    ) -> tuple[_F32, SweepStats]:
+        """The `(rows, cols)` unfamiliar-terrain probability of one sweep on `grid`
+        (unobserved cells: 1) and the sweep's point accounting."""
+        features = cell_features(points, grid=grid, window_cells=self.config.window_cells)
+        rows, cols = features.observed.shape
+        out = np.ones(rows * cols, dtype=np.float32)
+        observed = features.observed.reshape(-1)
+        if observed.any():
+            out[observed] = self.unfamiliar(
+                features.values.reshape(-1, NUM_CELL_FEATURES)[observed]
+            )
+        return out.reshape(rows, cols), features.stats
+
+    # Checkpoints ------------------------------------------------------------------
+
+    def tensors(self) -> dict[str, npt.NDArray[np.float32]]:
+        """The classifier's state dict as float32 numpy arrays."""
+        return {
+            name: np.ascontiguousarray(value.detach().cpu().numpy(), dtype=np.float32)
+            for name, value in self._classifier.state_dict().items()
+        }
+
+    @classmethod
+    def from_tensors(
+        cls, tensors: Mapping[str, npt.NDArray[Any]], config: AnomalyConfig, *, path: Path
+    ) -> AnomalyModel:
+        model = cls(config)
+        state = model._classifier.state_dict()
+        if set(tensors) != set(state) or any(
+            tuple(tensors[name].shape) != tuple(state[name].shape) for name in state
+        ):
+            raise CheckpointError(
+                f"{path}: anomaly tensors {sorted((k, v.shape) for k, v in tensors.items())} "
+                f"do not match the config {config}"
+            )
+        model._classifier.load_state_dict(
+            {name: torch.from_numpy(np.array(value)) for name, value in tensors.items()}
+        )
+        model._classifier.eval()
+        return model
+
+    def save(self, path: str | os.PathLike[str], *, extra: Mapping[str, Any] | None = None) -> Path:
+        """Writes the model atomically to a safetensors file; returns `path`."""
+        tensors = self.tensors()
+        metadata = {
+            "kind": KIND,
+            "format_version": FORMAT_VERSION,
+            "safenav_version": safenav.__version__,
+            "config": _json(dataclasses.asdict(self.config), name="config"),
+            "feature_names": _json(list(FEATURE_NAMES), name="feature_names"),
+            "extra": _json(None if extra is None else dict(extra), name="extra"),
+        }
+        return save_safetensors(path, tensors, metadata)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> AnomalyModel:
+        """Reads a model written by `save`.
+
+        Raises:
+            FileNotFoundError: no file; CheckpointError: truncated, corrupted, not an
+                anomaly model, or an unknown format version.
+        """
+        tensors, metadata, where = load_safetensors(path, kind=KIND, format_version=FORMAT_VERSION)
+        names = decoded_field(metadata, "feature_names", path=where)
+        if names != list(FEATURE_NAMES):
+            raise CheckpointError(f"{where}: feature names {names} are not {list(FEATURE_NAMES)}")
+        config = config_from(
+            AnomalyConfig, decoded_field(metadata, "config", path=where), path=where
+        )
+        return cls.from_tensors(tensors, config, path=where)
+
+
+def _json(value: Any, *, name: str) -> str:
+    try:
+        return json.dumps(value, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"{name}: must be JSON-serialisable ({error})") from None
+
+
+def save_safetensors(
+    path: str | os.PathLike[str],
+    tensors: Mapping[str, npt.NDArray[Any]],
+    metadata: Mapping[str, str],
+) -> Path:
+    """Writes `tensors` with `metadata` plus `tensors_sha256`, atomically."""
+    full = {**metadata, "tensors_sha256": _digest(tensors)}
+
+    def write(temporary: Path) -> None:
+        safetensors.numpy.save_file(dict(tensors), str(temporary), metadata=full)
+
+    return atomic_write(path, write)
+
+
+def load_safetensors(
+    path: str | os.PathLike[str], *, kind: str, format_version: str
+) -> tuple[dict[str, npt.NDArray[Any]], dict[str, str], Path]:
+    """The checked tensors and metadata of a file written by `save_safetensors`."""
+    where = Path(path)
+    if not where.exists():
+        raise FileNotFoundError(errno.ENOENT, "no checkpoint at this path", str(where))
+    if not where.is_file():
+        raise CheckpointError(f"{where}: not a file")
+    _check_container(where)
+    try:
+        with safetensors.safe_open(where, framework="numpy") as handle:
+            metadata = dict(handle.metadata() or {})
+            tensors = {name: handle.get_tensor(name) for name in handle.keys()}  # noqa: SIM118
+    except (safetensors.SafetensorError, OSError, ValueError) as error:
+        raise CheckpointError(f"{where}: unreadable safetensors file ({error})") from None
+    if metadata.get("kind") != kind:
+        raise CheckpointError(f"{where}: kind {metadata.get('kind')!r} is not {kind!r}")
+    if metadata.get("format_version") != format_version:
+        raise CheckpointError(
+            f"{where}: format_version {metadata.get('format_version')!r} is not supported "
+            f"(this safenav reads {format_version!r})"
+        )
+    if _digest(tensors) != metadata.get("tensors_sha256"):
+        raise CheckpointError(f"{where}: tensor data corrupted (sha256 mismatch)")
+    for name, tensor in tensors.items():
+        if tensor.dtype.kind == "f" and not np.isfinite(tensor).all():
+            raise CheckpointError(f"{where}: tensor {name!r} has non-finite values")
+    return tensors, metadata, where
+
+
+def decoded_field(metadata: Mapping[str, str], key: str, *, path: Path) -> Any:
+    if key not in metadata:
+        raise CheckpointError(f"{path}: metadata has no {key!r}")
+    try:
+        return json.loads(metadata[key])
+    except json.JSONDecodeError as error:
+        raise CheckpointError(f"{path}: metadata {key!r} is not valid JSON ({error})") from None
+
+
+def config_from(kind: type[Any], value: Any, *, path: Path) -> Any:
+    """A frozen config dataclass from its `asdict` JSON (lists back to tuples)."""
+    if not isinstance(value, dict):
+        raise CheckpointError(f"{path}: {kind.__name__} must be a JSON object")
+    names = {f.name for f in dataclasses.fields(kind)}
+    if set(value) != names:
+        raise CheckpointError(
+            f"{path}: {kind.__name__} keys {sorted(value)} are not {sorted(names)}"
+        )
+    args = {k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
+    try:
+        return kind(**args)
+    except (TypeError, ValueError) as error:
+        raise CheckpointError(f"{path}: invalid {kind.__name__} ({error})") from None

@@ -1,0 +1,291 @@
+"""`CostmapPredictor`: one LiDAR sweep to a world-frame `safenav.Costmap` with the
+layers `stable` (predicted mean traverse cost, clipped to [0, 1]), `stable_std` (its
+predicted std) and `track` (the anomaly model's unfamiliar-terrain probability, or 0
+without one), from a trained `CostNetwork` and its grid.
+
+Frames. The network's BEV grid is the `PillarConfig` window in the sensor frame (x
+forward, y left). `predict` places it in the world at the sensor's planar pose
+(`baselines.planar_pose`: position and heading; roll and pitch dropped, as the
+dataset's labels are placed) and resamples it onto an axis-aligned world grid around
+the sensor that covers the rotated window: each world cell takes the value of the
+sensor cell that contains its centre (nearest; bilinear would blend the unknown
+outside into the map and soften `track`, and the error of nearest is at most half a
+cell). World cells outside the window read `stable` = 1, `stable_std` = 0 and
+`track` = 1 (unknown).
+
+Bad input: a non-`(N, 4)` sweep raises `ShapeError`; NaN / inf points are dropped and
+counted (`last_stats`); a sweep with no usable point gives the all-unknown map.
+
+Checkpoint: one safetensors file (kind `safenav.costmap_predictor`, format 1), the
+network's state dict under `network.` and the anomaly model's under `anomaly.`,
+JSON metadata (`network_config`, `pillar_config`, `anomaly_config`, `extra`) and a
+sha256 of the tensors; written atomically, read back with `CheckpointError` on
+anything truncated, corrupted or mismatched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+import safenav
+from safenav.costmap import Costmap
+from safenav.errors import CheckpointError, ConfigError, InvalidValueError
+from safenav.perception.anomaly import (
+    AnomalyConfig,
+    AnomalyModel,
+    config_from,
+    decoded_field,
+    load_safetensors,
+    save_safetensors,
+)
+from safenav.perception.baselines import (
+    SweepStats,
+    as_world_from_sensor,
+    checked_sweep,
+    planar_pose,
+    world_grid_around,
+)
+from safenav.perception.network import CostNetwork, CostNetworkConfig, collate_pillars
+from safenav.perception.pillars import PillarConfig, pillarize
+
+__all__ = ["CostmapPredictor", "SensorPrediction", "resample_to_world"]
+
+KIND = "safenav.costmap_predictor"
+FORMAT_VERSION = "1"
+
+_F32 = npt.NDArray[np.float32]
+
+UNKNOWN_LAYERS: dict[str, float] = {"stable": 1.0, "stable_std": 0.0, "track": 1.0}
+"""What each layer reads where nothing is known."""
+
+
+@dataclass(frozen=True, eq=False)
+class SensorPrediction:
+    """The prediction on the sensor-frame grid: `mu`, `sigma`, `track` `(rows, cols)`
+    float32 (`mu` unclipped), and the sweep's point accounting."""
+
+    mu: _F32
+    sigma: _F32
+    track: _F32
+    stats: SweepStats
+
+
+def resample_to_world(
+    layers: Mapping[str, Any],
+    *,
+    sensor_grid: PillarConfig,
+    world_from_sensor: Any,
+    fill: Mapping[str, float] | None = None,
+) -> Costmap:
+    """Sensor-frame layers `(rows, cols)` on `sensor_grid` -> a world-frame `Costmap`
+    (nearest cell; module docs). `fill` gives each layer's value outside the window
+    (default `UNKNOWN_LAYERS`, else 1)."""
+    rows, cols = sensor_grid.grid_shape
+    arrays = {name: np.asarray(value, np.float32) for name, value in layers.items()}
+    for name, array in arrays.items():
+        if array.shape != (rows, cols):
+            raise ConfigError(f"layers[{name!r}]: expected shape {(rows, cols)}, got {array.shape}")
+    fill = UNKNOWN_LAYERS if fill is None else fill
+    x, y, yaw = planar_pose(world_from_sensor)
+    (x0, x1), (y0, y1) = sensor_grid.x_range_m, sensor_grid.y_range_m
+    reach = max(math.hypot(cx, cy) for cx in (x0, x1) for cy in (y0, y1))
+    res = float(sensor_grid.resolution_m)
+    world = world_grid_around((x, y), half_extent_m=reach, resolution_m=res)
+    out_rows, out_cols = world.shape
+    wx = world.origin_m[0] + (np.arange(out_cols) + 0.5) * res - x
+    wy = world.origin_m[1] + (np.arange(out_rows) + 0.5) * res - y
+    gx, gy = np.meshgrid(wx, wy)
+    c, s = math.cos(yaw), math.sin(yaw)
+    sx, sy = c * gx + s * gy, -s * gx + c * gy  # sensor_from_world
+    col = np.floor((sx - x0) / res).astype(np.int64)
+    row = np.floor((sy - y0) / res).astype(np.int64)
+    inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+    flat = np.where(inside, row * cols + col, 0)
+    out = {
+        name: np.where(inside, array.reshape(-1)[flat], np.float32(fill.get(name, 1.0))).astype(
+            np.float32
+        )
+        for name, array in arrays.items()
+    }
+    return Costmap(out, resolution_m=res, origin_m=world.origin_m)
+
+
+class CostmapPredictor:
+    """A trained `CostNetwork` (+ optional `AnomalyModel`) and its sensor-frame grid.
+
+    Args:
+        network: the cost network (put in evaluation mode here).
+        pillar_config: the grid it was trained on (default `PillarConfig()`).
+        anomaly: the PU anomaly model for `track`, or None (`track` = 0 in the window).
+
+    `last_stats` holds the `SweepStats` of the latest `predict`.
+    """
+
+    def __init__(
+        self,
+        network: CostNetwork,
+        *,
+        pillar_config: PillarConfig | None = None,
+        anomaly: AnomalyModel | None = None,
+    ) -> None:
+        if not isinstance(network, CostNetwork):
+            raise ConfigError(f"network: expected a CostNetwork, got {type(network).__name__}")
+        self.network = network.eval()
+        self.pillar_config = PillarConfig() if pillar_config is None else pillar_config
+        self.anomaly = anomaly
+        self.last_stats: SweepStats | None = None
+
+    def predict_sensor(self, points: Any, *, speed_mps: float) -> SensorPrediction:
+        """The prediction on the sensor-frame grid for one sweep `(N, 4)`."""
+        speed = float(speed_mps)
+        if not math.isfinite(speed):
+            raise InvalidValueError(f"speed_mps: must be finite, got {speed_mps}")
+        sweep, num_non_finite = checked_sweep(points)
+        config = self.pillar_config
+        shape = config.grid_shape
+        pillars = pillarize(sweep, **config.as_kwargs())
+        stats = SweepStats(
+            num_points=int(sweep.shape[0]) + num_non_finite,
+            num_non_finite=num_non_finite + pillars.num_non_finite,
+            num_outside=pillars.num_outside + pillars.num_capped,
+            num_used=pillars.num_kept,
+        )
+        if pillars.num_pillars == 0:
+            return SensorPrediction(
+                mu=np.full(shape, UNKNOWN_LAYERS["stable"], np.float32),
+                sigma=np.full(shape, UNKNOWN_LAYERS["stable_std"], np.float32),
+                track=np.full(shape, UNKNOWN_LAYERS["track"], np.float32),
+                stats=stats,
+            )
+        with torch.no_grad():
+            mu, sigma = self.network(
+                collate_pillars([pillars]), torch.tensor([speed], dtype=torch.float32)
+            )
+        if self.anomaly is None:
+            track = np.zeros(shape, np.float32)
+        else:
+            track, _ = self.anomaly.track_layer(sweep, grid=config)
+        return SensorPrediction(
+            mu=mu[0].numpy().astype(np.float32),
+            sigma=sigma[0].numpy().astype(np.float32),
+            track=track,
+            stats=stats,
+        )
+
+    def predict(self, points: Any, *, speed_mps: float, world_from_sensor: Any) -> Costmap:
+        """World-frame `Costmap` (`stable`, `stable_std`, `track`) of one sweep
+        `(N, 4)` in the sensor frame at `world_from_sensor` (`(4, 4)` or `(7,)`)."""
+        as_world_from_sensor(world_from_sensor)  # check before the work
+        prediction = self.predict_sensor(points, speed_mps=speed_mps)
+        self.last_stats = prediction.stats
+        return resample_to_world(
+            {
+                "stable": np.clip(prediction.mu, 0.0, 1.0),
+                "stable_std": prediction.sigma,
+                "track": prediction.track,
+            },
+            sensor_grid=self.pillar_config,
+            world_from_sensor=world_from_sensor,
+        )
+
+    # Checkpoints ------------------------------------------------------------------
+
+    def save(self, path: str | os.PathLike[str], *, extra: Mapping[str, Any] | None = None) -> Path:
+        """Writes network, grid and anomaly model atomically; returns `path`."""
+        import json
+
+        tensors: dict[str, npt.NDArray[Any]] = {}
+        for name, value in self.network.state_dict().items():
+            array = value.detach().cpu().numpy()
+            dtype = np.float32 if array.dtype.kind == "f" else array.dtype
+            tensors[f"network.{name}"] = np.ascontiguousarray(array, dtype=dtype)
+        if self.anomaly is not None:
+            tensors.update({f"anomaly.{k}": v for k, v in self.anomaly.tensors().items()})
+        try:
+            metadata = {
+                "kind": KIND,
+                "format_version": FORMAT_VERSION,
+                "safenav_version": safenav.__version__,
+                "network_config": json.dumps(dataclasses.asdict(self.network.config)),
+                "pillar_config": json.dumps(dataclasses.asdict(self.pillar_config)),
+                "anomaly_config": json.dumps(
+                    None if self.anomaly is None else dataclasses.asdict(self.anomaly.config)
+                ),
+                "extra": json.dumps(None if extra is None else dict(extra), allow_nan=False),
+            }
+        except (TypeError, ValueError) as error:
+            raise ConfigError(f"extra: must be JSON-serialisable ({error})") from None
+        return save_safetensors(path, tensors, metadata)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike[str]) -> CostmapPredictor:
+        """A predictor (CPU, evaluation mode) from a file written by `save`.
+
+        Raises:
+            FileNotFoundError: no file; CheckpointError: truncated, corrupted, another
+                kind or version, or tensors that do not match the stored configs.
+        """
+        tensors, metadata, where = load_safetensors(path, kind=KIND, format_version=FORMAT_VERSION)
+        network_config = config_from(
+            CostNetworkConfig, decoded_field(metadata, "network_config", path=where), path=where
+        )
+        pillar_config = config_from(
+            PillarConfig, decoded_field(metadata, "pillar_config", path=where), path=where
+        )
+        try:
+            pillar_config.grid_shape  # noqa: B018 - validates the window
+        except (ConfigError, InvalidValueError) as error:
+            raise CheckpointError(f"{where}: invalid pillar_config ({error})") from None
+        anomaly_fields = decoded_field(metadata, "anomaly_config", path=where)
+        try:
+            network = CostNetwork(network_config)
+        except (ConfigError, ValueError, RuntimeError) as error:
+            raise CheckpointError(f"{where}: invalid network_config ({error})") from None
+        state = network.state_dict()
+        # safetensors stores 0-d tensors (BatchNorm's `num_batches_tracked`) as (1,).
+        stored = {
+            name: value.reshape(state[name].shape)
+            if name in state and state[name].ndim == 0 and value.shape == (1,)
+            else value
+            for name, value in (
+                (k[len("network.") :], v) for k, v in tensors.items() if k.startswith("network.")
+            )
+        }
+        mismatched = sorted(
+            name
+            for name in set(state) | set(stored)
+            if name not in state
+            or name not in stored
+            or tuple(state[name].shape) != tuple(stored[name].shape)
+            or (state[name].dtype == torch.int64) != (stored[name].dtype == np.int64)
+        )
+        if mismatched:
+            raise CheckpointError(
+                f"{where}: network tensors do not match network_config: {mismatched[:8]}"
+            )
+        network.load_state_dict(
+            {name: torch.from_numpy(np.array(value)) for name, value in stored.items()}
+        )
+        anomaly = None
+        anomaly_tensors = {
+            k[len("anomaly.") :]: v for k, v in tensors.items() if k.startswith("anomaly.")
+        }
+        if anomaly_fields is not None:
+            anomaly_config = config_from(AnomalyConfig, anomaly_fields, path=where)
+            anomaly = AnomalyModel.from_tensors(anomaly_tensors, anomaly_config, path=where)
+        elif anomaly_tensors:
+            raise CheckpointError(f"{where}: anomaly tensors without an anomaly_config")
+        unknown = [k for k in tensors if not k.startswith(("network.", "anomaly."))]
+        if unknown:
+            raise CheckpointError(f"{where}: unexpected tensors {unknown[:8]}")
+        return cls(network, pillar_config=pillar_config, anomaly=anomaly)

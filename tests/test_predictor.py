@@ -1,0 +1,164 @@
+"""CostmapPredictor: world placement of the sensor grid, parity with the network,
+checkpoint round trip, the baselines' common call shape, and bad input."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import safenav
+from safenav.errors import CheckpointError, ShapeError
+from safenav.perception.anomaly import AnomalyConfig, AnomalyModel, cell_features
+from safenav.perception.baselines import ElevationCostmap, SlopeCostmap
+from safenav.perception.network import CostNetwork, CostNetworkConfig, collate_pillars
+from safenav.perception.pillars import PillarConfig, pillarize
+from safenav.perception.predictor import CostmapPredictor, resample_to_world
+
+GRID = PillarConfig(x_range_m=(-4.0, 6.0), y_range_m=(-4.0, 4.0))
+TINY = CostNetworkConfig(pillar_channels=8, unet_depth=1, num_frequencies=4, head_channels=8)
+
+
+def yawed_pose(x: float, y: float, yaw: float, *, pitch: float = 0.0) -> np.ndarray:
+    cz, sz, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    pose = np.eye(4)
+    pose[:3, :3] = rz @ ry
+    pose[:3, 3] = (x, y, 1.9)
+    return pose
+
+
+def ground_sweep(seed: int = 0, n: int = 4000) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform([-4, -4], [6, 4], size=(n, 2))
+    z = -1.9 + 0.02 * rng.standard_normal(n)
+    return np.column_stack([xy, z, rng.uniform(0, 1, n)]).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def predictor() -> CostmapPredictor:
+    torch.manual_seed(0)
+    return CostmapPredictor(CostNetwork(TINY), pillar_config=GRID)
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.radians(60.0), -2.5])
+def test_a_hot_cell_ahead_of_a_yawed_sensor_lands_at_its_world_position(yaw: float) -> None:
+    rows, cols = GRID.grid_shape
+    hot = np.zeros((rows, cols), np.float32)
+    ahead_xy = (3.1, 1.1)  # sensor frame: 3.1 m ahead, 1.1 m left (a cell centre)
+    r, c = int((ahead_xy[1] + 4.0) / 0.2), int((ahead_xy[0] + 4.0) / 0.2)
+    hot[r - 1 : r + 2, c - 1 : c + 2] = 0.7  # a 0.6 m block around it
+    pose = yawed_pose(10.0, -4.0, yaw, pitch=0.05)
+    costmap = resample_to_world({"stable": hot}, sensor_grid=GRID, world_from_sensor=pose)
+    expected = np.array([10.0, -4.0]) + np.array(
+        [math.cos(yaw) * 3.1 - math.sin(yaw) * 1.1, math.sin(yaw) * 3.1 + math.cos(yaw) * 1.1]
+    )
+    layer = costmap.layer("stable")
+    hot_cells = np.argwhere(layer == np.float32(0.7))
+    centres = np.array([costmap.cell_center_m(i, j) for i, j in hot_cells])
+    assert 5 <= len(centres) <= 14
+    np.testing.assert_allclose(centres.mean(axis=0), expected, atol=0.1)
+    assert np.linalg.norm(centres - expected, axis=1).max() < 0.3 * math.sqrt(2) + 0.15
+    assert costmap.sample(expected[None])[0, 0] == pytest.approx(0.7, abs=1e-6)
+    # The sensor's own position is inside the window; the far corner of the world
+    # map is outside it (unknown: the fill value).
+    assert costmap.sample(np.array([[10.0, -4.0]]))[0, 0] == 0.0
+    assert layer[0, 0] == 1.0 and layer[-1, -1] == 1.0
+
+
+def test_predict_matches_the_network_and_places_it_in_the_world(
+    predictor: CostmapPredictor,
+) -> None:
+    points = ground_sweep()
+    prediction = predictor.predict_sensor(points, speed_mps=3.0)
+    with torch.no_grad():
+        mu, sigma = predictor.network(
+            collate_pillars([pillarize(points, **GRID.as_kwargs())]), torch.tensor([3.0])
+        )
+    np.testing.assert_allclose(prediction.mu, mu[0].numpy(), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(prediction.sigma, sigma[0].numpy(), rtol=1e-5, atol=1e-6)
+    pose = yawed_pose(2.0, 1.0, 0.0)
+    costmap = predictor.predict(points, speed_mps=3.0, world_from_sensor=pose)
+    assert isinstance(costmap, safenav.Costmap)
+    assert costmap.layer_names == ["stable", "stable_std", "track"]
+    # With yaw 0 the world grid holds the sensor grid as a block, shifted by the pose.
+    i, j = 7, 11
+    cx, cy = GRID.origin_m[0] + (j + 0.5) * 0.2 + 2.0, GRID.origin_m[1] + (i + 0.5) * 0.2 + 1.0
+    value = costmap.sample(np.array([[cx, cy]]))[0]
+    assert value[0] == pytest.approx(float(np.clip(prediction.mu[i, j], 0, 1)), abs=1e-6)
+    assert value[1] == pytest.approx(float(prediction.sigma[i, j]), rel=1e-5)
+    assert value[2] == 0.0
+    stable = costmap.layer("stable")
+    assert (stable >= 0).all() and (stable <= 1).all()
+    assert predictor.last_stats is not None and predictor.last_stats.num_used == len(points)
+
+
+def test_speed_changes_the_prediction(predictor: CostmapPredictor) -> None:
+    points = ground_sweep()
+    slow = predictor.predict_sensor(points, speed_mps=1.0).mu
+    fast = predictor.predict_sensor(points, speed_mps=12.0).mu
+    assert np.abs(slow - fast).max() > 1e-4
+
+
+def test_checkpoint_round_trip_with_an_anomaly_model(
+    tmp_path: Path, predictor: CostmapPredictor
+) -> None:
+    points = ground_sweep()
+    features = cell_features(points, grid=GRID)
+    values = features.values[features.observed]
+    anomaly = AnomalyModel.fit(values[:50], values[50:], config=AnomalyConfig(num_steps=5))
+    full = CostmapPredictor(predictor.network, pillar_config=GRID, anomaly=anomaly)
+    path = full.save(tmp_path / "predictor.safetensors", extra={"dataset": "unit"})
+    loaded = CostmapPredictor.from_checkpoint(path)
+    assert loaded.pillar_config == GRID and loaded.network.config == TINY
+    assert loaded.anomaly is not None
+    pose = yawed_pose(-3.0, 5.0, 1.0)
+    a = full.predict(points, speed_mps=2.0, world_from_sensor=pose)
+    b = loaded.predict(points, speed_mps=2.0, world_from_sensor=pose)
+    for name in ("stable", "stable_std", "track"):
+        np.testing.assert_array_equal(a.layer(name), b.layer(name))
+    track, _ = anomaly.track_layer(points, grid=GRID)
+    assert np.abs(full.predict_sensor(points, speed_mps=2.0).track - track).max() == 0
+
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x55
+    corrupted = tmp_path / "corrupted.safetensors"
+    corrupted.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError):
+        CostmapPredictor.from_checkpoint(corrupted)
+    anomaly_path = anomaly.save(tmp_path / "anomaly.safetensors")
+    with pytest.raises(CheckpointError, match="kind"):
+        CostmapPredictor.from_checkpoint(anomaly_path)
+    with pytest.raises(FileNotFoundError):
+        CostmapPredictor.from_checkpoint(tmp_path / "missing.safetensors")
+
+
+def test_bad_input(predictor: CostmapPredictor) -> None:
+    pose = yawed_pose(0.0, 0.0, 0.3)
+    empty = predictor.predict(np.zeros((0, 4), np.float32), speed_mps=1.0, world_from_sensor=pose)
+    assert (empty.layer("track") == 1).all() and (empty.layer("stable") == 1).all()
+    points = ground_sweep(n=500).astype(np.float64)  # other dtypes are converted
+    points[:7, 1] = np.nan
+    points[7, 3] = -np.inf
+    predictor.predict(points, speed_mps=1.0, world_from_sensor=pose)
+    stats = predictor.last_stats
+    assert stats is not None and stats.num_non_finite == 8 and stats.num_used == 492
+    with pytest.raises(ShapeError, match=r"\(N, 4\)"):
+        predictor.predict(np.zeros((5, 3)), speed_mps=1.0, world_from_sensor=pose)
+    with pytest.raises(ShapeError):
+        predictor.predict(np.zeros((5, 4)), speed_mps=1.0, world_from_sensor=np.eye(3))
+    with pytest.raises(ValueError, match="speed_mps"):
+        predictor.predict(np.zeros((5, 4)), speed_mps=math.nan, world_from_sensor=pose)
+
+
+def test_the_baselines_share_the_call_shape() -> None:
+    points = ground_sweep()
+    pose = yawed_pose(1.0, 2.0, 0.4)
+    for model in (ElevationCostmap(), SlopeCostmap()):
+        costmap = model.predict(points, speed_mps=2.0, world_from_sensor=pose)
+        assert isinstance(costmap, safenav.Costmap)
+        assert {"stable", "track"} <= set(costmap.layer_names)
