@@ -17,11 +17,9 @@ from __future__ import annotations
 
 import dataclasses
 import errno
-import hashlib
 import json
 import math
 import os
-import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +32,7 @@ import safetensors.numpy
 
 import safenav
 from safenav.errors import CheckpointError, ConfigError
-from safenav.io import atomic_write
+from safenav.io import atomic_write, check_safetensors_container, tensors_digest
 
 if TYPE_CHECKING:
     from safenav.dynamics.penn import PENN
@@ -66,7 +64,6 @@ _BUFFERS = ("input_mean", "input_std", "output_mean", "output_std")
 #: penn.ACTIVATIONS' names (a test keeps them equal), checked without torch.
 ACTIVATION_NAMES = ("relu", "silu", "tanh")
 # safetensors' own limit on the JSON header; a larger length prefix is not a header.
-_MAX_HEADER_BYTES = 100_000_000
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -116,15 +113,6 @@ def expected_tensor_shapes(architecture: Mapping[str, Any]) -> dict[str, tuple[i
     return shapes
 
 
-def _digest(tensors: Mapping[str, npt.NDArray[Any]]) -> str:
-    digest = hashlib.sha256()
-    for name in sorted(tensors):
-        array = np.ascontiguousarray(tensors[name])
-        digest.update(f"{name}|{array.dtype.str}|{array.shape}|".encode())
-        digest.update(array.tobytes())
-    return digest.hexdigest()
-
-
 def _json(value: Any, *, name: str) -> str:
     try:
         return json.dumps(value, sort_keys=True, allow_nan=False)
@@ -172,53 +160,13 @@ def save_checkpoint(
             None if training_config is None else dict(training_config), name="training_config"
         ),
         "extra": _json(None if extra is None else dict(extra), name="extra"),
-        "tensors_sha256": _digest(tensors),
+        "tensors_sha256": tensors_digest(tensors),
     }
 
     def write(temporary: Path) -> None:
         safetensors.numpy.save_file(tensors, str(temporary), metadata=metadata)
 
     return atomic_write(path, write)
-
-
-def _check_container(path: Path) -> None:
-    """Length prefix and JSON header, for messages clearer than safetensors' own."""
-    size = path.stat().st_size
-    with open(path, "rb") as handle:
-        prefix = handle.read(8)
-        if len(prefix) < 8:
-            raise CheckpointError(
-                f"{path}: not a safetensors file ({size} bytes, shorter than the 8-byte "
-                "header length)"
-            )
-        (header_bytes,) = struct.unpack("<Q", prefix)
-        if header_bytes > min(size - 8, _MAX_HEADER_BYTES):
-            raise CheckpointError(
-                f"{path}: not a safetensors file, or truncated: the header length says "
-                f"{header_bytes} bytes, the file has {size - 8} after it"
-            )
-        header = handle.read(header_bytes)
-    try:
-        decoded = json.loads(header.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise CheckpointError(f"{path}: corrupted safetensors header ({error})") from None
-    if not isinstance(decoded, dict):
-        raise CheckpointError(f"{path}: corrupted safetensors header (not a JSON object)")
-    ends = [
-        entry["data_offsets"][1]
-        for name, entry in decoded.items()
-        if name != "__metadata__"
-        and isinstance(entry, dict)
-        and isinstance(entry.get("data_offsets"), list)
-        and len(entry["data_offsets"]) == 2
-        and isinstance(entry["data_offsets"][1], int)
-    ]
-    available = size - 8 - header_bytes
-    if ends and max(ends) > available:
-        raise CheckpointError(
-            f"{path}: truncated: the tensors need {max(ends)} bytes of data, the file has "
-            f"{available}"
-        )
 
 
 def _field(metadata: Mapping[str, str], key: str, *, path: Path) -> str:
@@ -294,7 +242,7 @@ def read_checkpoint(
         raise FileNotFoundError(errno.ENOENT, "no checkpoint at this path", str(path))
     if not path.is_file():
         raise CheckpointError(f"{path}: not a file")
-    _check_container(path)
+    check_safetensors_container(path)
     try:
         with safetensors.safe_open(path, framework="numpy") as handle:
             raw_metadata = handle.metadata()
@@ -339,7 +287,7 @@ def read_checkpoint(
                 f"{path}: tensor {name!r} has shape {tensor.shape}, the architecture "
                 f"{architecture} needs {shape}"
             )
-    if _digest(tensors) != _field(raw_metadata, "tensors_sha256", path=path):
+    if tensors_digest(tensors) != _field(raw_metadata, "tensors_sha256", path=path):
         raise CheckpointError(f"{path}: tensor data corrupted (sha256 mismatch)")
     for name, tensor in tensors.items():
         if not np.isfinite(tensor).all():

@@ -24,7 +24,6 @@ truncated, corrupted or foreign file.
 from __future__ import annotations
 
 import dataclasses
-import errno
 import itertools
 import json
 import os
@@ -35,15 +34,12 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import safetensors
-import safetensors.numpy
 import torch
 from torch import Tensor, nn
 
 import safenav
-from safenav.dynamics.checkpoint import _check_container, _digest
 from safenav.errors import CheckpointError, ConfigError, ShapeError
-from safenav.io import atomic_write
+from safenav.io import config_from, decoded_field, load_safetensors, save_safetensors
 from safenav.perception.baselines import SweepStats, checked_sweep, surface_terms
 from safenav.perception.pillars import PillarConfig
 
@@ -410,73 +406,3 @@ def _json(value: Any, *, name: str) -> str:
         return json.dumps(value, sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as error:
         raise ConfigError(f"{name}: must be JSON-serialisable ({error})") from None
-
-
-def save_safetensors(
-    path: str | os.PathLike[str],
-    tensors: Mapping[str, npt.NDArray[Any]],
-    metadata: Mapping[str, str],
-) -> Path:
-    """Writes `tensors` with `metadata` plus `tensors_sha256`, atomically."""
-    full = {**metadata, "tensors_sha256": _digest(tensors)}
-
-    def write(temporary: Path) -> None:
-        safetensors.numpy.save_file(dict(tensors), str(temporary), metadata=full)
-
-    return atomic_write(path, write)
-
-
-def load_safetensors(
-    path: str | os.PathLike[str], *, kind: str, format_version: str
-) -> tuple[dict[str, npt.NDArray[Any]], dict[str, str], Path]:
-    """The checked tensors and metadata of a file written by `save_safetensors`."""
-    where = Path(path)
-    if not where.exists():
-        raise FileNotFoundError(errno.ENOENT, "no checkpoint at this path", str(where))
-    if not where.is_file():
-        raise CheckpointError(f"{where}: not a file")
-    _check_container(where)
-    try:
-        with safetensors.safe_open(where, framework="numpy") as handle:
-            metadata = dict(handle.metadata() or {})
-            tensors = {name: handle.get_tensor(name) for name in handle.keys()}  # noqa: SIM118
-    except (safetensors.SafetensorError, OSError, ValueError) as error:
-        raise CheckpointError(f"{where}: unreadable safetensors file ({error})") from None
-    if metadata.get("kind") != kind:
-        raise CheckpointError(f"{where}: kind {metadata.get('kind')!r} is not {kind!r}")
-    if metadata.get("format_version") != format_version:
-        raise CheckpointError(
-            f"{where}: format_version {metadata.get('format_version')!r} is not supported "
-            f"(this safenav reads {format_version!r})"
-        )
-    if _digest(tensors) != metadata.get("tensors_sha256"):
-        raise CheckpointError(f"{where}: tensor data corrupted (sha256 mismatch)")
-    for name, tensor in tensors.items():
-        if tensor.dtype.kind == "f" and not np.isfinite(tensor).all():
-            raise CheckpointError(f"{where}: tensor {name!r} has non-finite values")
-    return tensors, metadata, where
-
-
-def decoded_field(metadata: Mapping[str, str], key: str, *, path: Path) -> Any:
-    if key not in metadata:
-        raise CheckpointError(f"{path}: metadata has no {key!r}")
-    try:
-        return json.loads(metadata[key])
-    except json.JSONDecodeError as error:
-        raise CheckpointError(f"{path}: metadata {key!r} is not valid JSON ({error})") from None
-
-
-def config_from(kind: type[Any], value: Any, *, path: Path) -> Any:
-    """A frozen config dataclass from its `asdict` JSON (lists back to tuples)."""
-    if not isinstance(value, dict):
-        raise CheckpointError(f"{path}: {kind.__name__} must be a JSON object")
-    names = {f.name for f in dataclasses.fields(kind)}
-    if set(value) != names:
-        raise CheckpointError(
-            f"{path}: {kind.__name__} keys {sorted(value)} are not {sorted(names)}"
-        )
-    args = {k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
-    try:
-        return kind(**args)
-    except (TypeError, ValueError) as error:
-        raise CheckpointError(f"{path}: invalid {kind.__name__} ({error})") from None

@@ -40,14 +40,8 @@ import torch
 import safenav
 from safenav.costmap import Costmap
 from safenav.errors import CheckpointError, ConfigError, InvalidValueError
-from safenav.perception.anomaly import (
-    AnomalyConfig,
-    AnomalyModel,
-    config_from,
-    decoded_field,
-    load_safetensors,
-    save_safetensors,
-)
+from safenav.io import config_from, decoded_field, load_safetensors, save_safetensors
+from safenav.perception.anomaly import AnomalyConfig, AnomalyModel
 from safenav.perception.baselines import (
     SweepStats,
     as_world_from_sensor,
