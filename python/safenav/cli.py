@@ -12,14 +12,8 @@ import safenav
 from safenav.errors import SafenavError
 
 
-def _demo(args: argparse.Namespace) -> int:
-    if args.scenario != "wall_course":
-        return _sim_demo(args)
-    from safenav.control.closed_loop import run_closed_loop
-    from safenav.scenarios import SCENARIOS
-    from safenav.viz import plot_drive
-
-    scenario = SCENARIOS[args.scenario](seed=args.seed)
+def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
+    """The demos' MPPI: kinematic bicycle, sampling the costmap under the four wheels."""
     config = safenav.ControllerConfig(
         num_samples=args.num_samples,
         horizon_steps=args.horizon_steps,
@@ -29,7 +23,19 @@ def _demo(args: argparse.Namespace) -> int:
         smoothing=True,
         footprint_m=safenav.WHEEL_FOOTPRINT_M,
     )
-    controller = safenav.Controller(safenav.KinematicBicycle(wheelbase_m=2.7), config=config)
+    return safenav.Controller(safenav.KinematicBicycle(wheelbase_m=2.7), config=config)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    if args.scenario != "wall_course":
+        return _sim_demo(args)
+    from safenav.control.closed_loop import run_closed_loop
+    from safenav.scenarios import SCENARIOS
+    from safenav.viz import plot_drive
+
+    scenario = SCENARIOS[args.scenario](seed=args.seed)
+    controller = _demo_controller(args)
+    config = controller.config
     log = run_closed_loop(
         controller,
         scenario,
@@ -86,16 +92,8 @@ def _sim_demo(args: argparse.Namespace) -> int:
     from safenav.sim import drive
     from safenav.viz import plot_sim_drive
 
-    config = safenav.ControllerConfig(
-        num_samples=args.num_samples,
-        horizon_steps=args.horizon_steps,
-        dt_secs=0.1,
-        seed=args.seed,
-        num_threads=args.num_threads,
-        smoothing=True,
-        footprint_m=safenav.WHEEL_FOOTPRINT_M,
-    )
-    controller = safenav.Controller(safenav.KinematicBicycle(wheelbase_m=2.7), config=config)
+    controller = _demo_controller(args)
+    config = controller.config
     log = drive(args.scenario, controller, seed=args.seed, max_steps=args.max_steps)
     out = plot_sim_drive(log, args.out)
     states = log.states
