@@ -502,20 +502,23 @@ pub struct CorridorSpec {
     pub bank_height_m: f32,
 }
 
+/// A centreline: at least 2 points, all finite; errors name `name[i]`.
+pub(crate) fn validate_polyline(name: &str, points: &[[f32; 2]]) -> Result<()> {
+    if points.len() < 2 {
+        return Err(Error::value(
+            name,
+            format!("needs at least 2 points, got {}", points.len()),
+        ));
+    }
+    for (i, p) in points.iter().enumerate() {
+        ensure_finite(&format!("{name}[{i}]"), p)?;
+    }
+    Ok(())
+}
+
 impl CorridorSpec {
     fn validate(&self) -> Result<()> {
-        if self.centreline_xy_m.len() < 2 {
-            return Err(Error::value(
-                "corridor.centreline_xy_m",
-                format!(
-                    "needs at least 2 points, got {}",
-                    self.centreline_xy_m.len()
-                ),
-            ));
-        }
-        for (i, p) in self.centreline_xy_m.iter().enumerate() {
-            ensure_finite(&format!("corridor.centreline_xy_m[{i}]"), p)?;
-        }
+        validate_polyline("corridor.centreline_xy_m", &self.centreline_xy_m)?;
         ensure_positive("corridor.half_width_m", self.half_width_m)?;
         ensure_positive("corridor.bank_width_m", self.bank_width_m)?;
         ensure_finite("corridor.bank_height_m", &[self.bank_height_m])

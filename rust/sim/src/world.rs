@@ -32,18 +32,7 @@ pub struct Course {
 
 impl Course {
     pub fn validate(&self) -> Result<()> {
-        if self.centreline_xy_m.len() < 2 {
-            return Err(Error::value(
-                "course.centreline_xy_m",
-                format!(
-                    "needs at least 2 points, got {}",
-                    self.centreline_xy_m.len()
-                ),
-            ));
-        }
-        for (i, p) in self.centreline_xy_m.iter().enumerate() {
-            ensure_finite(&format!("course.centreline_xy_m[{i}]"), p)?;
-        }
+        crate::terrain::validate_polyline("course.centreline_xy_m", &self.centreline_xy_m)?;
         ensure_positive("course.half_width_m", self.half_width_m)?;
         ensure_finite("course.goal_xy_m", &self.goal_xy_m)?;
         ensure_positive("course.goal_radius_m", self.goal_radius_m)?;
