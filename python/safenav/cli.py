@@ -10,6 +10,7 @@ import numpy as np
 
 import safenav
 from safenav.errors import SafenavError
+from safenav.perception.cli import add_costmap_commands
 
 
 def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
@@ -400,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.set_defaults(run=_demo)
     _add_dynamics(commands)
+    add_costmap_commands(commands)
     return parser
 
 

@@ -13,11 +13,24 @@ the sensor's planar pose (`baselines.planar_pose`: its position and heading, rol
 pitch dropped; the predictor places its grid the same way). Sweeps with no labelled
 cell are skipped.
 
+Each sample also carries `never_driven`: the cells of the same grid whose ground-truth
+terrain is too steep to drive (`safenav.sim.geometry_costmap`'s `track`: slope of the
+~1 m-smoothed surface above 0.8, i.e. banks and walls), from the episode's scenario and
+terrain seed. No controller drives there, so these are the "terrain never driven"
+negatives of the anomaly evaluation; they come from the simulator's heights, not from
+the sweep, so they are independent of the features the anomaly model sees.
+
+`record_drive` drives a scenario with a pure-pursuit follower of its reference path
+(a lateral offset that varies along the path, a per-episode target speed) to record
+episodes for the dataset.
+
 On disk (`save_cost_dataset` / `load_cost_dataset`): one uncompressed `.npz`, written
 atomically: `manifest` (UTF-8 JSON: format, version, `pillar_config`,
 `horizon_secs`), `points` `(P, 4)` and `point_offsets` `(S+1,)`, `label_cost` and
 `label_speed` `(S, rows, cols)`, `speed_mps`, `time_secs` `(S,)`, `world_from_sensor`
-`(S, 7)`, `env_family`, `scenario` `(S,)` unicode.
+`(S, 7)`, `env_family`, `scenario`, `episode` `(S,)` unicode, `never_driven`
+`(S, rows, cols)` uint8 and `has_never_driven` `(S,)` bool. Version 1 files (without
+the last three) still load, with `episode` = `scenario` and no `never_driven`.
 """
 
 from __future__ import annotations
@@ -25,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import math
 import os
 import zipfile
 from collections.abc import Iterable, Sequence
@@ -35,15 +49,18 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from safenav import _core
 from safenav.control import WHEEL_FOOTPRINT_M
-from safenav.errors import ConfigError, RecordingError
+from safenav.costmap import Costmap
+from safenav.errors import ConfigError, InvalidValueError, RecordingError
 from safenav.io import atomic_write
 from safenav.perception.baselines import planar_pose
 from safenav.perception.labels import CwtCost, LabelGrid, WelchCost, label_cells, traverse_cost
 from safenav.perception.pillars import PillarConfig
-from safenav.sim.drive import REAR_AXLE_TO_CG_M
-from safenav.sim.env import IMU_COLUMNS, TRUTH_COLUMNS
-from safenav.sim.recorder import RecordedEpisode, read_episode
+from safenav.sim.drive import REAR_AXLE_TO_CG_M, WHEELBASE_M, geometry_costmap
+from safenav.sim.env import IMU_COLUMNS, TRUTH_COLUMNS, OffroadEnv, SimConfig
+from safenav.sim.recorder import EpisodeRecorder, RecordedEpisode, read_episode
+from safenav.sim.scenarios import SimScenario
 
 __all__ = [
     "DATASET_FORMAT",
@@ -51,13 +68,16 @@ __all__ = [
     "CostDatasetSample",
     "build_cost_dataset",
     "episode_samples",
+    "grid_cell_centres",
     "load_cost_dataset",
+    "record_drive",
     "save_cost_dataset",
     "wheels_about_centre_of_mass",
 ]
 
 DATASET_FORMAT = "safenav.cost_dataset"
-DATASET_FORMAT_VERSION = 1
+DATASET_FORMAT_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
 
 _F32 = npt.NDArray[np.float32]
 
@@ -85,6 +105,10 @@ class CostDatasetSample:
         scenario: the scenario name.
         time_secs: the sweep's time in its episode.
         world_from_sensor: `(7,)` `[x, y, z, qx, qy, qz, qw]` of the sweep.
+        episode: which recorded episode the sweep came from (splits keep episodes'
+            time blocks apart).
+        never_driven: `(rows, cols)` bool ground-truth steep cells (module docs), or
+            None where the terrain was not known.
     """
 
     points: _F32
@@ -97,6 +121,8 @@ class CostDatasetSample:
     world_from_sensor: _F32 = dataclasses.field(
         default_factory=lambda: np.array([0, 0, 0, 0, 0, 0, 1], np.float32)
     )
+    episode: str = ""
+    never_driven: npt.NDArray[np.bool_] | None = None
 
     @property
     def num_labelled(self) -> int:
@@ -117,8 +143,13 @@ def episode_samples(
     cost_method: CwtCost | WelchCost | None = None,
     sweep_stride: int = 1,
     min_labelled_cells: int = 1,
+    crop_to_window: bool = False,
+    with_never_driven: bool = True,
 ) -> list[CostDatasetSample]:
-    """The samples of one recorded episode (module docs)."""
+    """The samples of one recorded episode (module docs). `crop_to_window` keeps only
+    the points inside the grid's window and z range (all the network and the anomaly
+    model use; a smaller file); `with_never_driven` rebuilds the episode's terrain for
+    the `never_driven` mask."""
     config = PillarConfig() if pillar_config is None else pillar_config
     if not horizon_secs > 0:
         raise ConfigError(f"horizon_secs: must be > 0, got {horizon_secs}")
@@ -144,6 +175,8 @@ def episode_samples(
     )
     wheels = wheels_about_centre_of_mass()
     family, scenario = _env_family(episode), episode.scenario_name
+    episode_id = f"{scenario}-seed{episode.manifest.get('seed', 0)}"
+    steep = _steep_map(episode) if with_never_driven else None
     samples: list[CostDatasetSample] = []
     for k in range(0, episode.num_sweeps, sweep_stride):
         step = int(episode.sweep_steps[k])
@@ -164,9 +197,12 @@ def episode_samples(
         )
         if int(labels.labelled.sum()) < min_labelled_cells:
             continue
+        points = episode.sweep(k)
+        if crop_to_window:
+            points = points[_in_window(points, config)]
         samples.append(
             CostDatasetSample(
-                points=np.ascontiguousarray(episode.sweep(k), dtype=np.float32),
+                points=np.ascontiguousarray(points, dtype=np.float32),
                 label_cost=labels.cost,
                 label_speed=labels.speed_mps,
                 speed_mps=speed,
@@ -174,9 +210,107 @@ def episode_samples(
                 scenario=scenario,
                 time_secs=t,
                 world_from_sensor=np.asarray(pose, np.float32),
+                episode=episode_id,
+                never_driven=None if steep is None else _never_driven(steep, config, pose),
             )
         )
     return samples
+
+
+def _in_window(points: _F32, config: PillarConfig) -> npt.NDArray[np.bool_]:
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    return np.asarray(
+        (x >= config.x_range_m[0])
+        & (x < config.x_range_m[1])
+        & (y >= config.y_range_m[0])
+        & (y < config.y_range_m[1])
+        & (z >= config.z_range_m[0])
+        & (z < config.z_range_m[1])
+    )
+
+
+def _steep_map(episode: RecordedEpisode) -> Costmap | None:
+    """The world-frame ground-truth `track` map of the episode's terrain, or None when
+    the manifest does not say which terrain it was."""
+    try:
+        scenario = episode.scenario()
+        seed = int(episode.manifest["terrain_seed"])
+    except (KeyError, TypeError, ValueError, ConfigError, InvalidValueError):
+        return None
+    terrain = _core.Terrain(scenario.terrain_dict(), seed=seed)
+    return geometry_costmap(terrain)
+
+
+def grid_cell_centres(config: PillarConfig, world_from_sensor: Any) -> npt.NDArray[np.float64]:
+    """World `(x, y)` of the centre of every cell of the sensor grid at the sensor's
+    planar pose, `(rows, cols, 2)` (the frame the labels are placed in)."""
+    rows, cols = config.grid_shape
+    res = float(config.resolution_m)
+    x = config.origin_m[0] + (np.arange(cols) + 0.5) * res
+    y = config.origin_m[1] + (np.arange(rows) + 0.5) * res
+    gx, gy = np.meshgrid(x, y)
+    px, py, yaw = planar_pose(world_from_sensor)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([px + c * gx - s * gy, py + s * gx + c * gy], axis=-1)
+
+
+def _never_driven(steep: Costmap, config: PillarConfig, pose: Any) -> npt.NDArray[np.bool_]:
+    centres = grid_cell_centres(config, pose).reshape(-1, 2).astype(np.float32)
+    track = steep.sample(centres)[:, steep.layer_names.index("track")]
+    # Bilinear samples of a 0/1 map: > 0.5 is the nearer cell being steep.
+    return np.asarray(track > 0.5).reshape(config.grid_shape)
+
+
+def record_drive(
+    scenario: str | SimScenario,
+    *,
+    seed: int,
+    num_steps: int,
+    target_speed_mps: float = 5.0,
+    lateral_amplitude_m: float = 0.0,
+    lateral_wavelength_m: float = 40.0,
+    lookahead_m: float = 6.0,
+    lidar_columns: int | None = 512,
+) -> RecordedEpisode:
+    """Records `num_steps` control steps of `scenario` driven by pure pursuit of its
+    reference path shifted sideways by `lateral_amplitude_m * sin(2 pi s /
+    lateral_wavelength_m + phase)` (arc length `s`, `phase` drawn from `seed`), at
+    `target_speed_mps`. The episode ends early where the simulator ends it (goal,
+    corridor left, rollover). The path point is searched only a short way ahead of
+    the last one, so a loop driven over laps never skips a lap."""
+    if num_steps < 1:
+        raise ConfigError(f"num_steps: must be >= 1, got {num_steps}")
+    if not (math.isfinite(target_speed_mps) and target_speed_mps > 0):
+        raise ConfigError(f"target_speed_mps: must be > 0, got {target_speed_mps}")
+    env = OffroadEnv(scenario, config=SimConfig(lidar_columns=lidar_columns))
+    try:
+        recorder = EpisodeRecorder(env)
+        obs, _ = recorder.reset(seed=seed)
+        path = np.asarray(env.reference_path, np.float64)
+        segment = np.hypot(*np.diff(path, axis=0).T)
+        arc = np.concatenate([[0.0], np.cumsum(segment)])
+        heading = np.arctan2(*np.diff(path, axis=0).T[::-1])
+        heading = np.append(heading, heading[-1])
+        phase = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi)
+        offset = lateral_amplitude_m * np.sin(2.0 * math.pi * arc / lateral_wavelength_m + phase)
+        target = path + offset[:, None] * np.stack([-np.sin(heading), np.cos(heading)], axis=1)
+        index = 0
+        for _ in range(num_steps):
+            state = obs["state"]
+            yaw = float(state[2])
+            rear = state[:2] - REAR_AXLE_TO_CG_M * np.array([math.cos(yaw), math.sin(yaw)])
+            ahead = slice(index, min(len(path), index + 200))
+            index += int(np.argmin(np.hypot(*(path[ahead] - rear).T)))
+            goal = min(len(path) - 1, int(np.searchsorted(arc, arc[index] + lookahead_m)))
+            dx, dy = target[goal] - rear
+            alpha = math.atan2(dy, dx) - yaw
+            steer = math.atan2(2.0 * WHEELBASE_M * math.sin(alpha), max(math.hypot(dx, dy), 1.0))
+            obs, _, terminated, truncated, _ = recorder.step([steer, target_speed_mps])
+            if terminated or truncated:
+                break
+        return recorder.episode()
+    finally:
+        env.close()
 
 
 def build_cost_dataset(
@@ -186,6 +320,7 @@ def build_cost_dataset(
     horizon_secs: float = 3.0,
     cost_method: CwtCost | WelchCost | None = None,
     sweep_stride: int = 1,
+    crop_to_window: bool = False,
 ) -> list[CostDatasetSample]:
     """Samples from every recorded episode file in `paths` (`read_episode`), in order.
 
@@ -201,6 +336,7 @@ def build_cost_dataset(
                 horizon_secs=horizon_secs,
                 cost_method=cost_method,
                 sweep_stride=sweep_stride,
+                crop_to_window=crop_to_window,
             )
         )
     return samples
@@ -247,6 +383,15 @@ def save_cost_dataset(
         ),
         "env_family": np.asarray([s.env_family for s in samples], dtype=np.str_),
         "scenario": np.asarray([s.scenario for s in samples], dtype=np.str_),
+        "episode": np.asarray([s.episode or s.scenario for s in samples], dtype=np.str_),
+        "never_driven": np.asarray(
+            [
+                np.zeros(shape, np.uint8) if s.never_driven is None else s.never_driven
+                for s in samples
+            ],
+            np.uint8,
+        ).reshape(-1, *shape),
+        "has_never_driven": np.asarray([s.never_driven is not None for s in samples], np.bool_),
     }
 
     def write(tmp: Path) -> None:
@@ -278,7 +423,8 @@ def load_cost_dataset(
         manifest = json.loads(bytes(arrays["manifest"]).decode("utf-8"))
         if manifest.get("format") != DATASET_FORMAT:
             raise RecordingError(f"{where}: format {manifest.get('format')!r} is not a dataset")
-        if manifest.get("format_version") != DATASET_FORMAT_VERSION:
+        version = manifest.get("format_version")
+        if version not in _READABLE_VERSIONS:
             raise RecordingError(
                 f"{where}: format_version {manifest.get('format_version')!r} is not supported"
             )
@@ -310,6 +456,21 @@ def load_cost_dataset(
                 )
             )
         )
+        if version >= 2:
+            consistent = (
+                consistent
+                and arrays["episode"].shape == (count,)
+                and arrays["never_driven"].shape == shape
+                and arrays["has_never_driven"].shape == (count,)
+            )
+            episodes = [str(e) for e in arrays["episode"]]
+            masks = [
+                arrays["never_driven"][i].astype(bool) if arrays["has_never_driven"][i] else None
+                for i in range(count)
+            ]
+        else:
+            episodes = [str(e) for e in arrays["scenario"]]
+            masks = [None] * count
     except (KeyError, TypeError, ValueError, AttributeError, UnicodeDecodeError) as error:
         raise RecordingError(f"{where}: corrupted cost dataset ({error!r})") from None
     if not consistent:
@@ -325,6 +486,8 @@ def load_cost_dataset(
             scenario=str(arrays["scenario"][i]),
             time_secs=float(arrays["time_secs"][i]),
             world_from_sensor=arrays["world_from_sensor"][i],
+            episode=episodes[i],
+            never_driven=masks[i],
         )
         for i in range(count)
     ]

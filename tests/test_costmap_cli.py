@@ -1,0 +1,137 @@
+"""`safenav costmap build-dataset | train | evaluate | plot-drive` end to end in quick
+mode, the metrics it writes against a direct recomputation, and bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safenav.cli import main
+from safenav.errors import CheckpointError, InvalidValueError
+from safenav.perception.dataset import load_cost_dataset, save_cost_dataset
+from safenav.perception.predictor import CostmapPredictor
+from safenav.perception.training import split_samples, train_cost_model
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("costmap")
+    data, model, report = root / "data.npz", root / "model.safetensors", root / "eval"
+    assert main(["costmap", "build-dataset", "--quick", "--out", str(data)]) == 0
+    assert (
+        main(["costmap", "train", "--quick", "--quiet", "--data", str(data), "--out", str(model)])
+        == 0
+    )
+    args = ["costmap", "evaluate", "--quick", "--quiet", "--checkpoint", str(model)]
+    assert main([*args, "--out", str(report)]) == 0
+    return {"root": root, "data": data, "model": model, "report": report}
+
+
+def test_quick_pipeline_writes_dataset_checkpoint_metrics_and_figures(
+    pipeline: dict[str, Path],
+) -> None:
+    samples, config = load_cost_dataset(pipeline["data"])
+    assert {s.env_family for s in samples} == {"synthetic", "rough"}
+    assert all(s.num_labelled > 0 for s in samples)
+    # q2 has banks in view: the never-driven mask is there and not empty.
+    assert any(s.never_driven is not None and s.never_driven.any() for s in samples)
+    predictor = CostmapPredictor.from_checkpoint(pipeline["model"])
+    assert predictor.pillar_config == config and predictor.anomaly is not None
+    sample = samples[0]
+    costmap = predictor.predict(
+        sample.points, speed_mps=sample.speed_mps, world_from_sensor=sample.world_from_sensor
+    )
+    assert {"stable", "stable_std", "track"} <= set(costmap.layer_names)
+    report = pipeline["report"]
+    rows = json.loads((report / "metrics.json").read_text())["rows"]
+    assert [r["family"] for r in rows] == ["rough", "synthetic", "all"]
+    csv_lines = (report / "metrics.csv").read_text().strip().splitlines()
+    assert len(csv_lines) == 4 and csv_lines[0].startswith("family,")
+    for name in ("flat", "q2"):
+        png = report / "figures" / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_reported_network_metrics_match_a_direct_recomputation(pipeline: dict[str, Path]) -> None:
+    """The table's network MSE and sigma coverage, recomputed here from the checkpoint
+    and the split (quick mode thins the held-out block to 6 evenly spaced sweeps)."""
+    samples, _ = load_cost_dataset(pipeline["data"])
+    predictor = CostmapPredictor.from_checkpoint(pipeline["model"])
+    split = split_samples(samples, validation_fraction=0.2, held_out_fraction=0.3, gap_secs=1.0)
+    held = list(split.held_out)
+    held = held[:: max(1, math.ceil(len(held) / 6))]
+    errors, sigmas = [], []
+    for i in held:
+        s = samples[i]
+        pred = predictor.predict_sensor(s.points, speed_mps=s.speed_mps)
+        mask = np.isfinite(s.label_cost)
+        errors.append((pred.mu - s.label_cost)[mask].astype(np.float64))
+        sigmas.append(pred.sigma[mask].astype(np.float64))
+    error, sigma = np.concatenate(errors), np.concatenate(sigmas)
+    row = json.loads((pipeline["report"] / "metrics.json").read_text())["rows"][-1]
+    assert row["num_cells"] == error.size
+    assert row["mse"]["network"] == pytest.approx(np.mean(error**2), rel=1e-4)
+    assert row["within_1_sigma"] == pytest.approx(np.mean(np.abs(error) <= sigma), abs=1e-6)
+    assert row["within_2_sigma"] == pytest.approx(np.mean(np.abs(error) <= 2 * sigma), abs=1e-6)
+
+
+def test_plot_drive(tmp_path: Path) -> None:
+    out = tmp_path / "drive.png"
+    assert (
+        main(["costmap", "plot-drive", "--scenario", "flat", "--steps", "30", "--out", str(out)])
+        == 0
+    )
+    assert out.read_bytes()[:4] == b"\x89PNG" and out.stat().st_size < 300_000
+
+
+def test_missing_dataset_is_an_error_naming_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "nope.npz"
+    assert main(["costmap", "train", "--data", str(missing), "--out", str(tmp_path / "m")]) == 2
+    assert str(missing) in capsys.readouterr().err
+    with pytest.raises(FileNotFoundError):
+        load_cost_dataset(missing)
+
+
+def test_corrupted_checkpoint_raises_checkpoint_error(
+    pipeline: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    raw = bytearray(pipeline["model"].read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError):
+        CostmapPredictor.from_checkpoint(bad)
+    truncated = tmp_path / "truncated.safetensors"
+    truncated.write_bytes(bytes(raw[:100]))
+    with pytest.raises(CheckpointError):
+        CostmapPredictor.from_checkpoint(truncated)
+    args = ["costmap", "evaluate", "--checkpoint", str(bad), "--out", str(tmp_path / "e")]
+    assert main(args) == 2
+    assert "bad.safetensors" in capsys.readouterr().err
+
+
+def test_empty_dataset_is_rejected(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    empty = save_cost_dataset([], tmp_path / "empty.npz")
+    assert main(["costmap", "train", "--data", str(empty), "--out", str(tmp_path / "m")]) == 2
+    assert "no samples" in capsys.readouterr().err
+    from safenav.perception.pillars import PillarConfig
+
+    with pytest.raises(InvalidValueError):
+        train_cost_model([], pillar_config=PillarConfig())
+
+
+def test_checkpoint_of_another_kind_is_rejected(pipeline: dict[str, Path], tmp_path: Path) -> None:
+    from safenav.perception.anomaly import AnomalyModel
+
+    predictor = CostmapPredictor.from_checkpoint(pipeline["model"])
+    assert predictor.anomaly is not None
+    other = predictor.anomaly.save(tmp_path / "anomaly.safetensors")
+    with pytest.raises(CheckpointError):
+        CostmapPredictor.from_checkpoint(other)
+    assert isinstance(AnomalyModel.load(other), AnomalyModel)
