@@ -12,6 +12,7 @@ __all__ = [
     "IMU_COLUMNS",
     "LAYER_NAMES",
     "PILLAR_FEATURE_NAMES",
+    "SCENARIO_NAMES",
     "TERM_NAMES",
     "TRUTH_COLUMNS",
     "Controller",
@@ -22,6 +23,7 @@ __all__ = [
     "Simulator",
     "Terrain",
     "__version__",
+    "builtin_scenario",
     "default_config",
     "jensen_renyi_divergence",
     "pillarize",
@@ -35,6 +37,7 @@ CHUNK_SAMPLES: int
 IMU_COLUMNS: list[str]
 TRUTH_COLUMNS: list[str]
 BUMP_SHAPES: list[str]
+SCENARIO_NAMES: list[str]
 
 @final
 class KinematicBicycle:
@@ -199,6 +202,7 @@ class Lidar:
 def validate_sim_spec(
     terrain: dict[str, Any], *, vehicle: dict[str, Any], course: dict[str, Any] | None
 ) -> None: ...
+def builtin_scenario(name: str) -> dict[str, Any]: ...
 
 # Perception (safenav.perception.pillars wraps these).
 PILLAR_FEATURE_NAMES: list[str]

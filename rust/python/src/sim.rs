@@ -12,6 +12,7 @@ use safenav_sim::lidar::{Lidar, LidarConfig, LidarSweep};
 use safenav_sim::math::{Pose, Rotation, Vector};
 use safenav_sim::params::SetByName;
 use safenav_sim::raycast::TerrainRayCaster;
+use safenav_sim::scenario;
 use safenav_sim::sim::{Simulator, SimulatorConfig};
 use safenav_sim::terrain::{
     BankSpec, Bump, BumpShape, ClassProperties, CorridorSpec, EnvironmentFamily, RoughPatchSpec,
@@ -545,6 +546,129 @@ fn sweep_tuple<'py>(
     ))
 }
 
+// ---- specs back to dicts (the inverse of the parsers above) -------------------------
+
+/// An f32 as the f64 of its shortest decimal form, so `0.15f32` reads `0.15` in Python
+/// (and in the TOML a scenario is saved as), not `0.15000000596046448`.
+fn clean(v: f32) -> f64 {
+    format!("{v}").parse().unwrap_or(f64::from(v))
+}
+
+fn clean2(v: [f32; 2]) -> [f64; 2] {
+    v.map(clean)
+}
+
+fn points_list(points: &[[f32; 2]]) -> Vec<[f64; 2]> {
+    points.iter().map(|p| clean2(*p)).collect()
+}
+
+fn classes_list<'py>(py: Python<'py>, classes: &[ClassProperties]) -> PyResult<Bound<'py, PyList>> {
+    let list = PyList::empty(py);
+    for c in classes {
+        let d = PyDict::new(py);
+        d.set_item("grip", clean(c.grip))?;
+        d.set_item("side_friction_stiffness", clean(c.side_friction_stiffness))?;
+        d.set_item("micro_roughness_m", clean(c.micro_roughness_m))?;
+        d.set_item("micro_wavelength_m", clean(c.micro_wavelength_m))?;
+        d.set_item("compliance", clean(c.compliance))?;
+        d.set_item("reflectivity", clean(c.reflectivity))?;
+        list.append(d)?;
+    }
+    Ok(list)
+}
+
+/// A `TerrainSpec` as `parse_terrain_spec` reads it, without its corridor (a
+/// scenario's corridor is its course's banks).
+fn terrain_spec_dict<'py>(py: Python<'py>, spec: &TerrainSpec) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("size_xy_m", clean2(spec.size_xy_m))?;
+    d.set_item("resolution_m", clean(spec.resolution_m))?;
+    d.set_item("origin_xy_m", clean2(spec.origin_xy_m))?;
+    d.set_item("undulation_amplitude_m", clean(spec.undulation_amplitude_m))?;
+    d.set_item(
+        "undulation_wavelength_m",
+        clean(spec.undulation_wavelength_m),
+    )?;
+    d.set_item("slope_xy", clean2(spec.slope_xy))?;
+    let bumps = PyList::empty(py);
+    for b in &spec.bumps {
+        let (shape, params) = b.shape.named();
+        let bd = PyDict::new(py);
+        bd.set_item("shape", shape)?;
+        bd.set_item("center_xy_m", clean2(b.center_xy_m))?;
+        bd.set_item("yaw_rad", clean(b.yaw_rad))?;
+        for (name, v) in params {
+            bd.set_item(name, clean(v))?;
+        }
+        bumps.append(bd)?;
+    }
+    d.set_item("bumps", bumps)?;
+    match &spec.rough_patches {
+        None => d.set_item("rough_patches", py.None())?,
+        Some(r) => {
+            let rd = PyDict::new(py);
+            rd.set_item("count", r.count)?;
+            rd.set_item("amplitude_range_m", clean2(r.amplitude_range_m))?;
+            rd.set_item("wavelength_range_m", clean2(r.wavelength_range_m))?;
+            rd.set_item("radius_range_m", clean2(r.radius_range_m))?;
+            d.set_item("rough_patches", rd)?;
+        }
+    }
+    match &spec.bank {
+        None => d.set_item("bank", py.None())?,
+        Some(b) => {
+            let bd = PyDict::new(py);
+            bd.set_item("width_m", clean(b.width_m))?;
+            bd.set_item("height_m", clean(b.height_m))?;
+            d.set_item("bank", bd)?;
+        }
+    }
+    d.set_item("family", spec.family.name())?;
+    d.set_item("num_classes", spec.num_classes)?;
+    match &spec.class_override {
+        None => d.set_item("classes", py.None())?,
+        Some(c) => d.set_item("classes", classes_list(py, c)?)?,
+    }
+    d.set_item("class_region_size_m", clean(spec.class_region_size_m))?;
+    Ok(d)
+}
+
+/// A built-in scenario (`safenav_sim::scenario`) as the dict `SimScenario.from_dict`
+/// reads (the scenario TOML layout); the one definition of the built-ins.
+#[pyfunction]
+pub fn builtin_scenario<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyDict>> {
+    let s = scenario::builtin(name).into_py_result()?;
+    if s.terrain.corridor.is_some() && s.course_banks().is_none() {
+        return Err(config_error(format!(
+            "scenario {name:?}: its corridor does not follow its course"
+        )));
+    }
+    let d = PyDict::new(py);
+    d.set_item("name", s.name)?;
+    d.set_item("description", s.description)?;
+    d.set_item("terrain_seed", s.terrain_seed.map_or(-1, |v| v as i64))?;
+    d.set_item("max_episode_secs", clean(s.max_episode_secs))?;
+    d.set_item("laps", s.laps)?;
+    d.set_item("terrain", terrain_spec_dict(py, &s.terrain)?)?;
+    let c = PyDict::new(py);
+    c.set_item("centreline_xy_m", points_list(&s.course.centreline_xy_m))?;
+    c.set_item("half_width_m", clean(s.course.half_width_m))?;
+    c.set_item("goal_xy_m", clean2(s.course.goal_xy_m))?;
+    c.set_item("goal_radius_m", clean(s.course.goal_radius_m))?;
+    c.set_item("goal_min_travel_m", clean(s.course.goal_min_travel_m))?;
+    let banks = s.course_banks();
+    c.set_item("bank_width_m", banks.map(|b| clean(b.0)))?;
+    c.set_item("bank_height_m", clean(banks.map_or(3.0, |b| b.1)))?;
+    d.set_item("course", c)?;
+    let st = PyDict::new(py);
+    st.set_item("xy_m", clean2(s.start.xy_m))?;
+    st.set_item("yaw_rad", clean(s.start.yaw_rad))?;
+    st.set_item("speed_mps", clean(s.start.speed_mps))?;
+    d.set_item("start", st)?;
+    d.set_item("vehicle", PyDict::new(py))?;
+    Ok(d)
+}
+
 // ---- classes ---------------------------------------------------------------------
 
 #[pyclass(name = "Terrain", module = "safenav._core", frozen)]
@@ -603,18 +727,7 @@ impl PyTerrain {
 
     /// The hidden class properties, one dict per class.
     fn classes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
-        let list = PyList::empty(py);
-        for c in self.terrain.classes() {
-            let d = PyDict::new(py);
-            d.set_item("grip", c.grip)?;
-            d.set_item("side_friction_stiffness", c.side_friction_stiffness)?;
-            d.set_item("micro_roughness_m", c.micro_roughness_m)?;
-            d.set_item("micro_wavelength_m", c.micro_wavelength_m)?;
-            d.set_item("compliance", c.compliance)?;
-            d.set_item("reflectivity", c.reflectivity)?;
-            list.append(d)?;
-        }
-        Ok(list)
+        classes_list(py, self.terrain.classes())
     }
 
     /// Bilinear heights at world points `(N, 2)` -> `(N,)`.
@@ -899,9 +1012,11 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("IMU_COLUMNS", IMU_COLUMNS.to_vec())?;
     m.add("TRUTH_COLUMNS", TRUTH_COLUMNS.to_vec())?;
     m.add("BUMP_SHAPES", BumpShape::NAMES.to_vec())?;
+    m.add("SCENARIO_NAMES", scenario::NAMES.to_vec())?;
     m.add_class::<PyTerrain>()?;
     m.add_class::<PySimulator>()?;
     m.add_class::<PyLidar>()?;
     m.add_function(wrap_pyfunction!(validate_sim_spec, m)?)?;
+    m.add_function(wrap_pyfunction!(builtin_scenario, m)?)?;
     Ok(())
 }

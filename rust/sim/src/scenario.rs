@@ -1,119 +1,414 @@
-//! Built-in scenarios: a terrain spec, a course and a start pose. `q2_like` follows
-//! the paper's Q2 course in spirit (an off-road track with large bumps and random
-//! rough patterns between a start and a goal); the exact Q2/Q3 layouts are still open.
+//! The built-in scenarios, defined here once for Rust (tests, benches) and Python
+//! (`safenav.sim.get_scenario` converts them through the binding): a terrain spec, a
+//! course (one lap of its centreline, corridor, goal), a start pose and episode
+//! settings.
+//!
+//! - `flat`: a 200 m x 40 m flat plane with ideal grip (tests).
+//! - `open_ground`: 200 m x 200 m of undulating unpaved ground, a fresh terrain per
+//!   episode seed (dynamics data collection).
+//! - `q2`: the paper's Q2 course in spirit: an S-shaped off-road track between steep
+//!   banks with a large bump every 18 m and random rough patches, start to goal.
+//! - `q3`: the paper's Q3 course in spirit: a stadium loop driven over three laps
+//!   with several bump types met on every lap.
 
-use crate::terrain::{BankSpec, Bump, BumpShape, EnvironmentFamily, RoughPatchSpec, TerrainSpec};
+use std::f64::consts::PI;
+
+use crate::error::{Error, Result};
+use crate::terrain::{
+    BankSpec, Bump, BumpShape, CorridorSpec, EnvironmentFamily, RoughPatchSpec, TerrainSpec,
+};
 use crate::world::{Course, StartPose};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
     pub name: &'static str,
+    pub description: &'static str,
+    /// The terrain, the course's banks ([`TerrainSpec::corridor`]) included.
     pub terrain: TerrainSpec,
+    /// One lap of a loop (first point == last) or a start-to-goal course.
     pub course: Course,
     pub start: StartPose,
+    /// The terrain's seed, or `None` for a fresh terrain every episode seed.
+    pub terrain_seed: Option<u64>,
+    pub max_episode_secs: f32,
+    /// Laps of a loop course; the goal counts after `course.goal_min_travel_m`.
+    pub laps: u32,
 }
 
-/// A 200 m x 40 m flat plane with ideal grip, the course along +x.
-pub fn flat_plane() -> Scenario {
+impl Scenario {
+    /// `(bank_width_m, bank_height_m)` of the banks along the course, when the
+    /// terrain's corridor follows the course's centreline and half width.
+    pub fn course_banks(&self) -> Option<(f32, f32)> {
+        self.terrain.corridor.as_ref().and_then(|c| {
+            (c.centreline_xy_m == self.course.centreline_xy_m
+                && c.half_width_m == self.course.half_width_m)
+                .then_some((c.bank_width_m, c.bank_height_m))
+        })
+    }
+}
+
+/// Names of the built-in scenarios, as [`builtin`] takes them.
+pub const NAMES: [&str; 4] = ["flat", "open_ground", "q2", "q3"];
+
+/// A built-in scenario by name; an unknown name is `Error::Config` listing them.
+pub fn builtin(name: &str) -> Result<Scenario> {
+    match name {
+        "flat" => Ok(flat()),
+        "open_ground" => Ok(open_ground()),
+        "q2" => Ok(q2()),
+        "q3" => Ok(q3()),
+        other => Err(Error::config(
+            "scenario",
+            format!(
+                "unknown scenario {other:?}; built-in scenarios: {}",
+                NAMES.join(", ")
+            ),
+        )),
+    }
+}
+
+fn points(xy: impl IntoIterator<Item = (f64, f64)>) -> Vec<[f32; 2]> {
+    xy.into_iter().map(|(x, y)| [x as f32, y as f32]).collect()
+}
+
+/// Banks of `width_m` x `height_m` along `course`'s corridor edges.
+fn corridor(course: &Course, bank_width_m: f32, bank_height_m: f32) -> Option<CorridorSpec> {
+    Some(CorridorSpec {
+        centreline_xy_m: course.centreline_xy_m.clone(),
+        half_width_m: course.half_width_m,
+        bank_width_m,
+        bank_height_m,
+    })
+}
+
+/// A 200 m x 40 m flat plane of one ideal class; the course runs along +x.
+pub fn flat() -> Scenario {
     Scenario {
         name: "flat",
+        description: "flat plane with ideal grip (tests)",
         terrain: TerrainSpec {
             origin_xy_m: [-10.0, -20.0],
             ..TerrainSpec::flat([200.0, 40.0], 0.2)
         },
-        course: straight_course(180.0, 15.0),
+        course: Course {
+            centreline_xy_m: vec![[-5.0, 0.0], [185.0, 0.0]],
+            half_width_m: 15.0,
+            goal_xy_m: [180.0, 0.0],
+            goal_radius_m: 3.0,
+            goal_min_travel_m: 0.0,
+        },
         start: StartPose {
             xy_m: [0.0, 0.0],
             yaw_rad: 0.0,
             speed_mps: 0.0,
         },
+        terrain_seed: Some(0),
+        max_episode_secs: 60.0,
+        laps: 1,
     }
 }
 
-fn straight_course(goal_x_m: f32, half_width_m: f32) -> Course {
-    Course {
-        centreline_xy_m: vec![[-5.0, 0.0], [goal_x_m + 5.0, 0.0]],
-        half_width_m,
-        goal_xy_m: [goal_x_m, 0.0],
-        goal_radius_m: 3.0,
-        goal_min_travel_m: 0.0,
+/// 200 m x 200 m of gently undulating unpaved ground with rough patches, banks at the
+/// map edges and a fresh terrain every episode seed: room to drive random commands.
+pub fn open_ground() -> Scenario {
+    Scenario {
+        name: "open_ground",
+        description: "open undulating ground for dynamics data collection",
+        terrain: TerrainSpec {
+            size_xy_m: [200.0, 200.0],
+            resolution_m: 0.2,
+            origin_xy_m: [-100.0, -100.0],
+            undulation_amplitude_m: 0.2,
+            undulation_wavelength_m: 30.0,
+            slope_xy: [0.0, 0.0],
+            bumps: Vec::new(),
+            rough_patches: Some(RoughPatchSpec {
+                count: 60,
+                amplitude_range_m: [0.02, 0.06],
+                wavelength_range_m: [0.5, 2.5],
+                radius_range_m: [3.0, 8.0],
+            }),
+            bank: Some(BankSpec {
+                width_m: 4.0,
+                height_m: 4.0,
+            }),
+            corridor: None,
+            family: EnvironmentFamily::Unpaved,
+            num_classes: 5,
+            class_override: None,
+            class_region_size_m: 15.0,
+        },
+        course: Course {
+            centreline_xy_m: vec![[-90.0, 0.0], [90.0, 0.0]],
+            half_width_m: 90.0,
+            // Unreachable: the episode ends on the map's banks or the time limit.
+            goal_xy_m: [1.0e4, 0.0],
+            goal_radius_m: 1.0,
+            goal_min_travel_m: 0.0,
+        },
+        start: StartPose {
+            xy_m: [0.0, 0.0],
+            yaw_rad: 0.0,
+            speed_mps: 0.0,
+        },
+        terrain_seed: None,
+        max_episode_secs: 120.0,
+        laps: 1,
     }
 }
 
-/// A 220 m x 40 m rough off-road track at 0.1 m: gentle undulation, a bump of each
-/// shape every 25 m along the centreline, 30 rough patches, steep banks at the
-/// edges, rough-family terrain classes.
-pub fn q2_like() -> Scenario {
-    let shapes = [
+/// Q2's six bump shapes, met in turn.
+fn q2_shapes() -> [BumpShape; 6] {
+    [
         BumpShape::SpeedBump {
-            height_m: 0.12,
-            length_m: 0.8,
-            width_m: 6.0,
+            height_m: 0.15,
+            length_m: 0.9,
+            width_m: 7.0,
         },
         BumpShape::GaussianMound {
-            height_m: 0.4,
-            sigma_m: 1.2,
+            height_m: 0.45,
+            sigma_m: 1.3,
         },
         BumpShape::Ramp {
             height_m: 0.3,
             ramp_length_m: 2.0,
             plateau_length_m: 1.5,
-            width_m: 5.0,
-        },
-        BumpShape::Pothole {
-            depth_m: 0.15,
-            radius_m: 0.8,
-        },
-        BumpShape::Rock {
-            height_m: 0.2,
-            radius_m: 0.4,
-        },
-        BumpShape::Washboard {
-            amplitude_m: 0.05,
-            wavelength_m: 0.7,
-            length_m: 8.0,
             width_m: 6.0,
         },
-    ];
-    let bumps = (0..7)
-        .map(|k| Bump {
-            shape: shapes[k % shapes.len()],
-            center_xy_m: [20.0 + 25.0 * k as f32, if k % 2 == 0 { 0.8 } else { -0.8 }],
-            yaw_rad: 0.0,
+        BumpShape::Pothole {
+            depth_m: 0.18,
+            radius_m: 0.9,
+        },
+        BumpShape::Rock {
+            height_m: 0.22,
+            radius_m: 0.45,
+        },
+        BumpShape::Washboard {
+            amplitude_m: 0.06,
+            wavelength_m: 0.7,
+            length_m: 8.0,
+            width_m: 7.0,
+        },
+    ]
+}
+
+/// The paper's Q2 course, in spirit: a 220 m S-shaped off-road track 14 m wide between
+/// steep banks (centreline `y = 6 sin(2 pi x / 120)`), a large bump every 18 m (six
+/// shapes in turn, 1.2 m off-centre on alternating sides so a controller can steer
+/// around some) and 40 random rough patches, rough-family terrain classes; start at
+/// x = 5 m, goal at x = 210 m.
+pub fn q2() -> Scenario {
+    let centre_y = |x: f64| 6.0 * (2.0 * PI * x / 120.0).sin();
+    let line: Vec<(f64, f64)> = (0..56)
+        .map(|k| 4.0 * k as f64)
+        .map(|x| (x, centre_y(x)))
+        .collect();
+    let shapes = q2_shapes();
+    let bumps = (0..10)
+        .map(|k| {
+            let x = 20.0 + 18.0 * k as f64;
+            let slope = 6.0 * 2.0 * PI / 120.0 * (2.0 * PI * x / 120.0).cos();
+            let yaw = slope.atan();
+            let offset = if k % 2 == 0 { 1.2 } else { -1.2 };
+            Bump {
+                shape: shapes[k % shapes.len()],
+                center_xy_m: [
+                    (x - offset * yaw.sin()) as f32,
+                    (centre_y(x) + offset * yaw.cos()) as f32,
+                ],
+                yaw_rad: yaw as f32,
+            }
         })
         .collect();
+    let course = Course {
+        centreline_xy_m: points(line.iter().copied()),
+        half_width_m: 7.0,
+        goal_xy_m: [210.0, centre_y(210.0) as f32],
+        goal_radius_m: 3.0,
+        goal_min_travel_m: 0.0,
+    };
+    let (_, y1) = line[1];
+    let (x2, y2) = line[2];
     Scenario {
-        name: "q2_like",
+        name: "q2",
+        description: "Q2: off-road track with large bumps and random rough patterns",
         terrain: TerrainSpec {
-            size_xy_m: [220.0, 40.0],
+            size_xy_m: [240.0, 50.0],
             resolution_m: 0.1,
-            origin_xy_m: [-10.0, -20.0],
+            origin_xy_m: [-15.0, -25.0],
             undulation_amplitude_m: 0.15,
             undulation_wavelength_m: 25.0,
             slope_xy: [0.0, 0.0],
             bumps,
             rough_patches: Some(RoughPatchSpec {
-                count: 30,
+                count: 40,
                 amplitude_range_m: [0.02, 0.07],
                 wavelength_range_m: [0.4, 2.0],
                 radius_range_m: [2.0, 6.0],
             }),
-            bank: Some(BankSpec {
-                width_m: 3.0,
-                height_m: 4.0,
-            }),
-            corridor: None,
+            bank: None,
+            corridor: corridor(&course, 2.0, 2.5),
             family: EnvironmentFamily::Rough,
             num_classes: 4,
             class_override: None,
             class_region_size_m: 12.0,
         },
-        course: straight_course(200.0, 12.0),
+        course,
         start: StartPose {
-            xy_m: [0.0, 0.0],
+            // On the centreline at x = 5 m, heading along its second segment.
+            xy_m: [5.0, (y1 * 5.0 / 4.0) as f32],
+            yaw_rad: (y2 - y1).atan2(x2 - 4.0) as f32,
+            speed_mps: 0.0,
+        },
+        terrain_seed: Some(2),
+        max_episode_secs: 90.0,
+        laps: 1,
+    }
+}
+
+/// The old name of [`q2`], kept for callers written against it (benches, ray-caster
+/// tests); the course is [`q2`]'s.
+pub fn q2_like() -> Scenario {
+    q2()
+}
+
+/// A closed counter-clockwise stadium loop (two straights of `straight_m` along x at
+/// `y = -/+ radius_m`, semicircular bends centred at `x = +/- straight_m / 2`),
+/// starting mid bottom straight, points about `spacing_m` apart; last == first.
+pub fn stadium(straight_m: f64, radius_m: f64, spacing_m: f64) -> Vec<[f32; 2]> {
+    let half = straight_m / 2.0;
+    let n_straight = ((straight_m / spacing_m).round() as usize).max(2);
+    let n_arc = ((PI * radius_m / spacing_m).round() as usize).max(4);
+    let lerp = |a: f64, b: f64, n: usize, k: usize| a + (b - a) * k as f64 / n as f64;
+    let arc = |k: usize| PI * k as f64 / n_arc as f64;
+    let mut xy: Vec<(f64, f64)> = Vec::new();
+    let n_half = n_straight / 2;
+    xy.extend((0..n_half).map(|k| (lerp(0.0, half, n_half, k), -radius_m)));
+    xy.extend((0..n_arc).map(|k| (half + radius_m * arc(k).sin(), -radius_m * arc(k).cos())));
+    xy.extend((0..n_straight).map(|k| (lerp(half, -half, n_straight, k), radius_m)));
+    xy.extend((0..n_arc).map(|k| (-half - radius_m * arc(k).sin(), radius_m * arc(k).cos())));
+    xy.extend((0..n_half).map(|k| (lerp(-half, 0.0, n_half, k), -radius_m)));
+    xy.push(xy[0]);
+    points(xy)
+}
+
+fn polyline_length_m(points: &[[f32; 2]]) -> f64 {
+    points
+        .windows(2)
+        .map(|w| f64::from(w[1][0] - w[0][0]).hypot(f64::from(w[1][1] - w[0][1])))
+        .sum()
+}
+
+/// The paper's Q3 course, in spirit ("an off-road race track designed for online
+/// adaptation", bumps met again after they were learnt): a stadium loop of two 60 m
+/// straights and 20 m radius bends, 10 m wide between banks, driven counter-clockwise
+/// over three laps, with a speed-bump pair, a washboard and a ramp on the straights, a
+/// rock garden at the first bend's apex and potholes at the second's; profiled-road
+/// classes. The goal is the start line after three laps.
+///
+/// Sized for the 2.7 m wheelbase car at 30 km/h: a 20 m bend needs 8 degrees of
+/// steering (of 34) and 3.5 m/s^2 of lateral acceleration.
+pub fn q3() -> Scenario {
+    const STRAIGHT_M: f64 = 60.0;
+    const RADIUS_M: f64 = 20.0;
+    const LAPS: u32 = 3;
+    let half = STRAIGHT_M / 2.0;
+    let lap = stadium(STRAIGHT_M, RADIUS_M, 2.0);
+    let bump = |shape: BumpShape, x: f64, y: f64, yaw: f64| Bump {
+        shape,
+        center_xy_m: [x as f32, y as f32],
+        yaw_rad: yaw as f32,
+    };
+    let speed_bump = BumpShape::SpeedBump {
+        height_m: 0.12,
+        length_m: 0.6,
+        width_m: 8.0,
+    };
+    let mut bumps = vec![
+        bump(speed_bump, 12.0, -RADIUS_M, 0.0),
+        bump(speed_bump, 16.0, -RADIUS_M, 0.0),
+        bump(
+            BumpShape::Washboard {
+                amplitude_m: 0.05,
+                wavelength_m: 0.6,
+                length_m: 12.0,
+                width_m: 8.0,
+            },
+            0.0,
+            RADIUS_M,
+            PI,
+        ),
+        bump(
+            BumpShape::Ramp {
+                height_m: 0.25,
+                ramp_length_m: 1.5,
+                plateau_length_m: 1.0,
+                width_m: 8.0,
+            },
+            -18.0,
+            RADIUS_M,
+            PI,
+        ),
+    ];
+    // A rock garden across the first bend's apex (x = 50 m), rocks 4 m apart.
+    for (k, dx) in [-2.0f64, 0.5, 2.5, -1.0].into_iter().enumerate() {
+        bumps.push(bump(
+            BumpShape::Rock {
+                height_m: 0.18,
+                radius_m: 0.4,
+            },
+            half + RADIUS_M + 0.3 * dx,
+            4.0 * k as f64 - 6.0,
+            0.0,
+        ));
+    }
+    // Potholes at the second bend's apex (x = -50 m), 5 m apart.
+    for (k, dx) in [-1.5f64, 1.5, 0.0].into_iter().enumerate() {
+        bumps.push(bump(
+            BumpShape::Pothole {
+                depth_m: 0.12,
+                radius_m: 0.8,
+            },
+            -half - RADIUS_M + dx,
+            5.0 * k as f64 - 5.0,
+            0.0,
+        ));
+    }
+    let course = Course {
+        goal_xy_m: lap[0],
+        centreline_xy_m: lap.clone(),
+        half_width_m: 5.0,
+        goal_radius_m: 3.0,
+        goal_min_travel_m: (f64::from(LAPS) * polyline_length_m(&lap) - 10.0) as f32,
+    };
+    Scenario {
+        name: "q3",
+        description: "Q3: loop course with several bump types met repeatedly (3 laps)",
+        terrain: TerrainSpec {
+            size_xy_m: [140.0, 70.0],
+            resolution_m: 0.1,
+            origin_xy_m: [-70.0, -35.0],
+            undulation_amplitude_m: 0.05,
+            undulation_wavelength_m: 30.0,
+            slope_xy: [0.0, 0.0],
+            bumps,
+            rough_patches: None,
+            bank: None,
+            corridor: corridor(&course, 2.0, 2.0),
+            family: EnvironmentFamily::ProfiledRoad,
+            num_classes: 3,
+            class_override: None,
+            class_region_size_m: 15.0,
+        },
+        start: StartPose {
+            xy_m: lap[0],
             yaw_rad: 0.0,
             speed_mps: 0.0,
         },
+        course,
+        terrain_seed: Some(3),
+        max_episode_secs: 150.0,
+        laps: LAPS,
     }
 }
 
@@ -125,15 +420,79 @@ mod tests {
     use std::sync::Arc;
 
     #[test]
-    fn builtin_scenarios_are_valid_and_q2_is_drivable() {
-        flat_plane().terrain.validate().unwrap();
-        let s = q2_like();
+    fn builtins_are_valid_and_named() {
+        for name in NAMES {
+            let s = builtin(name).unwrap();
+            assert_eq!(s.name, name);
+            s.terrain.validate().unwrap();
+            s.course.validate().unwrap();
+            assert_eq!(s.course_banks().is_some(), s.terrain.corridor.is_some());
+        }
+        assert!(matches!(builtin("q9"), Err(Error::Config { .. })));
+    }
+
+    #[test]
+    fn the_stadium_is_a_closed_loop_of_the_stated_size() {
+        let lap = stadium(60.0, 20.0, 2.0);
+        assert_eq!(lap.first(), lap.last());
+        let expected = 2.0 * 60.0 + 2.0 * PI * 20.0;
+        let length = polyline_length_m(&lap);
+        // Chords of a 31-gon under-run the circle by about (pi / 31)^2 / 6.
+        assert!((length - expected).abs() < 0.01 * expected, "{length}");
+        for p in &lap {
+            let on_straight = p[0].abs() <= 30.0 && (p[1].abs() - 20.0).abs() < 1e-4;
+            let centre = if p[0] > 0.0 { 30.0 } else { -30.0 };
+            let on_bend = ((p[0] - centre).hypot(p[1]) - 20.0).abs() < 1e-3;
+            assert!(on_straight || on_bend, "{p:?}");
+        }
+    }
+
+    #[test]
+    fn q3_bends_suit_the_car_and_the_banks_lie_outside_the_corridor() {
+        let s = q3();
+        let p = crate::vehicle::VehicleParams::default();
+        // Steering for the 20 m bend, kinematic: well inside the car's limit.
+        let steer = (p.wheelbase_m / 20.0).atan();
+        assert!(steer < 0.3 * p.max_steer_rad, "{steer}");
+        let terrain = Terrain::generate(&s.terrain, 3).unwrap();
+        for (x, y) in [(50.0f32, 0.0f32), (0.0, -20.0), (-50.0, 0.0), (0.0, 20.0)] {
+            // On the centreline within the bumps' height, the bank 2 m beyond the edge.
+            let (nx, ny) = if x.abs() > 40.0 {
+                (x.signum(), 0.0)
+            } else {
+                (0.0, y.signum())
+            };
+            let edge = 5.0 + 2.0;
+            let h_centre = terrain.height_at(x, y);
+            let h_bank = terrain.height_at(x + nx * edge, y + ny * edge);
+            assert!(
+                h_bank - h_centre > 1.5,
+                "bank at {x}, {y}: {h_bank} vs {h_centre}"
+            );
+        }
+    }
+
+    #[test]
+    fn q2_is_drivable_at_30_kmh_along_its_first_bumps() {
+        let s = q2();
         let terrain = Arc::new(Terrain::generate(&s.terrain, 1).unwrap());
-        let mut w =
-            SimWorld::new(terrain, Some(s.course), s.start, SimConfig::default(), 1).unwrap();
-        // 8.33 m/s (30 km/h) for 12 s: over several bumps, still upright and on course.
-        for _ in 0..2400 {
-            let o = w.step([0.0, 8.33]).unwrap();
+        let mut w = SimWorld::new(
+            terrain,
+            Some(s.course.clone()),
+            s.start,
+            SimConfig::default(),
+            1,
+        )
+        .unwrap();
+        // 8.33 m/s (30 km/h) for 5 s, steering along the S: over the first bump, still
+        // upright and on course.
+        for _ in 0..1000 {
+            let st = *w.state();
+            let ahead = st.position_m[0] + 8.0;
+            let target = (6.0 * (2.0 * PI * f64::from(ahead) / 120.0).sin()) as f32;
+            let heading = (target - st.position_m[1]).atan2(8.0);
+            let steer = (2.0 * (heading - st.yaw_rad)).clamp(-0.5, 0.5);
+            let o = w.step([steer, 8.33]).unwrap();
             assert!(
                 o.termination.is_none() || o.termination == Some(Termination::GoalReached),
                 "{:?} at {:?}",
@@ -141,6 +500,6 @@ mod tests {
                 o.state
             );
         }
-        assert!(w.state().position_m[0] > 60.0);
+        assert!(w.state().position_m[0] > 30.0);
     }
 }

@@ -298,53 +298,72 @@ impl BumpShape {
         p.finish(built)
     }
 
-    fn validate(&self) -> Result<()> {
-        let fields: Vec<(&str, f32)> = match *self {
+    /// The shape's name and its parameters by name, as [`BumpShape::from_named`]
+    /// takes them (scenario files, the binding's dict form).
+    pub fn named(&self) -> (&'static str, Vec<(&'static str, f32)>) {
+        match *self {
             BumpShape::SpeedBump {
                 height_m,
                 length_m,
                 width_m,
-            } => vec![
-                ("height_m", height_m),
-                ("length_m", length_m),
-                ("width_m", width_m),
-            ],
-            BumpShape::GaussianMound { height_m, sigma_m } => {
-                vec![("height_m", height_m), ("sigma_m", sigma_m)]
-            }
+            } => (
+                "speed_bump",
+                vec![
+                    ("height_m", height_m),
+                    ("length_m", length_m),
+                    ("width_m", width_m),
+                ],
+            ),
+            BumpShape::GaussianMound { height_m, sigma_m } => (
+                "gaussian_mound",
+                vec![("height_m", height_m), ("sigma_m", sigma_m)],
+            ),
             BumpShape::Ramp {
                 height_m,
                 ramp_length_m,
                 plateau_length_m,
                 width_m,
-            } => {
-                ensure_non_negative("bump.plateau_length_m", plateau_length_m)?;
+            } => (
+                "ramp",
                 vec![
                     ("height_m", height_m),
                     ("ramp_length_m", ramp_length_m),
+                    ("plateau_length_m", plateau_length_m),
                     ("width_m", width_m),
-                ]
-            }
-            BumpShape::Pothole { depth_m, radius_m } => {
-                vec![("depth_m", depth_m), ("radius_m", radius_m)]
-            }
+                ],
+            ),
+            BumpShape::Pothole { depth_m, radius_m } => (
+                "pothole",
+                vec![("depth_m", depth_m), ("radius_m", radius_m)],
+            ),
             BumpShape::Rock { height_m, radius_m } => {
-                vec![("height_m", height_m), ("radius_m", radius_m)]
+                ("rock", vec![("height_m", height_m), ("radius_m", radius_m)])
             }
             BumpShape::Washboard {
                 amplitude_m,
                 wavelength_m,
                 length_m,
                 width_m,
-            } => vec![
-                ("amplitude_m", amplitude_m),
-                ("wavelength_m", wavelength_m),
-                ("length_m", length_m),
-                ("width_m", width_m),
-            ],
-        };
-        for (name, v) in fields {
-            ensure_positive(&format!("bump.{name}"), v)?;
+            } => (
+                "washboard",
+                vec![
+                    ("amplitude_m", amplitude_m),
+                    ("wavelength_m", wavelength_m),
+                    ("length_m", length_m),
+                    ("width_m", width_m),
+                ],
+            ),
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        for (name, v) in self.named().1 {
+            // A ramp may have no plateau (a triangle); every other size must be > 0.
+            if name == "plateau_length_m" {
+                ensure_non_negative(&format!("bump.{name}"), v)?;
+            } else {
+                ensure_positive(&format!("bump.{name}"), v)?;
+            }
         }
         Ok(())
     }
