@@ -37,8 +37,16 @@ def test_quick_pipeline_writes_dataset_checkpoint_metrics_and_figures(
     samples, config = load_cost_dataset(pipeline["data"])
     assert {s.env_family for s in samples} == {"synthetic", "rough"}
     assert all(s.num_labelled > 0 for s in samples)
-    # q2 has banks in view: the never-driven mask is there and not empty.
-    assert any(s.never_driven is not None and s.never_driven.any() for s in samples)
+    # q2 has banks in view: the never-driven mask is there and not empty, flat has
+    # none, and the wheels never touch it (it is ground truth the driver avoids).
+    masks = {s.scenario: [] for s in samples}
+    for s in samples:
+        assert s.never_driven is not None and s.never_driven.shape == s.label_cost.shape
+        masks[s.scenario].append(s.never_driven)
+    assert np.any(masks["q2"]) and not np.any(masks["flat"])
+    driven = np.stack([np.isfinite(s.label_cost) for s in samples])
+    steep = np.stack([s.never_driven for s in samples if s.never_driven is not None])
+    assert (driven & steep).sum() <= 0.01 * driven.sum()
     predictor = CostmapPredictor.from_checkpoint(pipeline["model"])
     assert predictor.pillar_config == config and predictor.anomaly is not None
     sample = samples[0]

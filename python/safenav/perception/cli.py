@@ -1,9 +1,10 @@
 """`safenav costmap build-dataset | train | evaluate | plot-drive`: the self-supervised
 traversability pipeline from the command line (registered by `safenav.cli`).
 
-Defaults fit a 2-core machine in minutes: a 25.6 m x 19.2 m window (from 6.4 m behind
-the sensor to 19.2 m ahead) at 0.2 m, 512-column sweeps, every 4th sweep, a network
-narrower than `CostNetworkConfig()`'s. `--quick` shrinks everything to seconds (tests).
+Defaults fit a 2-core machine in minutes: four scenarios (four terrain families) x two
+30 s drives (3 and 7 m/s), a 25.6 m x 19.2 m window (from 6.4 m behind the sensor to
+19.2 m ahead) at 0.2 m, 512-column sweeps, every 5th sweep, labels from the next 2 s,
+a network narrower than `CostNetworkConfig()`'s. `--quick` shrinks everything to seconds (tests).
 
 Labels default to the CWT recipe with every band weighted equally
 (`frequency_exponent = 1`) and `power_scale = 250`: with the library default (`1/f`
@@ -167,6 +168,7 @@ def _split(samples: Any, settings: dict[str, Any]) -> Any:
 def _train(args: argparse.Namespace) -> int:
     from safenav.perception.anomaly import AnomalyConfig
     from safenav.perception.dataset import load_cost_dataset
+    from safenav.perception.evaluation import nan_to_none
     from safenav.perception.training import CostTrainingConfig, describe, train_cost_model
 
     _torch_threads(args)
@@ -213,7 +215,8 @@ def _train(args: argparse.Namespace) -> int:
         "validation_nll": result.validation_nll,
         "best_epoch": result.best_epoch,
     }
-    path = result.predictor.save(args.out, extra=_finite(extra))
+    # NaN (an empty validation block's NLL) as None: the checkpoint's JSON is strict.
+    path = result.predictor.save(args.out, extra=nan_to_none(extra))
     secs = time.perf_counter() - start
     epochs = len(result.train_nll)
     print(
@@ -229,17 +232,6 @@ def _train(args: argparse.Namespace) -> int:
         print(f"validation NLL  {result.validation_nll[best]:.4f}")
     print(f"checkpoint      {path} ({secs:.1f} s in all)")
     return 0
-
-
-def _finite(value: Any) -> Any:
-    """NaN / inf (e.g. an empty validation block's NLL) as None: strict JSON."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
 
 
 # --- evaluate -------------------------------------------------------------------------
@@ -372,12 +364,12 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     build.add_argument("--out", required=True, help="dataset file (.npz) to write")
     build.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS))
     build.add_argument("--episodes", type=int, default=2, help="episodes per scenario")
-    build.add_argument("--steps", type=int, default=200, help="control steps (0.1 s) per episode")
+    build.add_argument("--steps", type=int, default=300, help="control steps (0.1 s) per episode")
     build.add_argument(
         "--speed-range-mps", type=float, nargs=2, default=(3.0, 7.0), metavar=("LOW", "HIGH")
     )
-    build.add_argument("--sweep-stride", type=int, default=4, help="keep every Nth sweep")
-    build.add_argument("--horizon-secs", type=float, default=3.0)
+    build.add_argument("--sweep-stride", type=int, default=5, help="keep every Nth sweep")
+    build.add_argument("--horizon-secs", type=float, default=2.0)
     build.add_argument("--lidar-columns", type=int, default=512)
     build.add_argument(
         "--window",
@@ -397,7 +389,7 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     train = sub.add_parser("train", help="train the cost network and the anomaly model")
     train.add_argument("--data", required=True, help="dataset from build-dataset")
     train.add_argument("--out", required=True, help="checkpoint (.safetensors) to write")
-    train.add_argument("--epochs", type=int, default=25)
+    train.add_argument("--epochs", type=int, default=30)
     train.add_argument("--batch-size", type=int, default=4)
     train.add_argument("--learning-rate", type=float, default=2e-3)
     train.add_argument("--patience", type=int, default=6)
@@ -406,9 +398,12 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     train.add_argument("--unet-depth", type=int, default=2)
     train.add_argument("--anomaly-steps", type=int, default=400)
     train.add_argument("--validation-fraction", type=float, default=0.15)
-    train.add_argument("--held-out-fraction", type=float, default=0.2)
+    train.add_argument("--held-out-fraction", type=float, default=0.25)
     train.add_argument(
-        "--gap-secs", type=float, default=3.0, help="dropped after each split boundary"
+        "--gap-secs",
+        type=float,
+        default=2.0,
+        help="dropped after each split boundary (>= the label horizon: no shared labels)",
     )
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--torch-threads", type=int, default=1)

@@ -18,7 +18,9 @@ Metrics, per environment family and over all (`evaluate_predictor`):
   driven, `CostDatasetSample.never_driven` (ground-truth steep: banks, walls);
   negatives are the held-out driven (labelled) cells; both only where the sweep has
   at least one point, since an empty cell reads `track` = 1 by construction. The
-  score is the `track` layer. `auroc` is the Mann-Whitney statistic
+  score is the `track` layer; `auroc_slope` scores the same cells by the slope
+  baseline's `stable` (how hard the negatives are for plain geometry). `auroc` is the
+  Mann-Whitney statistic
   (`safenav.perception.anomaly.auroc`, checked against a brute-force pairwise count
   in the tests). Families with no never-driven cells in view report NaN.
 """
@@ -54,6 +56,7 @@ __all__ = [
     "baseline_stable",
     "evaluate_predictor",
     "fit_baseline_map",
+    "nan_to_none",
     "plot_labelled_drive",
     "plot_sample",
     "sigma_coverage",
@@ -153,6 +156,7 @@ class FamilyMetrics:
     within_2_sigma: float
     mean_sigma: float
     auroc: float
+    auroc_slope: float
     num_never_driven: int
     num_driven_observed: int
 
@@ -180,7 +184,8 @@ class EvaluationReport:
         head = f"{'family':14s} {'sweeps':>6s} {'cells':>7s} " + " ".join(
             f"{'MSE ' + m:>15s}" for m in models
         )
-        head += f" {'in 1σ':>6s} {'in 2σ':>6s} {'mean σ':>7s} {'AUROC':>6s} {'steep/driven':>13s}"
+        head += f" {'in 1σ':>6s} {'in 2σ':>6s} {'mean σ':>7s} {'AUROC':>6s} {'(slope)':>7s}"
+        head += f" {'steep/driven':>13s}"
         lines = [head]
         for r in self.rows:
             line = f"{r.family:14s} {r.num_samples:6d} {r.num_cells:7d} " + " ".join(
@@ -188,7 +193,8 @@ class EvaluationReport:
             )
             line += (
                 f" {r.within_1_sigma:6.3f} {r.within_2_sigma:6.3f} {r.mean_sigma:7.3f}"
-                f" {r.auroc:6.3f} {f'{r.num_never_driven}/{r.num_driven_observed}':>13s}"
+                f" {r.auroc:6.3f} {r.auroc_slope:7.3f}"
+                f" {f'{r.num_never_driven}/{r.num_driven_observed}':>13s}"
             )
             lines.append(line)
         return "\n".join(lines)
@@ -241,20 +247,30 @@ def evaluate_predictor(
         observed = cell_features(sample.points, grid=config).observed
         row = per.setdefault(
             sample.env_family,
-            {k: [] for k in ("label", "mu", "sigma", "elevation", "slope", "score", "anomalous")},
+            {
+                k: []
+                for k in (
+                    *("label", "mu", "sigma", "elevation", "slope"),
+                    *("score", "slope_score", "anomalous"),
+                )
+            },
         )
         row.setdefault("count", []).append(1)
         row["label"].append(sample.label_cost[mask])
         row["mu"].append(pred.mu[mask])
         row["sigma"].append(pred.sigma[mask])
+        answers: dict[str, tuple[_F64, _BOOL]] = {}
         for name, make in BASELINES.items():
-            stable, none = baseline_stable(make(), sample, config)
+            answers[name] = baseline_stable(make(), sample, config)
+            stable, none = answers[name]
             row[name].append(baseline_maps[name](stable[mask], none[mask]))
         if sample.never_driven is not None:
             negatives = observed & mask & ~sample.never_driven
             positives = observed & sample.never_driven
-            row["score"].append(pred.track[negatives | positives])
-            row["anomalous"].append(positives[negatives | positives])
+            cells = negatives | positives
+            row["score"].append(pred.track[cells])
+            row["slope_score"].append(answers["slope"][0][cells])
+            row["anomalous"].append(positives[cells])
         if index in keep:
             predictions[index] = {
                 "mu": pred.mu,
@@ -270,6 +286,7 @@ def evaluate_predictor(
 
         label, mu, sigma = cat("label"), cat("mu"), cat("sigma")
         score, anomalous = cat("score"), cat("anomalous").astype(bool)
+        slope_score = cat("slope_score")
 
         def mse(prediction: _F64) -> float:
             return float(np.mean((prediction - label) ** 2)) if label.size else math.nan
@@ -289,6 +306,7 @@ def evaluate_predictor(
             within_2_sigma=two,
             mean_sigma=float(sigma.mean()) if sigma.size else math.nan,
             auroc=auroc(score, anomalous) if score.size else math.nan,
+            auroc_slope=auroc(slope_score, anomalous) if score.size else math.nan,
             num_never_driven=int(anomalous.sum()),
             num_driven_observed=int((~anomalous).sum()),
         )
@@ -303,7 +321,7 @@ def write_report(report: EvaluationReport, out_dir: str | os.PathLike[str]) -> t
     out = Path(out_dir)
     models = list(report.rows[0].mse) if report.rows else []
     columns = ["family", "num_samples", "num_cells", *[f"mse_{m}" for m in models]]
-    columns += ["within_1_sigma", "within_2_sigma", "mean_sigma", "auroc"]
+    columns += ["within_1_sigma", "within_2_sigma", "mean_sigma", "auroc", "auroc_slope"]
     columns += ["num_never_driven", "num_driven_observed"]
 
     def write_csv(tmp: Path) -> None:
@@ -321,6 +339,7 @@ def write_report(report: EvaluationReport, out_dir: str | os.PathLike[str]) -> t
                         r.within_2_sigma,
                         r.mean_sigma,
                         r.auroc,
+                        r.auroc_slope,
                         r.num_never_driven,
                         r.num_driven_observed,
                     ]
@@ -328,7 +347,7 @@ def write_report(report: EvaluationReport, out_dir: str | os.PathLike[str]) -> t
 
     def write_json(tmp: Path) -> None:
         # NaN (e.g. no steep cell in view) is written as null: strict JSON.
-        text = json.dumps(_nan_to_none(report.as_dict()), indent=2, allow_nan=False)
+        text = json.dumps(nan_to_none(report.as_dict()), indent=2, allow_nan=False)
         tmp.write_text(text + "\n")
 
     return atomic_write(out / "metrics.csv", write_csv), atomic_write(
@@ -336,13 +355,14 @@ def write_report(report: EvaluationReport, out_dir: str | os.PathLike[str]) -> t
     )
 
 
-def _nan_to_none(value: Any) -> Any:
+def nan_to_none(value: Any) -> Any:
+    """`value` with every non-finite float (nested in dicts / lists) as None."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _nan_to_none(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_nan_to_none(v) for v in value]
+        return {k: nan_to_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [nan_to_none(v) for v in value]
     return value
 
 
@@ -476,7 +496,7 @@ def plot_labelled_drive(
     extent_t = (tx0 + j0 * tres, tx0 + j1 * tres, ty0 + i0 * tres, ty0 + i1 * tres)
     width = float(hi[0] - lo[0])
     height = float(hi[1] - lo[1])
-    fig_w = 10.0
+    fig_w = 12.0
     top_h = min(6.0, max(1.6, fig_w * height / width))
     fig, (top, bottom) = plt.subplots(
         2, 1, figsize=(fig_w, top_h + 2.2), height_ratios=[top_h, 2.0]
@@ -488,14 +508,21 @@ def plot_labelled_drive(
         grid.origin_m[1],
         grid.origin_m[1] + shape[0] * resolution_m,
     )
-    shown = top.imshow(
-        np.ma.masked_invalid(labels.cost),
-        origin="lower",
-        extent=extent,
+    # Cells as markers a few pixels wide: at the scale of a whole course a 0.2 m
+    # cell is about one pixel and the wheel tracks would vanish. Costly cells on top.
+    rows_l, cols_l = np.nonzero(labels.labelled)
+    values = labels.cost[rows_l, cols_l]
+    order = np.argsort(values)
+    shown = top.scatter(
+        extent[0] + (cols_l[order] + 0.5) * resolution_m,
+        extent[2] + (rows_l[order] + 0.5) * resolution_m,
+        c=values[order],
+        s=3,
+        marker="s",
+        linewidths=0,
         cmap="magma",
         vmin=0,
         vmax=1,
-        interpolation="nearest",
     )
     fig.colorbar(shown, ax=top, fraction=0.025, label="traverse cost")
     top.set_xlim(lo[0], hi[0])
@@ -517,4 +544,4 @@ def plot_labelled_drive(
     twin.set_ylabel("cost", color="tab:red")
     bottom.set_xlim(float(time[0]), float(time[-1]))
     fig.tight_layout()
-    return _save(fig, path, dpi=72)
+    return _save(fig, path, dpi=80)
