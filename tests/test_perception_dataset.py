@@ -99,3 +99,34 @@ def test_round_trip_and_corruption(tmp_path: Path, episode_path: Path) -> None:
         load_cost_dataset(tmp_path / "missing.npz")
     empty = save_cost_dataset([], tmp_path / "empty.npz", pillar_config=GRID)
     assert load_cost_dataset(empty)[0] == []
+
+
+def test_version_1_files_still_load(tmp_path: Path, episode_path: Path) -> None:
+    """A v1 file (no episode ids, no never-driven masks) reads with `episode` =
+    `scenario` and no mask; the v2 members round-trip."""
+    import io
+    import json
+
+    samples = build_cost_dataset([episode_path], pillar_config=GRID, sweep_stride=10)
+    assert all(s.episode.startswith("flat-seed") and s.never_driven is not None for s in samples)
+    assert not any(s.never_driven.any() for s in samples if s.never_driven is not None)
+    path = save_cost_dataset(samples, tmp_path / "v2.npz", pillar_config=GRID)
+    loaded, _ = load_cost_dataset(path)
+    assert [s.episode for s in loaded] == [s.episode for s in samples]
+    with np.load(io.BytesIO(path.read_bytes())) as data:
+        arrays = {k: data[k] for k in data.files}
+    manifest = json.loads(bytes(arrays["manifest"]).decode())
+    manifest["format_version"] = 1
+    arrays["manifest"] = np.frombuffer(json.dumps(manifest).encode(), np.uint8)
+    for name in ("episode", "never_driven", "has_never_driven"):
+        del arrays[name]
+    old = tmp_path / "v1.npz"
+    np.savez(old, **arrays)
+    loaded, _ = load_cost_dataset(old)
+    assert len(loaded) == len(samples)
+    assert all(s.episode == "flat" and s.never_driven is None for s in loaded)
+    manifest["format_version"] = 3
+    arrays["manifest"] = np.frombuffer(json.dumps(manifest).encode(), np.uint8)
+    np.savez(old, **arrays)
+    with pytest.raises(RecordingError):
+        load_cost_dataset(old)
