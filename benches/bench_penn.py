@@ -4,6 +4,12 @@ Measures, in one process, Kim et al.'s ensemble (5 members, 20-40-80-120-40-6 Re
 history 4) rolling out ``--samples`` x ``--horizon`` steps with every member and the
 JRD at every step, and reports medians, the speed-up over torch eager and the MLP
 GFLOP/s of each. Run: ``python benches/bench_penn.py --samples 1024 --horizon 30``.
+
+``--checkpoint PATH`` adds the trained-weights check (the ``controller/penn_1024x30_e5``
+case from Python): ``Controller.command`` with the checkpoint's ensemble against the
+same architecture with random weights, timed alternately call by call so that load
+drifts hit both alike, with the ratio trained / random (it must not exceed ~1: the
+kernels are dense, but subnormal weights or activations would slow them).
 """
 
 from __future__ import annotations
@@ -62,6 +68,9 @@ def parse_arguments() -> argparse.Namespace:
     parser.add_argument("--warmup", type=int, default=3, help="untimed calls per case")
     parser.add_argument("--dt-secs", type=float, default=0.1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--checkpoint", default=None, help="a trained PENN: time it against random weights"
+    )
     parser.add_argument(
         "--torch-threads",
         type=int,
@@ -165,6 +174,64 @@ def main() -> None:
         print(
             f"{timing.name:<56} {timing.median_ms:>10.2f} "
             f"{baseline_ms / timing.median_ms:>8.2f}x {flops / timing.median_ms / 1e6:>8.1f}"
+        )
+    if arguments.checkpoint is not None:
+        compare_trained(arguments, model, start_state)
+
+
+def subnormal_fraction(arrays: list[np.ndarray]) -> float:
+    values = np.concatenate([np.abs(a.astype(np.float32)).ravel() for a in arrays])
+    tiny = np.finfo(np.float32).tiny
+    return float(((values > 0) & (values < tiny)).mean())
+
+
+def compare_trained(arguments: argparse.Namespace, model: PENN, start_state: np.ndarray) -> None:
+    """Trained checkpoint against random weights of the same architecture, alternating."""
+    from safenav.dynamics.checkpoint import read_checkpoint
+
+    tensors, metadata = read_checkpoint(arguments.checkpoint)
+    architecture = metadata.architecture
+    random_model = PENN(
+        num_members=architecture["num_members"],
+        hidden_sizes=architecture["hidden_sizes"],
+        history_steps=architecture["history_steps"],
+        activation=architecture["activation"],
+    )
+    variants = {
+        "random weights": safenav.EnsembleDynamics.from_module(random_model),
+        "trained checkpoint": safenav.EnsembleDynamics.from_checkpoint(arguments.checkpoint),
+    }
+    weights = [value for key, value in tensors.items() if key.startswith("layers.")]
+    print(
+        f"checkpoint {arguments.checkpoint}: {architecture['hidden_sizes']}, "
+        f"subnormal weights {subnormal_fraction(weights):.2%}"
+    )
+    # A state the trained model has seen (moving at 5 m/s) for both.
+    for threads in (1, None):
+        controllers = {}
+        for name, dynamics in variants.items():
+            config = safenav.ControllerConfig(
+                num_samples=arguments.samples,
+                horizon_steps=arguments.horizon,
+                dt_secs=arguments.dt_secs,
+                seed=arguments.seed,
+                num_threads=threads,
+            )
+            controllers[name] = safenav.Controller(dynamics, config=config)
+        durations: dict[str, list[float]] = {name: [] for name in controllers}
+        for repeat in range(arguments.warmup + arguments.repeats):
+            for name, controller in controllers.items():
+                start = time.perf_counter()
+                controller.command(start_state)
+                if repeat >= arguments.warmup:
+                    durations[name].append((time.perf_counter() - start) * 1e3)
+        medians = {name: statistics.median(values) for name, values in durations.items()}
+        threads_used = next(iter(controllers.values())).num_threads
+        print(
+            f"Controller.command {arguments.samples}x{arguments.horizon}, {threads_used} "
+            f"thread(s): random {medians['random weights']:.2f} ms, trained "
+            f"{medians['trained checkpoint']:.2f} ms, trained / random "
+            f"{medians['trained checkpoint'] / medians['random weights']:.3f}"
         )
 
 

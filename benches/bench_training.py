@@ -12,6 +12,12 @@ about speed, not accuracy). Reports, in one process:
 
 as samples/s (training samples per second, every member seeing each once per epoch)
 and the ratio. Run: ``python benches/bench_training.py --samples 100000 --epochs 5``.
+
+``--default-data`` also times what ``safenav dynamics collect --policy random`` then
+``safenav dynamics train`` do with their defaults: 10 random-command episodes of 200
+steps on ``open_ground`` (seed 0), 20 % of the episodes held out, the default
+``TrainingConfig`` (100 epochs at most, patience 10) on the default PENN; and, with
+``--sim-steps N``, the same training on N transitions (the learning curve's budget).
 """
 
 from __future__ import annotations
@@ -108,13 +114,53 @@ def parse_arguments() -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     parser.add_argument("--device", default="cpu", help="torch device for safenav (cpu, cuda)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--default-data", action="store_true", help="also time the CLI's default training"
+    )
+    parser.add_argument("--sim-steps", type=int, default=None, help="and on N transitions")
+    parser.add_argument("--skip-synthetic", action="store_true", help="only the sim timings")
     return parser.parse_args()
+
+
+def time_default_training(*, budget_steps: int | None, device: str) -> None:
+    """``safenav dynamics train``'s defaults on simulator data (see the module docs)."""
+    from safenav.dynamics.collect import RandomPolicy, collect_episodes, collect_steps
+    from safenav.dynamics.data import split_episodes
+
+    start = time.perf_counter()
+    if budget_steps is None:
+        episodes = collect_episodes(RandomPolicy(), num_episodes=10, steps_per_episode=200, seed=0)
+        label = "default data (10 x 200 random steps)"
+    else:
+        episodes = collect_steps(
+            RandomPolicy(), budget_steps=budget_steps, steps_per_episode=150, seed=0
+        )
+        label = f"{budget_steps} random transitions"
+    collect_secs = time.perf_counter() - start
+    train, held_out = split_episodes(episodes, held_out_fraction=0.2, seed=0)
+    train_data, held_out_data = build_transitions(train), build_transitions(held_out)
+    config = TrainingConfig(device=device, progress=False)
+    result = train_penn(PENN(), train_data, held_out=held_out_data, config=config)
+    epochs = len(result.train_loss)
+    print(
+        f"{label}: {len(train_data)} training samples (collected in {collect_secs:.1f} s); "
+        f"default config trained {epochs} epochs (best {result.best_epoch}, "
+        f"early stop {result.stopped_early}) in {result.duration_secs:.1f} s = "
+        f"{len(train_data) * epochs / result.duration_secs:.0f} samples/s incl. held-out NLL; "
+        f"held-out NLL {result.held_out_nll[result.best_epoch]:.3f}"
+    )
 
 
 def main() -> None:
     arguments = parse_arguments()
     if arguments.threads is not None:
         torch.set_num_threads(arguments.threads)
+    if arguments.default_data:
+        time_default_training(budget_steps=None, device=arguments.device)
+    if arguments.sim_steps is not None:
+        time_default_training(budget_steps=arguments.sim_steps, device=arguments.device)
+    if arguments.skip_synthetic:
+        return
     history_steps, steps_per_episode = 4, 1000
     num_episodes = -(-arguments.samples // (steps_per_episode - history_steps + 1))
     episodes = synthetic_episodes(

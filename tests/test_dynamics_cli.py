@@ -4,8 +4,21 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
+import pytest
+import torch
+
 from safenav.cli import main
-from safenav.dynamics.experiments import run_learning_curves
+from safenav.dynamics.checkpoint import save_checkpoint
+from safenav.dynamics.data import Episode, build_transitions
+from safenav.dynamics.experiments import (
+    aggressive_mask,
+    aggressive_states,
+    run_deployment_comparison,
+    run_learning_curves,
+)
+from safenav.dynamics.penn import PENN
+from safenav.errors import ConfigError
 
 
 def test_collect_train_evaluate(tmp_path, capsys) -> None:
@@ -97,20 +110,91 @@ def test_learning_curves_at_a_tiny_budget(tmp_path) -> None:
     result = run_learning_curves(
         budget_steps=80,
         rounds=2,
-        seed=0,
+        seeds=(0, 1),
         out_dir=tmp_path,
         epochs=1,
         steps_per_episode=40,
         held_out_episodes_per_kind=1,
+        strategies=("active", "random", "sinusoidal", "task_only"),
         scenario="flat",
     )
     with open(result.csv_path) as handle:
         rows = list(csv.DictReader(handle))
-    assert {row["strategy"] for row in rows} == {"active", "random", "sinusoidal"}
-    assert len(rows) == 6
+    assert {row["strategy"] for row in rows} == {"active", "random", "sinusoidal", "task_only"}
+    assert len(rows) == 4 * 2 * 2
     for row in rows:
         assert 0 < int(row["steps_collected"]) <= 80
+        assert 0 < int(row["num_samples"]) <= int(row["steps_collected"])
         assert float(row["rmse30_vx"]) >= 0 and float(row["aggr_jrd"]) >= 0
+    # Round 0 of the MPPI strategies is random's round 0: same data, same model.
+    by_key = {(r["strategy"], r["seed"], r["round"]): r for r in rows}
+    for seed in ("0", "1"):
+        for strategy in ("active", "task_only"):
+            assert by_key[(strategy, seed, "0")]["nll"] == by_key[("random", seed, "0")]["nll"]
+            assert by_key[(strategy, seed, "1")]["nll"] != by_key[("random", seed, "1")]["nll"]
+    # Seeds differ in data, the held-out set does not: the metrics differ per seed.
+    assert by_key[("random", "0", "1")]["nll"] != by_key[("random", "1", "1")]["nll"]
+    with open(result.summary_csv_path) as handle:
+        summary = list(csv.DictReader(handle))
+    assert len(summary) == 4 * 2 and all(row["num_seeds"] == "2" for row in summary)
+    row = next(r for r in summary if r["strategy"] == "random" and r["round"] == "1")
+    values = [float(by_key[("random", s, "1")]["nll"]) for s in ("0", "1")]
+    assert float(row["nll_mean"]) == pytest.approx(np.mean(values), rel=1e-5)
+    assert float(row["nll_std"]) == pytest.approx(np.std(values, ddof=1), rel=1e-4, abs=1e-6)
     assert result.png_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "active" in result.verdict
-    assert set(result.checkpoints) == {"active", "random", "sinusoidal"}
+    assert "active" in result.verdict and "2 seed(s)" in result.verdict
+    assert set(result.checkpoints) == {
+        (s, seed) for s in ("active", "random", "sinusoidal", "task_only") for seed in (0, 1)
+    }
+
+
+def test_learning_curves_reject_bad_seeds(tmp_path) -> None:
+    for seeds in ([], [0, 0], [100], [-1]):
+        with pytest.raises(ConfigError, match="seeds"):
+            run_learning_curves(out_dir=tmp_path, seeds=seeds, scenario="flat")
+
+
+def test_aggressive_samples_and_states_agree() -> None:
+    steps = 40
+    states = np.zeros((steps + 1, 6))
+    states[:, 3] = np.linspace(0.0, 12.0, steps + 1)  # vx
+    states[:, 5] = np.where(np.arange(steps + 1) % 3 == 0, 0.6, 0.0)  # yaw rate
+    actions = np.zeros((steps, 2))
+    episode = Episode(states, actions, 0.1, "ramp")
+    flags = aggressive_states(episode)
+    vx, yaw_rate = states[:, 3], states[:, 5]
+    expected = (vx >= 8.0) | (np.abs(vx * yaw_rate) >= 3.0)
+    np.testing.assert_array_equal(flags, expected)
+    assert 0 < flags.sum() < steps + 1  # both kinds present: the test can tell them apart
+    data = build_transitions([episode])
+    np.testing.assert_array_equal(aggressive_mask(data), flags[data.step_index])
+
+
+def test_deploy_compares_settings_on_the_same_seeds(tmp_path, capsys) -> None:
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        checkpoint = save_checkpoint(PENN(), tmp_path / "m.safetensors")
+    args = ["dynamics", "deploy", "--checkpoint", str(checkpoint), "--scenario", "flat"]
+    args += ["--runs", "2", "--max-steps", "12", "--num-samples", "32"]
+    args += ["--disagreement-weight", "5", "50", "--disagreement-reject", "0.5"]
+    assert main([*args, "--out", str(tmp_path / "deploy.csv"), "--quiet"]) == 0
+    assert "reject>0.5" in capsys.readouterr().out
+    with open(tmp_path / "deploy.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    runs = [row for row in rows if row["seed"] != "mean"]
+    assert [row["setting"] for row in rows if row["seed"] == "mean"] == [
+        "w_D=0",
+        "+w_D=5",
+        "+w_D=50",
+        "+w_D=5, reject>0.5",
+    ]
+    assert len(runs) == 8 and {row["seed"] for row in runs} == {"0", "1"}
+    for row in runs:
+        assert row["termination"] == "max_steps" and int(row["steps"]) == 12
+        assert 0 <= float(row["mean_jrd"]) <= float(row["max_jrd"])
+        assert float(row["distance_m"]) >= 0
+    # w_D changes what the controller does (the same seeds, different paths).
+    driven = {row["setting"]: row["mean_jrd"] for row in runs if row["seed"] == "0"}
+    assert driven["w_D=0"] != driven["+w_D=50"], rows
+    with pytest.raises(ConfigError, match="disagreement_weights"):
+        run_deployment_comparison(checkpoint, disagreement_weights=[0.0], scenario="flat")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator
 
@@ -319,6 +320,39 @@ def test_multi_step_rmse_uses_the_rust_rollout(
         evaluate_multi_step(trained.model, [toy_episode(5, num_steps=20)], horizon_steps=30)
 
 
+def test_multi_step_windows_can_be_chosen_by_their_start_state(
+    trained: TrainingResult, toy_split: tuple[list[Episode], list[Episode]]
+) -> None:
+    held_out = toy_split[1]
+    every = evaluate_multi_step(trained.model, held_out, horizon_steps=30)
+    kept = evaluate_multi_step(
+        trained.model,
+        held_out,
+        horizon_steps=30,
+        start_where=lambda episode: np.ones(episode.num_steps + 1, bool),
+    )
+    np.testing.assert_array_equal(every.rmse_per_step, kept.rmse_per_step)
+    # One window per episode, the one at t = 60: its step-1 error is recomputed here.
+    only = evaluate_multi_step(
+        trained.model,
+        held_out,
+        horizon_steps=30,
+        start_where=lambda episode: np.arange(episode.num_steps + 1) == 60,
+    )
+    assert only.num_windows == len(held_out)
+    inputs = np.stack([np.concatenate([e.states[60, 3:], e.actions[60]]) for e in held_out])
+    with torch.no_grad():
+        mean, _ = trained.model.predict(torch.tensor(inputs, dtype=torch.float32))
+    error = mean.mean(0).double().numpy() - np.stack([e.states[61, 3:] for e in held_out])
+    np.testing.assert_allclose(only.rmse_per_step[0], np.sqrt((error**2).mean(0)), rtol=1e-4)
+    with pytest.raises(ConfigError, match="start_where"):
+        evaluate_multi_step(
+            trained.model, held_out, start_where=lambda e: np.zeros(e.num_steps + 1, bool)
+        )
+    with pytest.raises(ShapeError, match="start_where"):
+        evaluate_multi_step(trained.model, held_out, start_where=lambda e: np.ones(3, bool))
+
+
 # --- data ---------------------------------------------------------------------------------
 
 
@@ -354,6 +388,25 @@ def test_non_finite_data_is_rejected_naming_episode_and_row(
     with pytest.raises(InvalidValueError, match=rf"episode 'run-7': {array} row 13") as error:
         Episode(arrays["states"], arrays["actions"], DT_SECS, "run-7")
     assert ("vy_mps" if array == "states" else "speed_cmd_mps") in str(error.value)
+
+
+@pytest.mark.parametrize("array", ["inputs", "targets"])
+def test_non_finite_samples_are_rejected_naming_episode_and_row(array: str) -> None:
+    # A dataset built by hand bypasses Episode's check: training and evaluation catch it.
+    episodes = [toy_episode(1, num_steps=20), toy_episode(2, num_steps=20)]
+    data = build_transitions(episodes, history_steps=1)
+    values = getattr(data, array).copy()
+    values[23, 1] = math.nan  # 20 samples per episode: sample 23 is 'toy-2' at t = 3
+    bad = dataclasses.replace(data, **{array: values})
+    message = rf"sample 23 \(episode 'toy-2', row 3\): {array}\[1\] is nan"
+    with pytest.raises(InvalidValueError, match=message):
+        train_penn(small_model(), bad, config=TrainingConfig(epochs=1, progress=False))
+    with pytest.raises(InvalidValueError, match="held_out: sample 23"):
+        train_penn(
+            small_model(), data, held_out=bad, config=TrainingConfig(epochs=1, progress=False)
+        )
+    with pytest.raises(InvalidValueError, match="episode 'toy-2'"):
+        evaluate_one_step(small_model(), bad)
 
 
 @pytest.mark.parametrize(

@@ -261,15 +261,23 @@ def _dynamics_experiment(args: argparse.Namespace) -> int:
     result = run_learning_curves(
         budget_steps=args.budget_steps,
         rounds=args.rounds,
-        seed=args.seed,
+        seeds=args.seeds,
+        held_out_seed=args.held_out_seed,
         out_dir=args.out,
         epochs=args.epochs,
+        patience=args.patience,
         steps_per_episode=args.steps_per_episode,
         disagreement_weight=args.disagreement_weight,
         held_out_episodes_per_kind=args.held_out_episodes,
+        strategies=args.strategies,
+        scenario=args.scenario,
+        num_threads=args.num_threads,
+        workers=args.workers,
+        log=None if args.quiet else lambda line: print(line, flush=True),
     )
     print(result.verdict)
     print(f"csv             {result.csv_path}")
+    print(f"mean +- std     {result.summary_csv_path}")
     print(f"figure          {result.png_path}")
     print(f"summary         {result.summary_path}")
     return 0
@@ -283,19 +291,29 @@ def _dynamics_deploy(args: argparse.Namespace) -> int:
         args.checkpoint,
         seed=args.seed,
         scenario=args.scenario,
-        disagreement_weight=args.disagreement_weight,
+        disagreement_weights=args.disagreement_weight,
         disagreement_reject=args.disagreement_reject,
         num_runs=args.runs,
         max_steps=args.max_steps,
         num_samples=args.num_samples,
         num_threads=args.num_threads,
+        log=None if args.quiet else lambda line: print(line, flush=True),
     )
-    print(f"{'setting':32s} {'mean JRD':>9s} {'failures':>8s} {'speed m/s':>9s}  terminations")
+    print(
+        f"{'setting':28s} {'mean JRD':>9s} {'failures':>8s} {'goals':>6s} {'speed m/s':>9s}"
+        "  terminations"
+    )
     for r in results:
+        runs = len(r.terminations)
         print(
-            f"{r.label:32s} {np.nanmean(r.mean_jrd):9.5f} {r.failures:5d}/{len(r.terminations):<2d}"
-            f" {np.mean(r.mean_speed_mps):9.2f}  {', '.join(r.terminations)}"
+            f"{r.label:28s} {np.nanmean(r.mean_jrd):9.5f} {r.failures:5d}/{runs:<2d} "
+            f"{r.goals:3d}/{runs:<2d} {np.mean(r.mean_speed_mps):9.2f}  "
+            f"{', '.join(r.terminations)}"
         )
+    if args.out is not None:
+        from safenav.dynamics.experiments import write_deployment_csv
+
+        print(f"csv             {write_deployment_csv(results, args.out)}")
     return 0
 
 
@@ -350,11 +368,31 @@ def _add_dynamics(commands: argparse._SubParsersAction[argparse.ArgumentParser])
     experiment.add_argument("--out", required=True, help="folder for the CSV, PNG and models")
     experiment.add_argument("--budget-steps", type=int, default=1500)
     experiment.add_argument("--rounds", type=int, default=3)
+    experiment.add_argument("--seeds", type=int, nargs="+", default=[0], help="in [0, 100)")
+    experiment.add_argument(
+        "--held-out-seed", type=int, default=10_000, help="the fixed evaluation set's seed"
+    )
     experiment.add_argument("--epochs", type=int, default=30)
+    experiment.add_argument("--patience", type=int, default=10)
     experiment.add_argument("--steps-per-episode", type=int, default=150)
     experiment.add_argument("--held-out-episodes", type=int, default=3, help="per kind")
     experiment.add_argument("--disagreement-weight", type=float, default=5.0)
-    common(experiment)
+    experiment.add_argument(
+        "--strategies",
+        nargs="+",
+        choices=["active", "random", "sinusoidal", "task_only"],
+        default=["active", "random", "sinusoidal"],
+        help="task_only: the active waypoint task with w_D = 0 (ablation)",
+    )
+    experiment.add_argument("--scenario", default="open_ground")
+    experiment.add_argument("--num-threads", type=int, default=None, help="MPPI threads")
+    experiment.add_argument(
+        "--workers", type=int, default=None, help="run the seeds in this many processes"
+    )
+    experiment.add_argument("--quiet", action="store_true", help="no line per trained model")
+    experiment.add_argument(
+        "--torch-threads", type=int, default=1, help="torch CPU threads (default: 1)"
+    )
     experiment.set_defaults(run=_dynamics_experiment)
 
     deploy = sub.add_parser(
@@ -362,12 +400,16 @@ def _add_dynamics(commands: argparse._SubParsersAction[argparse.ArgumentParser])
     )
     deploy.add_argument("--checkpoint", required=True)
     deploy.add_argument("--scenario", default="q2")
-    deploy.add_argument("--disagreement-weight", type=float, default=5.0)
+    deploy.add_argument(
+        "--disagreement-weight", type=float, nargs="+", default=[5.0], help="one or more w_D"
+    )
     deploy.add_argument("--disagreement-reject", type=float, default=None)
     deploy.add_argument("--runs", type=int, default=2)
     deploy.add_argument("--max-steps", type=int, default=400)
     deploy.add_argument("--num-samples", type=int, default=512)
     deploy.add_argument("--num-threads", type=int, default=None)
+    deploy.add_argument("--out", default=None, help="CSV of every run to write")
+    deploy.add_argument("--quiet", action="store_true", help="no line per run")
     common(deploy)
     deploy.set_defaults(run=_dynamics_deploy)
 

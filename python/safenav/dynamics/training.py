@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Any
@@ -259,6 +259,17 @@ def _check_dataset(model: PENN, dataset: TransitionDataset, *, name: str) -> Non
         )
     if len(dataset) == 0:
         raise ConfigError(f"{name}: no samples")
+    # build_transitions only sees finite episodes, but a dataset can be built by hand;
+    # one NaN would silently turn every weight into NaN.
+    for what, array in (("inputs", dataset.inputs), ("targets", dataset.targets)):
+        bad = ~np.isfinite(array)
+        if bad.any():
+            row, column = (int(index[0]) for index in np.nonzero(bad))
+            episode = dataset.episode_names[int(dataset.episode_index[row])]
+            raise InvalidValueError(
+                f"{name}: sample {row} (episode {episode!r}, row {int(dataset.step_index[row])})"
+                f": {what}[{column}] is {array[row, column]} (must be finite)"
+            )
 
 
 def _newest_velocity(inputs: npt.NDArray[Any]) -> npt.NDArray[Any]:
@@ -555,6 +566,7 @@ def evaluate_multi_step(
     *,
     horizon_steps: int = 30,
     stride_steps: int | None = None,
+    start_where: Callable[[Episode], npt.NDArray[np.bool_]] | None = None,
 ) -> MultiStepMetrics:
     """Open-loop ``horizon_steps`` rollouts of the logged actions, mean propagation.
 
@@ -562,6 +574,9 @@ def evaluate_multi_step(
     stride: the horizon, so windows do not overlap) while ``t0 + horizon_steps`` stays
     within the episode; the history before ``t0`` comes from the log. Rolled out by the
     Rust ``EnsembleDynamics.rollout`` (a ``PENN`` is exported first).
+
+    ``start_where``: given an episode, ``(num_steps + 1,)`` booleans over its states;
+    only windows whose start state is ``True`` count (e.g. the aggressive ones).
     """
     if isinstance(dynamics, PENN):
         dynamics = EnsembleDynamics.from_module(dynamics, propagation="mean")
@@ -583,7 +598,15 @@ def evaluate_multi_step(
     for episode in episodes:
         if not isinstance(episode, Episode):
             raise ConfigError(f"episodes: expected Episode entries, got {type(episode)}")
+        eligible = None if start_where is None else np.asarray(start_where(episode), bool)
+        if eligible is not None and eligible.shape != (episode.num_steps + 1,):
+            raise ShapeError(
+                f"start_where: expected ({episode.num_steps + 1},) for episode "
+                f"{episode.name!r}, got {eligible.shape}"
+            )
         for start in range(history - 1, episode.num_steps - horizon_steps + 1, stride):
+            if eligible is not None and not eligible[start]:
+                continue
             past = slice(start - history + 1, start)
             states, _ = dynamics.rollout(
                 episode.states[start],
@@ -596,9 +619,8 @@ def evaluate_multi_step(
             squared_error += (states[0, 1:, 3:6].astype(np.float64) - logged) ** 2
             num_windows += 1
     if num_windows == 0:
-        raise ConfigError(
-            f"episodes: none has the {history - 1 + horizon_steps} steps one window needs"
-        )
+        where = "" if start_where is None else " starting where start_where allows"
+        raise ConfigError(f"episodes: no window of {history - 1 + horizon_steps} steps{where}")
     return MultiStepMetrics(
         rmse_per_step=np.sqrt(squared_error / num_windows),
         rmse=np.sqrt(squared_error.sum(0) / (num_windows * horizon_steps)),
