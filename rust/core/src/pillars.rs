@@ -29,6 +29,7 @@
 //! `u32` count per cell for each worker part; a 10-million-point sweep needs no
 //! special handling.
 
+use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -279,6 +280,15 @@ fn for_each<T: Send, F: Fn(&mut T) + Sync + Send>(parallel: bool, items: &mut [T
     }
 }
 
+/// Step 1's view of a part: its ids are still uninitialised.
+struct Tally<'a> {
+    first: usize,
+    ids: &'a mut [MaybeUninit<u32>],
+    histogram: Vec<u32>,
+    non_finite: usize,
+    outside: usize,
+}
+
 struct Part<'a> {
     first: usize,
     ids: &'a mut [u32],
@@ -301,36 +311,58 @@ struct Geometry {
     inv_res: f32,
     cols_f: f32,
     rows_f: f32,
-    cols: u32,
 }
 
 impl Geometry {
-    /// The point's cell id or a sentinel.
-    #[inline(always)]
-    fn cell(&self, p: &[f32; POINT_DIM]) -> u32 {
-        let [x, y, z, w] = *p;
-        // `floor(u)` is in `[0, cols)` exactly when `u` is, and then the truncating
-        // cast is the floor. Non-short-circuit `&` and a select: window edges cut
-        // through the sweep irregularly.
-        let u = (x - self.x0) * self.inv_res;
-        let v = (y - self.y0) * self.inv_res;
-        // Sky beams come in long NaN runs (Ouster order): this branch predicts well.
-        if !(x.is_finite() && y.is_finite() && z.is_finite() && w.is_finite()) {
-            return NON_FINITE;
-        }
-        let inside = (u >= 0.0)
-            & (u < self.cols_f)
-            & (v >= 0.0)
-            & (v < self.rows_f)
-            & (z >= self.z0)
-            & (z < self.z1);
-        let cell = (v as u32).wrapping_mul(self.cols).wrapping_add(u as u32);
-        if inside {
-            cell
-        } else {
-            OUTSIDE
-        }
+    /// Cell ids (or sentinels) of `points` `(n, 4)` into `ids` `(n,)`; returns
+    /// `(num_non_finite, num_outside)`.
+    fn cell_ids(
+        &self,
+        points: &[[f32; POINT_DIM]],
+        ids: &mut [MaybeUninit<u32>],
+    ) -> (usize, usize) {
+        cell_ids_kernel(self, points, ids)
     }
+}
+
+/// The point-wise half of step 1, branch-free so that it vectorises (the AoS input is
+/// de-interleaved in registers): on the OS1 sweep this loop was a third of the time
+/// as scalar branches. `floor(u)` is in `[0, cols)` exactly when `u` is, and then
+/// the truncating cast is the floor; NaN fails every comparison.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma",
+    "x86_64+avx2+fma",
+))]
+fn cell_ids_kernel(
+    g: &Geometry,
+    points: &[[f32; POINT_DIM]],
+    ids: &mut [MaybeUninit<u32>],
+) -> (usize, usize) {
+    // u32 tallies keep the vector lanes narrow (`n <= MAX_POINTS < 2^32`).
+    let (mut non_finite, mut outside) = (0u32, 0u32);
+    for (id, p) in ids.iter_mut().zip(points) {
+        let [x, y, z, w] = *p;
+        let u = (x - g.x0) * g.inv_res;
+        let v = (y - g.y0) * g.inv_res;
+        let finite = x.is_finite() & y.is_finite() & z.is_finite() & w.is_finite();
+        let inside =
+            (u >= 0.0) & (u < g.cols_f) & (v >= 0.0) & (v < g.rows_f) & (z >= g.z0) & (z < g.z1);
+        let keep = finite & inside;
+        // The cell id in float32 is exact (integers below MAX_CELLS = 2^24), and the
+        // unchecked conversion vectorises where `as` (saturating, NaN-aware) does not.
+        let cell = if keep {
+            v.trunc() * g.cols_f + u.trunc()
+        } else {
+            0.0
+        };
+        // SAFETY: `cell` is an integer in `[0, 2^24)`: finite, representable as i32.
+        let cell = unsafe { cell.to_int_unchecked::<i32>() } as u32;
+        let dropped = if finite { OUTSIDE } else { NON_FINITE };
+        id.write(if keep { cell } else { dropped });
+        non_finite += u32::from(!finite);
+        outside += u32::from(finite & !inside);
+    }
+    (non_finite as usize, outside as usize)
 }
 
 fn run(
@@ -352,43 +384,59 @@ fn run(
         inv_res: 1.0 / config.resolution_m,
         cols_f: grid.cols as f32,
         rows_f: grid.rows as f32,
-        cols: grid.cols as u32,
     };
 
-    // 1. Cell id of every point and per-part cell histograms.
-    let mut ids = vec![0u32; n];
+    // 1. Cell id of every point and per-part cell histograms. `ids` is written once
+    // into uninitialised capacity (every element, by the kernel).
     let part_len = n.div_ceil(parts).max(1);
-    let mut work: Vec<Part<'_>> = ids
+    let mut ids: Vec<u32> = Vec::with_capacity(n);
+    let mut tallies: Vec<Tally<'_>> = ids.spare_capacity_mut()[..n]
         .chunks_mut(part_len)
         .enumerate()
-        .map(|(k, ids)| Part {
+        .map(|(k, ids)| Tally {
             first: k * part_len,
             ids,
             histogram: Vec::new(),
             non_finite: 0,
             outside: 0,
-            kept: 0,
-            capped: 0,
         })
         .collect();
-    for_each(parallel, &mut work, |part| {
+    for_each(parallel, &mut tallies, |tally| {
+        let first = tally.first;
+        let chunk = &points[first * POINT_DIM..(first + tally.ids.len()) * POINT_DIM];
+        (tally.non_finite, tally.outside) =
+            geometry.cell_ids(chunk.as_chunks::<POINT_DIM>().0, tally.ids);
+        // SAFETY: `cell_ids` wrote every element of `ids`.
+        let ids = unsafe { &*(&raw const *tally.ids as *const [u32]) };
         let mut histogram = vec![0u32; cells];
-        let chunk = &points[part.first * POINT_DIM..(part.first + part.ids.len()) * POINT_DIM];
-        let (mut non_finite, mut outside) = (0, 0);
-        for (id, p) in part.ids.iter_mut().zip(chunk.as_chunks::<POINT_DIM>().0) {
-            let cell = geometry.cell(p);
-            *id = cell;
-            non_finite += usize::from(cell == NON_FINITE);
-            outside += usize::from(cell == OUTSIDE);
+        for &cell in ids {
             // Predictable: dropped points come in runs (sky beams, out-of-window sectors).
             if cell < CAPPED {
                 histogram[cell as usize] += 1;
             }
         }
-        part.non_finite = non_finite;
-        part.outside = outside;
-        part.histogram = histogram;
+        tally.histogram = histogram;
     });
+    let tallies: Vec<(Vec<u32>, usize, usize)> = tallies
+        .into_iter()
+        .map(|t| (t.histogram, t.non_finite, t.outside))
+        .collect();
+    // SAFETY: the parts tile `0..n` and `cell_ids` wrote each of their elements.
+    unsafe { ids.set_len(n) };
+    let mut work: Vec<Part<'_>> = ids
+        .chunks_mut(part_len)
+        .zip(tallies)
+        .enumerate()
+        .map(|(k, (ids, (histogram, non_finite, outside)))| Part {
+            first: k * part_len,
+            ids,
+            histogram,
+            non_finite,
+            outside,
+            kept: 0,
+            capped: 0,
+        })
+        .collect();
 
     // 2. Points per cell; each part's histogram becomes its rank base per cell.
     let mut count = vec![0u32; cells];
@@ -402,20 +450,30 @@ fn run(
     // Non-empty cells become pillars in cell order, by a branch-free scan (occupancy
     // is irregular): every cell writes its slot, only non-empty ones advance.
     // `count` becomes the cell's pillar index.
-    let mut pillar_cell = vec![0u32; cells + 1];
-    let mut pillar_start = vec![0u32; cells + 2];
+    // Both are written into uninitialised capacity: zero-filling two cell-sized arrays
+    // cost more than the scan.
+    let mut pillar_cell: Vec<u32> = Vec::with_capacity(cells + 1);
+    let mut pillar_start: Vec<u32> = Vec::with_capacity(cells + 2);
     let (mut num_pillars, mut kept_total) = (0usize, 0u32);
-    for (cell, slot) in count.iter_mut().enumerate() {
-        let points_here = *slot;
-        pillar_cell[num_pillars] = cell as u32;
-        pillar_start[num_pillars] = kept_total;
-        *slot = num_pillars as u32;
-        kept_total += points_here.min(cap);
-        num_pillars += usize::from(points_here > 0);
+    {
+        let cell_out = pillar_cell.spare_capacity_mut();
+        let start_out = pillar_start.spare_capacity_mut();
+        for (cell, slot) in count.iter_mut().enumerate() {
+            let points_here = *slot;
+            cell_out[num_pillars].write(cell as u32);
+            start_out[num_pillars].write(kept_total);
+            *slot = num_pillars as u32;
+            kept_total += points_here.min(cap);
+            num_pillars += usize::from(points_here > 0);
+        }
+        start_out[num_pillars].write(kept_total);
     }
-    pillar_start[num_pillars] = kept_total;
-    pillar_start.truncate(num_pillars + 1);
-    pillar_cell.truncate(num_pillars);
+    // SAFETY: slot `j` was written in the iteration that advanced `num_pillars` past
+    // `j` (and `pillar_start[num_pillars]` after the loop).
+    unsafe {
+        pillar_cell.set_len(num_pillars);
+        pillar_start.set_len(num_pillars + 1);
+    }
     let pillar_num_points: Vec<u32> = pillar_start.windows(2).map(|w| w[1] - w[0]).collect();
     let pillar_coords: Vec<u32> = pillar_cell
         .iter()
@@ -424,7 +482,9 @@ fn run(
     drop(pillar_cell);
     let num_kept = kept_total as usize;
 
-    // 3. Stable counting sort of the kept points by pillar; ids become pillar indices.
+    // 3. Stable counting sort of the kept points' coordinates by pillar (so that the
+    // means read them in sequence rather than gathering); ids become pillar indices.
+    // Parts write disjoint slots; relaxed atomic stores are plain stores.
     let order: Vec<AtomicU32> = (0..num_kept).map(|_| AtomicU32::new(0)).collect();
     for_each(parallel, &mut work, |part| {
         for (k, id) in part.ids.iter_mut().enumerate() {
@@ -452,56 +512,55 @@ fn run(
     drop(count);
 
     // 4. Pillar means (float64 sums in input order) and centres.
-    let mut means = vec![[0.0f32; 5]; num_pillars];
-    let pillar_chunk = num_pillars.div_ceil(parts).max(1);
-    let mut mean_work: Vec<(usize, &mut [[f32; 5]])> = means
-        .chunks_mut(pillar_chunk)
-        .enumerate()
-        .map(|(k, m)| (k * pillar_chunk, m))
-        .collect();
-    for_each(parallel, &mut mean_work, |(first, out)| {
-        for (q, slot) in out.iter_mut().enumerate() {
-            let pillar = *first + q;
-            let (a, b) = (
-                pillar_start[pillar] as usize,
-                pillar_start[pillar + 1] as usize,
-            );
-            let mut sum = [0.0f64; 3];
-            for entry in &order[a..b] {
-                let i = entry.load(Ordering::Relaxed) as usize;
-                let p = &points[i * POINT_DIM..i * POINT_DIM + 3];
-                for d in 0..3 {
-                    sum[d] += f64::from(p[d]);
-                }
+    let mean_of = |pillar: usize| -> [f32; 5] {
+        let (a, b) = (
+            pillar_start[pillar] as usize,
+            pillar_start[pillar + 1] as usize,
+        );
+        let mut sum = [0.0f64; 3];
+        for entry in &order[a..b] {
+            let i = entry.load(Ordering::Relaxed) as usize;
+            let p = &points[i * POINT_DIM..i * POINT_DIM + 3];
+            for d in 0..3 {
+                sum[d] += f64::from(p[d]);
             }
-            let num = (b - a) as f64;
-            let row = pillar_coords[2 * pillar] as f32;
-            let col = pillar_coords[2 * pillar + 1] as f32;
-            *slot = [
-                (sum[0] / num) as f32,
-                (sum[1] / num) as f32,
-                (sum[2] / num) as f32,
-                geometry.x0 + (col + 0.5) * geometry.res,
-                geometry.y0 + (row + 0.5) * geometry.res,
-            ];
         }
-    });
-    drop(mean_work);
+        let num = (b - a) as f64;
+        let row = pillar_coords[2 * pillar] as f32;
+        let col = pillar_coords[2 * pillar + 1] as f32;
+        [
+            (sum[0] / num) as f32,
+            (sum[1] / num) as f32,
+            (sum[2] / num) as f32,
+            geometry.x0 + (col + 0.5) * geometry.res,
+            geometry.y0 + (row + 0.5) * geometry.res,
+        ]
+    };
+    // An indexed collect writes in place (no zero-fill) and splits into `parts` runs.
+    let means: Vec<[f32; 5]> = if parallel {
+        (0..num_pillars)
+            .into_par_iter()
+            .with_min_len(num_pillars.div_ceil(parts).max(1))
+            .map(mean_of)
+            .collect()
+    } else {
+        (0..num_pillars).map(mean_of).collect()
+    };
     drop(order);
 
     // 5. Features of the kept points, in input order. The outputs are written once
     // into uninitialised capacity (zero-filling 36 bytes per point first would cost
     // as much as the writes).
-    let mut point_features: Vec<f32> = Vec::with_capacity(num_kept * NUM_FEATURES);
+    let mut point_features: Vec<[f32; NUM_FEATURES]> = Vec::with_capacity(num_kept);
     let mut point_pillar: Vec<u32> = Vec::with_capacity(num_kept);
     let mut point_index: Vec<u32> = Vec::with_capacity(num_kept);
     {
-        let mut features_rest = &mut point_features.spare_capacity_mut()[..num_kept * NUM_FEATURES];
+        let mut features_rest = &mut point_features.spare_capacity_mut()[..num_kept];
         let mut pillar_rest = &mut point_pillar.spare_capacity_mut()[..num_kept];
         let mut index_rest = &mut point_index.spare_capacity_mut()[..num_kept];
         let mut out_work = Vec::with_capacity(work.len());
         for part in &work {
-            let (f, fr) = std::mem::take(&mut features_rest).split_at_mut(part.kept * NUM_FEATURES);
+            let (f, fr) = std::mem::take(&mut features_rest).split_at_mut(part.kept);
             let (p, pr) = std::mem::take(&mut pillar_rest).split_at_mut(part.kept);
             let (i, ir) = std::mem::take(&mut index_rest).split_at_mut(part.kept);
             features_rest = fr;
@@ -518,7 +577,7 @@ fn run(
                     .enumerate()
                     .filter(|(_, &pillar)| pillar < CAPPED);
                 let slots = features
-                    .chunks_exact_mut(NUM_FEATURES)
+                    .iter_mut()
                     .zip(pillars.iter_mut())
                     .zip(indices.iter_mut());
                 for ((k, &pillar), ((feature, pillar_out), index_out)) in kept.zip(slots) {
@@ -536,9 +595,7 @@ fn run(
                         p[0] - m[3],
                         p[1] - m[4],
                     ];
-                    for (slot, value) in feature.iter_mut().zip(values) {
-                        slot.write(value);
-                    }
+                    feature.write(values);
                     pillar_out.write(pillar);
                     index_out.write(i as u32);
                 }
@@ -549,7 +606,7 @@ fn run(
     // wrote one row into each of its `kept_k` slots above; the parts' slots tile the
     // first `num_kept` rows, so every element up to the new lengths is initialised.
     unsafe {
-        point_features.set_len(num_kept * NUM_FEATURES);
+        point_features.set_len(num_kept);
         point_pillar.set_len(num_kept);
         point_index.set_len(num_kept);
     }
@@ -564,7 +621,7 @@ fn run(
     };
     Pillars {
         grid: Some(grid),
-        point_features,
+        point_features: point_features.into_flattened(),
         point_pillar,
         point_index,
         pillar_coords,
