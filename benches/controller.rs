@@ -4,6 +4,8 @@
 //!   (Nav2's reference load), over a 200 x 200 costmap at 0.2 m with three layers,
 //!   the default one-point footprint and a reference path.
 //! - `controller/kinematic_2048x100_4wheels`: the same, sampling under the four wheels.
+//! - `controller/kinematic_2048x100_dense_path`: the same as the first with the
+//!   reference path resampled at 0.5 m, so rollouts cross several segments a step.
 //! - `controller/penn_1024x30_e5`: Kim et al.'s PENN (5 members, 20-40-80-120-40-6
 //!   ReLU, history 4), all members + JRD at every step, same map and path.
 //!
@@ -59,6 +61,7 @@ fn controller(
     horizon: usize,
     threads: Option<usize>,
     footprint_m: &[[f32; 2]],
+    path_spacing_m: f32,
 ) -> Controller {
     let config = ControllerConfig {
         num_samples: samples,
@@ -69,8 +72,13 @@ fn controller(
     };
     let mut ctrl = Controller::new(dynamics, config).expect("valid config");
     ctrl.set_costmap(costmap());
-    let path: Vec<[f32; 2]> = (0..100)
-        .map(|i| [i as f32 - 10.0, 0.1 * i as f32])
+    // The same line, x from -10 to 89 m, sampled every `path_spacing_m` along x.
+    let count = (99.0 / path_spacing_m).round() as usize + 1;
+    let path: Vec<[f32; 2]> = (0..count)
+        .map(|i| {
+            let s = i as f32 * path_spacing_m;
+            [s - 10.0, 0.1 * s]
+        })
         .collect();
     ctrl.set_reference_path(Some(ReferencePath::new(&path).expect("valid path")));
     ctrl
@@ -91,19 +99,36 @@ fn bench(c: &mut Criterion) {
             2048,
             100,
             centre.as_slice(),
+            1.0,
         ),
         (
             "kinematic_2048x100_4wheels",
-            kinematic,
+            kinematic.clone(),
             2048,
             100,
             WHEEL_FOOTPRINT_M.as_slice(),
+            1.0,
         ),
-        ("penn_1024x30_e5", penn, 1024, 30, centre.as_slice()),
+        (
+            "kinematic_2048x100_dense_path",
+            kinematic,
+            2048,
+            100,
+            centre.as_slice(),
+            0.5,
+        ),
+        ("penn_1024x30_e5", penn, 1024, 30, centre.as_slice(), 1.0),
     ];
-    for (name, dynamics, samples, horizon, footprint) in cases {
+    for (name, dynamics, samples, horizon, footprint, spacing) in cases {
         for (suffix, threads) in [("", None), ("/1_thread", Some(1))] {
-            let mut ctrl = controller(dynamics.clone(), samples, horizon, threads, footprint);
+            let mut ctrl = controller(
+                dynamics.clone(),
+                samples,
+                horizon,
+                threads,
+                footprint,
+                spacing,
+            );
             group.bench_function(format!("{name}{suffix}"), |b| {
                 b.iter(|| black_box(ctrl.command(black_box(&state)).expect("valid state")))
             });

@@ -14,7 +14,10 @@ from safenav.perception.cli import add_costmap_commands
 
 
 def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
-    """The demos' MPPI: kinematic bicycle, sampling the costmap under the four wheels."""
+    """The demos' MPPI: kinematic bicycle, sampling the costmap under the four wheels,
+    with the demo drives' cost weights."""
+    from safenav.sim.drive import DRIVE_WEIGHTS
+
     config = safenav.ControllerConfig(
         num_samples=args.num_samples,
         horizon_steps=args.horizon_steps,
@@ -23,6 +26,7 @@ def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
         num_threads=args.num_threads,
         smoothing=True,
         footprint_m=safenav.WHEEL_FOOTPRINT_M,
+        weights=DRIVE_WEIGHTS,
     )
     return safenav.Controller(safenav.KinematicBicycle(wheelbase_m=2.7), config=config)
 

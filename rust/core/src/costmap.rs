@@ -38,8 +38,10 @@ pub struct Costmap {
     /// What a point outside the map reads: `outside_value` for present layers.
     outside: [f32; NUM_LAYERS],
     /// Layer-major planes, each row-major `(rows, cols)`:
-    /// `planes[layer * rows * cols + i * cols + j]`; absent layers hold zeros. Flat
-    /// planes let the batch sampler gather one layer of many points at once.
+    /// `planes[layer * rows * cols + i * cols + j]`; absent layers hold zeros, and
+    /// one trailing 0 pads the last plane. Flat planes let the batch sampler gather
+    /// one layer of many points at once, each horizontal pair of corners with one
+    /// 64-bit gather (the padding keeps the pair after the last cell readable).
     planes: Vec<f32>,
 }
 
@@ -141,7 +143,7 @@ impl Costmap {
             ensure_finite(&format!("layers[{name:?}]"), data)?;
         }
         self.planes.clear();
-        self.planes.resize(NUM_LAYERS * cells, 0.0);
+        self.planes.resize(NUM_LAYERS * cells + 1, 0.0);
         for (name, data) in layers {
             let index = layer_index(name)?;
             self.planes[index * cells..][..cells].copy_from_slice(data);
@@ -242,7 +244,8 @@ impl Costmap {
             return None;
         }
         let cells = self.rows * self.cols;
-        let plane = |l: usize| &self.planes[l * cells..][..cells];
+        // Each plane with the one value after it (see `planes`).
+        let plane = |l: usize| &self.planes[l * cells..][..cells + 1];
         Some(Sampler {
             planes: [plane(0), plane(1), plane(2)],
             // cells <= MAX_CELLS = 2^31.
@@ -252,11 +255,10 @@ impl Costmap {
             cols_f: self.cols as f32,
             rows_f: self.rows as f32,
             // The lower-left centre is at most (rows - 2, cols - 2) so that the
-            // upper-right one stays in the map; single-row / single-column maps use
-            // offsets of 0.
+            // upper-right one stays in the map; a single-row map uses a row offset
+            // of 0, a single-column map reads its `+ 1` corners with weight 0.
             j_max_f: self.cols.saturating_sub(2) as f32,
             i_max_f: self.rows.saturating_sub(2) as f32,
-            dj: u32::from(self.cols > 1),
             di: if self.rows > 1 { self.cols as u32 } else { 0 },
             cols: self.cols as u32,
             outside: self.outside,
@@ -278,7 +280,7 @@ pub(crate) struct LayerAccumulators<'a> {
 /// weights of many points and gathers each needed layer's four corners.
 #[derive(Clone, Copy)]
 pub(crate) struct Sampler<'a> {
-    /// Each exactly `last + 1` cells.
+    /// Each exactly `last + 2` values: the cells and the value after them.
     planes: [&'a [f32]; NUM_LAYERS],
     last: u32,
     origin_m: [f32; 2],
@@ -287,22 +289,40 @@ pub(crate) struct Sampler<'a> {
     rows_f: f32,
     j_max_f: f32,
     i_max_f: f32,
-    dj: u32,
     di: u32,
     cols: u32,
     outside: [f32; NUM_LAYERS],
 }
 
-/// The four corner cells and weights of one bilinear sample.
+/// The corner cells and weights of one bilinear sample: the lower corners are
+/// `c00` and `c00 + 1`, the upper ones `c10` and `c10 + 1`. On a single-column map
+/// the `+ 1` cell is another one (or the padding), read with weight `fu = 0`.
 #[derive(Clone, Copy)]
 struct Corners {
     inside: bool,
     c00: usize,
-    c01: usize,
     c10: usize,
-    c11: usize,
     fu: f32,
     fv: f32,
+}
+
+/// `(plane[i], plane[i + 1])` in one 64-bit load, which a vectorised loop turns
+/// into one 64-bit gather per pair instead of two 32-bit gathers.
+#[inline(always)]
+fn pair(plane: &[f32], i: usize) -> (f32, f32) {
+    debug_assert!(i + 1 < plane.len());
+    // SAFETY: callers pass `i <= last` on planes of `last + 2` values (asserted in
+    // `accumulate_into`), so both values are in bounds; the read is unaligned-safe.
+    let bits = unsafe { plane.as_ptr().add(i).cast::<u64>().read_unaligned() };
+    let (lo, hi) = (
+        f32::from_bits(bits as u32),
+        f32::from_bits((bits >> 32) as u32),
+    );
+    if cfg!(target_endian = "little") {
+        (lo, hi)
+    } else {
+        (hi, lo)
+    }
 }
 
 impl Sampler<'_> {
@@ -333,18 +353,16 @@ impl Sampler<'_> {
         Corners {
             inside,
             c00: index(base),
-            c01: index(base + self.dj),
             c10: index(base + self.di),
-            c11: index(base + self.di + self.dj),
             fu,
             fv,
         }
     }
 
-    /// Layer `l` at `c`: `plane` must be `planes[l]` sliced to `..=last`.
+    /// Layer `l` at `c`: `plane` must be `planes[l]` (`last + 2` values).
     #[inline(always)]
     fn lerp(&self, plane: &[f32], l: usize, c: &Corners) -> f32 {
-        let (c00, c01, c10, c11) = (plane[c.c00], plane[c.c01], plane[c.c10], plane[c.c11]);
+        let ((c00, c01), (c10, c11)) = (pair(plane, c.c00), pair(plane, c.c10));
         let bottom = c00 + (c01 - c00) * c.fu;
         let top = c10 + (c11 - c10) * c.fu;
         let s = bottom + (top - bottom) * c.fv;
@@ -396,9 +414,10 @@ impl Sampler<'_> {
         let (stable, stable_std) = (&mut stable[..n], &mut stable_std[..n]);
         let (track, lethal) = (&mut track[..n], &mut lethal[..n]);
         let last = self.last as usize;
-        let ps = &self.planes[STABLE][..=last];
-        let pd = &self.planes[STABLE_STD][..=last];
-        let pt = &self.planes[TRACK][..=last];
+        // `pair` relies on these lengths (corner indices are at most `last`).
+        let ps = &self.planes[STABLE][..last + 2];
+        let pd = &self.planes[STABLE_STD][..last + 2];
+        let pt = &self.planes[TRACK][..last + 2];
         for k in 0..n {
             let c = self.corners(xs[k], ys[k]);
             if S {

@@ -73,6 +73,27 @@ pub fn normal_pair_at(key: [u32; 2], iteration: u64, step: u32, sample: u32) -> 
     normal_pair(words[0], words[1])
 }
 
+/// The four standard normals of `(step_pair, sample)` in draw `iteration`: one
+/// Philox block, counter `[step_pair, sample, iteration_lo, iteration_hi]`,
+/// Box-Muller on words (0, 1) and on words (2, 3). MPPI takes the first pair for
+/// step `2 * step_pair` and the second for step `2 * step_pair + 1`, so that every
+/// word of a block is used (half the Philox work of one block per step).
+#[inline(always)]
+pub fn normal_quad_at(key: [u32; 2], iteration: u64, step_pair: u32, sample: u32) -> [f32; 4] {
+    let words = philox4x32_10_lanes(
+        [
+            step_pair,
+            sample,
+            iteration as u32,
+            (iteration >> 32) as u32,
+        ],
+        key,
+    );
+    let (a, b) = normal_pair(words[0], words[1]);
+    let (c, d) = normal_pair(words[2], words[3]);
+    [a, b, c, d]
+}
+
 /// A uniform in (0, 1]: never 0, so `ln` is safe.
 #[inline(always)]
 pub fn uniform_open0(bits: u32) -> f32 {
@@ -182,6 +203,43 @@ mod tests {
                 assert_eq!(z1[k].to_bits(), (radius * s).to_bits(), "k {k}");
             }
         }
+    }
+
+    #[test]
+    fn normal_quads_are_two_box_muller_pairs_of_one_block() {
+        let key = key_from_seed(0x0123_4567_89AB_CDEF);
+        for (iteration, pair, sample) in [(0u64, 0u32, 0u32), (9, 3, 77), (1 << 33, 49, 4095)] {
+            let w = philox4x32_10(
+                [pair, sample, iteration as u32, (iteration >> 32) as u32],
+                key,
+            );
+            let (a, b) = normal_pair(w[0], w[1]);
+            let (c, d) = normal_pair(w[2], w[3]);
+            let got = normal_quad_at(key, iteration, pair, sample);
+            assert_eq!(got.map(f32::to_bits), [a, b, c, d].map(f32::to_bits));
+        }
+    }
+
+    /// Words (0, 1) and (2, 3) of a block give independent normals: their
+    /// correlation over many blocks is ~0, as are the cross moments with squares.
+    #[test]
+    fn the_two_pairs_of_a_block_are_uncorrelated() {
+        let key = key_from_seed(11);
+        let n = 100_000u32;
+        let (mut sxy, mut sx2y2, mut sx2, mut sy2) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for i in 0..n {
+            let [a, _, c, _] = normal_quad_at(key, 3, i % 50, i / 50);
+            let (x, y) = (a as f64, c as f64);
+            sxy += x * y;
+            sx2y2 += x * x * y * y;
+            sx2 += x * x;
+            sy2 += y * y;
+        }
+        let m = n as f64;
+        assert!((sxy / m).abs() < 0.015, "E[xy] {}", sxy / m);
+        // For independent normals E[x^2 y^2] = E[x^2] E[y^2] = 1.
+        let excess = sx2y2 / m - (sx2 / m) * (sy2 / m);
+        assert!(excess.abs() < 0.05, "E[x2y2] - E[x2]E[y2] = {excess}");
     }
 
     #[test]

@@ -1,15 +1,16 @@
 //! Perturbed control sequences: Philox noise keyed by (seed, iteration, sample,
-//! step), a noise-free nominal at sample 0, optional pure-noise samples, then the
-//! rate and box limits. Also the two cost terms that depend on controls only.
+//! step pair), a noise-free nominal at sample 0, optional pure-noise samples, then
+//! the rate and box limits. Also the two cost terms that depend on controls only.
 //!
-//! One fused pass per step (noise, limits, costs) over the chunk's samples, so the
-//! normals never go through memory and the whole step vectorises.
+//! One fused pass per two steps (noise, limits, costs) over the chunk's samples:
+//! one Philox block gives the four normals of both steps, the normals never go
+//! through memory, and the whole pass vectorises.
 
 use super::{ChunkBuffers, CONTROL, NOISE};
 use crate::dynamics::ACTION_DIM;
 use crate::fastmath::clamp;
 use crate::mppi::config::ControllerConfig;
-use crate::rng::{key_from_seed, normal_pair_at};
+use crate::rng::{key_from_seed, normal_quad_at};
 
 pub(super) struct SamplingContext<'a> {
     pub config: &'a ControllerConfig,
@@ -59,27 +60,125 @@ fn sample_kernel<'a>(
     // With zero weights both terms stay exactly +0 (the controls are finite), so
     // their arithmetic is skipped.
     let costs = cfg.weights.control != [0.0; ACTION_DIM] || cfg.weights.noise != 0.0;
-    for t in 0..horizon {
-        let (before, current) = controls.split_at_mut(t * ACTION_DIM * n);
+    let row = ACTION_DIM * n;
+    // Steps two at a time: one Philox block gives both steps' normals.
+    for t in (0..horizon).step_by(2) {
+        let (before, current) = controls.split_at_mut(t * row);
         let previous = if t == 0 {
-            &start_controls[..ACTION_DIM * n]
+            &start_controls[..row]
         } else {
-            &before[(t - 1) * ACTION_DIM * n..][..ACTION_DIM * n]
+            &before[(t - 1) * row..][..row]
         };
-        let current = &mut current[..ACTION_DIM * n];
-        if costs {
-            sample_step::<true>(ctx, t, first, previous, current, control_cost, noise_cost);
-        } else {
-            sample_step::<false>(ctx, t, first, previous, current, control_cost, noise_cost);
+        let two = t + 1 < horizon;
+        let current = &mut current[..if two { 2 * row } else { row }];
+        match (costs, two) {
+            (true, true) => sample_steps::<true, true>(
+                ctx,
+                t,
+                first,
+                previous,
+                current,
+                control_cost,
+                noise_cost,
+            ),
+            (true, false) => sample_steps::<true, false>(
+                ctx,
+                t,
+                first,
+                previous,
+                current,
+                control_cost,
+                noise_cost,
+            ),
+            (false, true) => sample_steps::<false, true>(
+                ctx,
+                t,
+                first,
+                previous,
+                current,
+                control_cost,
+                noise_cost,
+            ),
+            (false, false) => sample_steps::<false, false>(
+                ctx,
+                t,
+                first,
+                previous,
+                current,
+                control_cost,
+                noise_cost,
+            ),
         }
     }
 }
 
-/// Draws step `t`'s normals, turns them into limited controls (`previous`: the
-/// samples' controls at `t - 1`, `(2, n)`) and, if `COSTS`, accumulates the control
-/// and noise cost terms.
+/// Per-step constants of the sampling recipe.
+#[derive(Clone, Copy)]
+struct StepRecipe {
+    base: [f32; ACTION_DIM],
+    noise_std: [f32; ACTION_DIM],
+    max_step: [f32; ACTION_DIM],
+    action_min: [f32; ACTION_DIM],
+    action_max: [f32; ACTION_DIM],
+    inv_var: [f32; ACTION_DIM],
+    gamma: f32,
+    r_diag: [f32; ACTION_DIM],
+}
+
+impl StepRecipe {
+    fn new(cfg: &ControllerConfig, base: [f32; ACTION_DIM]) -> Self {
+        Self {
+            base,
+            noise_std: cfg.noise_std,
+            max_step: cfg.action_rate_max.map(|r| r * cfg.dt_secs),
+            action_min: cfg.action_min,
+            action_max: cfg.action_max,
+            inv_var: cfg
+                .noise_std
+                .map(|s| if s > 0.0 { 1.0 / (s * s) } else { 0.0 }),
+            gamma: cfg.weights.noise,
+            r_diag: cfg.weights.control,
+        }
+    }
+
+    /// One sample's limited controls at this step from its normals `z`, its
+    /// controls `prev` at the step before and whether it is pure noise; if
+    /// `COSTS`, adds its control and noise cost terms.
+    #[inline(always)]
+    fn apply<const COSTS: bool>(
+        &self,
+        z: [f32; 2],
+        prev: [f32; 2],
+        pure: bool,
+        control_cost: &mut f32,
+        noise_cost: &mut f32,
+    ) -> [f32; 2] {
+        let base = self.base;
+        let mean = if pure { [0.0, 0.0] } else { base };
+        // Rate limit, then box limit (`clamp` as `f32::clamp`, vectorisable).
+        let v: [f32; 2] = std::array::from_fn(|a| {
+            let (lo, hi) = (prev[a] - self.max_step[a], prev[a] + self.max_step[a]);
+            let v = clamp(mean[a] + z[a] * self.noise_std[a], lo, hi);
+            clamp(v, self.action_min[a], self.action_max[a])
+        });
+        if COSTS {
+            // Costs see the clamped noise (REFERENCE §2 step 1).
+            let (e0, e1) = (v[0] - base[0], v[1] - base[1]);
+            let r = self.r_diag;
+            *control_cost += 0.5 * (r[0] * v[0] * v[0] + r[1] * v[1] * v[1]);
+            *noise_cost +=
+                self.gamma * (base[0] * self.inv_var[0] * e0 + base[1] * self.inv_var[1] * e1);
+        }
+        v
+    }
+}
+
+/// Draws the normals of steps `t` and, if `TWO`, `t + 1` (one Philox block per
+/// sample, `t` even), turns them into limited controls (`previous`: the samples'
+/// controls at `t - 1`, `(2, n)`; `current`: `(1 + TWO, 2, n)`) and, if `COSTS`,
+/// accumulates the control and noise cost terms.
 #[inline(always)]
-fn sample_step<const COSTS: bool>(
+fn sample_steps<const COSTS: bool, const TWO: bool>(
     ctx: &SamplingContext<'_>,
     t: usize,
     first: usize,
@@ -91,39 +190,43 @@ fn sample_step<const COSTS: bool>(
     let n = control_cost.len();
     let cfg = ctx.config;
     let key = key_from_seed(cfg.seed);
-    let base = ctx.nominal[t];
-    let inv_var = cfg
-        .noise_std
-        .map(|s| if s > 0.0 { 1.0 / (s * s) } else { 0.0 });
-    let max_step = cfg.action_rate_max.map(|r| r * cfg.dt_secs);
-    let gamma = cfg.weights.noise;
-    let r_diag = cfg.weights.control;
+    let at_t = StepRecipe::new(cfg, ctx.nominal[t]);
+    let at_next = StepRecipe::new(cfg, ctx.nominal[(t + 1).min(ctx.nominal.len() - 1)]);
     let (prev_steer, prev_speed) = previous.split_at(n);
-    let (steer, speed) = current.split_at_mut(n);
-    let (steer, speed, noise_cost) = (&mut steer[..n], &mut speed[..n], &mut noise_cost[..n]);
+    let (prev_steer, prev_speed) = (&prev_steer[..n], &prev_speed[..n]);
+    let (row_t, row_next) = current.split_at_mut(ACTION_DIM * n);
+    let (steer, speed) = row_t.split_at_mut(n);
+    let (steer, speed) = (&mut steer[..n], &mut speed[..n]);
+    let (steer_next, speed_next): (&mut [f32], &mut [f32]) = if TWO {
+        let (a, b) = row_next.split_at_mut(n);
+        (&mut a[..n], &mut b[..n])
+    } else {
+        (&mut [], &mut [])
+    };
+    let (control_cost, noise_cost) = (&mut control_cost[..n], &mut noise_cost[..n]);
     let pure_from = ctx.first_pure_noise.saturating_sub(first).min(n);
+    let pair = (t / 2) as u32;
     for k in 0..n {
         let sample = first + k;
-        let (mut z0, mut z1) = normal_pair_at(key, ctx.iteration, t as u32, sample as u32);
+        let mut z = normal_quad_at(key, ctx.iteration, pair, sample as u32);
         if sample == 0 {
             // Sample 0 is the noise-free nominal.
-            (z0, z1) = (0.0, 0.0);
+            z = [0.0; 4];
         }
-        let mean = if k >= pure_from { [0.0, 0.0] } else { base };
-        // Rate limit, then box limit (`clamp` as `f32::clamp`, vectorisable).
-        let (lo, hi) = (prev_steer[k] - max_step[0], prev_steer[k] + max_step[0]);
-        let v0 = clamp(mean[0] + z0 * cfg.noise_std[0], lo, hi);
-        let v0 = clamp(v0, cfg.action_min[0], cfg.action_max[0]);
-        let (lo, hi) = (prev_speed[k] - max_step[1], prev_speed[k] + max_step[1]);
-        let v1 = clamp(mean[1] + z1 * cfg.noise_std[1], lo, hi);
-        let v1 = clamp(v1, cfg.action_min[1], cfg.action_max[1]);
-        steer[k] = v0;
-        speed[k] = v1;
+        let pure = k >= pure_from;
+        let (mut cc, mut nc) = (control_cost[k], noise_cost[k]);
+        let prev = [prev_steer[k], prev_speed[k]];
+        let v = at_t.apply::<COSTS>([z[0], z[1]], prev, pure, &mut cc, &mut nc);
+        steer[k] = v[0];
+        speed[k] = v[1];
+        if TWO {
+            let w = at_next.apply::<COSTS>([z[2], z[3]], v, pure, &mut cc, &mut nc);
+            steer_next[k] = w[0];
+            speed_next[k] = w[1];
+        }
         if COSTS {
-            // Costs see the clamped noise (REFERENCE §2 step 1).
-            let (e0, e1) = (v0 - base[0], v1 - base[1]);
-            control_cost[k] += 0.5 * (r_diag[0] * v0 * v0 + r_diag[1] * v1 * v1);
-            noise_cost[k] += gamma * (base[0] * inv_var[0] * e0 + base[1] * inv_var[1] * e1);
+            control_cost[k] = cc;
+            noise_cost[k] = nc;
         }
     }
 }
@@ -179,8 +282,9 @@ mod tests {
                 let mut prev = [0.1f32, 4.0];
                 let (mut cc, mut nc) = (0.0f32, 0.0f32);
                 for (t, base) in nominal.iter().enumerate() {
-                    let w = philox4x32_10([t as u32, (first + k) as u32, 5, 0], key);
-                    let (mut z0, mut z1) = normal_pair(w[0], w[1]);
+                    // One block per two steps: words (0, 1) at even t, (2, 3) at odd.
+                    let w = philox4x32_10([(t / 2) as u32, (first + k) as u32, 5, 0], key);
+                    let (mut z0, mut z1) = normal_pair(w[2 * (t % 2)], w[2 * (t % 2) + 1]);
                     if first + k == 0 {
                         (z0, z1) = (0.0, 0.0);
                     }
