@@ -428,3 +428,16 @@ def test_drive_runs_mppi_closed_loop_on_ground_truth_costmaps() -> None:
     assert log.termination is None and len(log.commands) == 40
     assert log.states[-1, 3] > 4.0 and abs(log.states[-1, 1]) < 1.0
     assert log.imu.shape == (40 * 20, len(IMU_COLUMNS))
+
+
+@pytest.mark.parametrize("seed", [1, 7])
+def test_q3_closed_loop_drive_passes_the_first_bend(seed: int) -> None:
+    # Before the costmap's `track` covered the chassis overhang, MPPI (which samples
+    # the costmap under the wheels) put the bumper into the outer bank at the first
+    # bend on these seeds and the car was stuck there.
+    from safenav.sim import drive
+
+    log = drive("q3", seed=seed, max_steps=300)
+    assert log.termination is None, log.termination
+    x, y = log.states[-1, :2]
+    assert y > 15.0 and x < 25.0, (x, y)  # out of the bend, along the top straight

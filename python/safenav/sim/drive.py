@@ -2,7 +2,7 @@
 ground-truth terrain geometry (until the learned ones exist):
 
 - `track` = 1 where the slope of the ~1 m-smoothed surface exceeds `max_slope` (banks,
-  walls), else 0;
+  walls), dilated by `body_overhang_m`, else 0;
 - `stable` = `clip(0.5 * slope / max_slope + 0.5 * roughness / max_roughness_m, 0, 1)`,
   roughness being the std of the heights about their local mean over a ~1 m window
   (the grid_map / Wermelinger slope-and-roughness filter, REFERENCE §5).
@@ -23,22 +23,13 @@ import numpy as np
 
 from safenav import _core
 from safenav._conv import FloatArray
-from safenav.control import WHEEL_FOOTPRINT_M, Controller, ControllerConfig, CostWeights
+from safenav.control import WHEEL_FOOTPRINT_M, Controller, ControllerConfig
 from safenav.costmap import Costmap
 from safenav.dynamics import KinematicBicycle
 from safenav.sim.env import OffroadEnv, SimConfig
 from safenav.sim.scenarios import SimScenario
 
-__all__ = ["DRIVE_WEIGHTS", "SimDriveLog", "drive", "geometry_costmap"]
-
-# The demo drives' cost weights: the core's defaults with a 2.5x stronger path term.
-# At the default 0.2 a 3 m lateral error costs 1.8 per step, less than the stable
-# layer's spread (0 to 5), so the model mismatch on Q2's curves went
-# uncorrected (2-4.5 m off the centreline) and whether the car passed within the 3 m
-# goal radius depended on the noise stream. At 0.5 Q2 reaches the goal for controller
-# seeds 0-7 and the wall course (whose path crosses a wall) still detours at speed;
-# at 1.0 the wall course (seed 0) ran out of steps at 4.3 m/s behind its wall.
-DRIVE_WEIGHTS = CostWeights(path=0.5)
+__all__ = ["SimDriveLog", "drive", "geometry_costmap"]
 
 CG_BEHIND_FRONT_AXLE_M = 1.3
 WHEELBASE_M = 2.7
@@ -75,6 +66,19 @@ def _box_mean(a: np.ndarray[Any, Any], k: int) -> np.ndarray[Any, Any]:
     return out[: a.shape[0], : a.shape[1]] / (w * w)
 
 
+def _dilate(a: np.ndarray[Any, Any], radius_cells: int) -> np.ndarray[Any, Any]:
+    """Max over a disc of `radius_cells` (edges clamped)."""
+    k = radius_cells
+    out: np.ndarray[Any, Any] = a.copy()
+    padded = np.pad(a, k, mode="edge")
+    rows, cols = a.shape
+    for dy in range(-k, k + 1):
+        for dx in range(-k, k + 1):
+            if dx * dx + dy * dy <= k * k:
+                np.maximum(out, padded[k + dy : k + dy + rows, k + dx : k + dx + cols], out=out)
+    return out
+
+
 def geometry_costmap(
     terrain: _core.Terrain,
     *,
@@ -82,8 +86,14 @@ def geometry_costmap(
     max_slope: float = 0.8,
     max_roughness_m: float = 0.05,
     roughness_window_m: float = 1.0,
+    body_overhang_m: float = 1.0,
 ) -> Costmap:
-    """`track` and `stable` layers from the terrain's heights (module docs)."""
+    """`track` and `stable` layers from the terrain's heights (module docs).
+
+    `body_overhang_m`: how far the chassis reaches beyond the wheels the controller
+    samples (the default car's front overhang: 2.3 m half length - 1.3 m CoM to front
+    axle). `track` is dilated by it, so a bank the bumper would hit is already lethal
+    under the wheels; without it MPPI drove the bumper into Q3's banks at the bends."""
     heights = terrain.heights_m().astype(np.float64)
     res_t = terrain.resolution_m
     stride = max(1, round(resolution_m / res_t))
@@ -103,7 +113,9 @@ def geometry_costmap(
         return pooled
 
     slope_c, rough_c = pool(slope), pool(rough)
-    track = (slope_c > max_slope).astype(np.float32)
+    track = _dilate(
+        (slope_c > max_slope).astype(np.float32), round(body_overhang_m / (res_t * stride))
+    )
     stable = np.clip(0.5 * slope_c / max_slope + 0.5 * rough_c / max_roughness_m, 0.0, 1.0)
     x0, y0 = terrain.origin_xy_m
     return Costmap(
@@ -152,9 +164,8 @@ def drive(
     path_ahead_m: float = 60.0,
 ) -> SimDriveLog:
     """Drives `scenario` closed loop with `controller` (default: MPPI on the kinematic
-    bicycle, 1024 samples x 40 steps, wheel footprint, `DRIVE_WEIGHTS`) from its start
-    until the episode ends (goal, rollover, off course, stuck, time limit) or
-    `max_steps`."""
+    bicycle, 1024 samples x 40 steps, wheel footprint) from its start until the episode
+    ends (goal, rollover, off course, stuck, time limit) or `max_steps`."""
     env = OffroadEnv(scenario, config=config or SimConfig(lidar_columns=None))
     if controller is None:
         controller = Controller(
@@ -166,7 +177,6 @@ def drive(
                 seed=seed,
                 smoothing=True,
                 footprint_m=WHEEL_FOOTPRINT_M,
-                weights=DRIVE_WEIGHTS,
             ),
         )
     global_map = geometry_costmap(env.terrain)
