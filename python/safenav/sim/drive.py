@@ -23,13 +23,22 @@ import numpy as np
 
 from safenav import _core
 from safenav._conv import FloatArray
-from safenav.control import WHEEL_FOOTPRINT_M, Controller, ControllerConfig
+from safenav.control import WHEEL_FOOTPRINT_M, Controller, ControllerConfig, CostWeights
 from safenav.costmap import Costmap
 from safenav.dynamics import KinematicBicycle
 from safenav.sim.env import OffroadEnv, SimConfig
 from safenav.sim.scenarios import SimScenario
 
-__all__ = ["SimDriveLog", "drive", "geometry_costmap"]
+__all__ = ["DRIVE_WEIGHTS", "SimDriveLog", "drive", "geometry_costmap"]
+
+# The demo drives' cost weights: the core's defaults with a 2.5x stronger path term.
+# At the default 0.2 a 3 m lateral error costs 1.8 per step, less than the stable
+# layer's spread (0 to 5), so the model mismatch on Q2's curves went
+# uncorrected (2-4.5 m off the centreline) and whether the car passed within the 3 m
+# goal radius depended on the noise stream. At 0.5 Q2 reaches the goal for controller
+# seeds 0-7 and the wall course (whose path crosses a wall) still detours at speed;
+# at 1.0 the wall course (seed 0) ran out of steps at 4.3 m/s behind its wall.
+DRIVE_WEIGHTS = CostWeights(path=0.5)
 
 CG_BEHIND_FRONT_AXLE_M = 1.3
 WHEELBASE_M = 2.7
@@ -164,8 +173,9 @@ def drive(
     path_ahead_m: float = 60.0,
 ) -> SimDriveLog:
     """Drives `scenario` closed loop with `controller` (default: MPPI on the kinematic
-    bicycle, 1024 samples x 40 steps, wheel footprint) from its start until the episode
-    ends (goal, rollover, off course, stuck, time limit) or `max_steps`."""
+    bicycle, 1024 samples x 40 steps, wheel footprint, `DRIVE_WEIGHTS`) from its start
+    until the episode ends (goal, rollover, off course, stuck, time limit) or
+    `max_steps`."""
     env = OffroadEnv(scenario, config=config or SimConfig(lidar_columns=None))
     if controller is None:
         controller = Controller(
@@ -177,6 +187,7 @@ def drive(
                 seed=seed,
                 smoothing=True,
                 footprint_m=WHEEL_FOOTPRINT_M,
+                weights=DRIVE_WEIGHTS,
             ),
         )
     global_map = geometry_costmap(env.terrain)
