@@ -108,3 +108,45 @@ def test_loss_decreases_when_overfitting_a_tiny_batch(batch) -> None:  # type: i
         losses.append(float(loss.detach()))
     assert losses[-1] < losses[0] - 1.0
     assert np.mean(losses[-5:]) < np.mean(losses[:5])
+
+
+@pytest.mark.parametrize("norm", ["batch", "group"])
+def test_inference_network_matches_the_eager_network(batch, norm: str) -> None:  # type: ignore[no-untyped-def]
+    """The folded, fused, channels-last evaluation copy computes the same function as
+    `CostNetwork.eval()`, on trained (non-trivial) batch-norm statistics, an odd grid
+    (U-Net padding) and in chunks of points."""
+    torch.manual_seed(0)
+    net = CostNetwork(CostNetworkConfig(pillar_channels=8, num_frequencies=8, norm=norm))
+    with torch.no_grad():
+        for _ in range(3):  # training-mode passes move the running statistics
+            net(batch, torch.tensor([2.0, 6.0]))
+        for module in net.modules():
+            if isinstance(module, torch.nn.BatchNorm2d | torch.nn.BatchNorm1d):
+                module.weight.uniform_(0.5, 2.0)
+                module.bias.uniform_(-0.5, 0.5)
+    net.eval()
+    fast = net.for_inference()
+    for window in (WINDOW, {"x_range_m": (-6.2, 6.4), "y_range_m": (-4.6, 4.8)}):  # 47 x 63
+        sweep = pillarize(synthetic_os1_sweep(columns=256, seed=4), **window)
+        with torch.no_grad():
+            mu, sigma = net(collate_pillars([sweep]), torch.tensor([4.0]))
+        got_mu, got_sigma = fast(sweep, 4.0)
+        assert got_mu.shape == sweep.grid_shape
+        torch.testing.assert_close(got_mu, mu[0], rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(got_sigma, sigma[0], rtol=1e-4, atol=1e-5)
+    # Chunks of points give the same canvas as one pass.
+    cells = torch.from_numpy(
+        (
+            sweep.pillar_coords[:, 0].astype("int64") * sweep.grid_shape[1]
+            + sweep.pillar_coords[:, 1]
+        )[sweep.point_pillar]
+    )
+    features = torch.from_numpy(sweep.point_features)
+    whole = fast.scatter(fast.pointnet(features), cells, sweep.grid_shape)
+    chunked = fast.bev(features, cells, sweep.grid_shape, chunk_points=1000)
+    assert torch.equal(whole, chunked)
+    assert whole.is_contiguous(memory_format=torch.channels_last)
+    # A snapshot: later weight changes are not seen.
+    with torch.no_grad():
+        net.head_out.bias.add_(1.0)
+    torch.testing.assert_close(fast(sweep, 4.0)[0], got_mu)

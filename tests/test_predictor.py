@@ -162,3 +162,42 @@ def test_the_baselines_share_the_call_shape() -> None:
         costmap = model.predict(points, speed_mps=2.0, world_from_sensor=pose)
         assert isinstance(costmap, safenav.Costmap)
         assert {"stable", "track"} <= set(costmap.layer_names)
+
+
+def test_the_fast_path_follows_weight_updates_and_restores_torch_threads() -> None:
+    torch.manual_seed(1)
+    network = CostNetwork(TINY)
+    predictor = CostmapPredictor(network, pillar_config=GRID, num_threads=1)
+    points = ground_sweep()
+    before = predictor.predict_sensor(points, speed_mps=3.0).mu
+    threads = torch.get_num_threads()
+    with torch.no_grad():
+        network.head_out.bias.add_(0.25)  # an in-place update, as an optimiser step
+    after = predictor.predict_sensor(points, speed_mps=3.0).mu
+    np.testing.assert_allclose(after, before + 0.25, atol=1e-5)
+    assert torch.get_num_threads() == threads
+    timings = predictor.last_timings_ms
+    assert {"pillarise", "pointnet_scatter", "unet", "head", "track"} <= set(timings)
+    with pytest.raises(ValueError, match="num_threads"):
+        CostmapPredictor(network, num_threads=0)
+
+
+def test_a_checkpoint_of_another_architecture_is_a_checkpoint_error(
+    tmp_path: Path, predictor: CostmapPredictor
+) -> None:
+    """Tensors written for one `CostNetworkConfig` under the metadata of another (an
+    old file after the default widths changed) fail loudly, naming the tensors."""
+    import dataclasses
+    import json
+
+    from safenav.io import load_safetensors, save_safetensors
+
+    path = predictor.save(tmp_path / "tiny.safetensors")
+    tensors, metadata, _ = load_safetensors(
+        path, kind="safenav.costmap_predictor", format_version="1"
+    )
+    wider = dataclasses.replace(TINY, pillar_channels=16)
+    metadata = {**metadata, "network_config": json.dumps(dataclasses.asdict(wider))}
+    other = save_safetensors(tmp_path / "other.safetensors", tensors, metadata)
+    with pytest.raises(CheckpointError, match="do not match network_config"):
+        CostmapPredictor.from_checkpoint(other)

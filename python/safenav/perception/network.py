@@ -5,17 +5,27 @@ labelled (driven) cells only.
 
 Pillars cross from the Rust core in the dynamic layout (`Pillars`); `collate_pillars`
 stacks a batch of sweeps into flat tensors with batch offsets.
+
+Training uses `CostNetwork` (its constructor and state-dict names are the checkpoint
+format: keep them stable). One-sweep CPU inference uses `CostNetwork.for_inference()`,
+an `InferenceCostNetwork`: the same function with batch norm folded into the weights,
+the PointNet's max-pool and the BEV scatter fused into one `scatter_reduce` on flat
+cell indices, channels-last convolutions and the head as two matrix products.
 """
 
 from __future__ import annotations
 
+import copy
 import math
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from safenav.errors import ConfigError, ShapeError
 from safenav.perception.pillars import NUM_FEATURES, Pillars
@@ -24,6 +34,7 @@ __all__ = [
     "CostNetwork",
     "CostNetworkConfig",
     "FourierSpeedFeatures",
+    "InferenceCostNetwork",
     "PillarBatch",
     "PillarFeatureNet",
     "UNet",
@@ -261,6 +272,11 @@ class CostNetwork(nn.Module):
             )
         return self.head(self.unet(self.bev(batch)), speed_mps)
 
+    def for_inference(self) -> InferenceCostNetwork:
+        """A snapshot of the current weights for fast one-sweep evaluation (the
+        network's evaluation-mode function; later weight changes are not seen)."""
+        return InferenceCostNetwork(self)
+
 
 def gaussian_nll(mu: Tensor, sigma: Tensor, cost: Tensor) -> Tensor:
     """Mean Gaussian NLL over the labelled cells (finite `cost`; NaN = unlabelled):
@@ -282,3 +298,195 @@ def gaussian_nll(mu: Tensor, sigma: Tensor, cost: Tensor) -> Tensor:
     m, s, c = mu[labelled], sigma[labelled], cost[labelled]
     variance = s * s
     return (0.5 * (torch.log(variance) + (m - c) ** 2 / variance)).mean()
+
+
+def _fold_block(block: nn.Module) -> nn.Module:
+    """`_block` (conv, batch norm, ReLU) -> (conv with the batch norm folded in, ReLU)."""
+    assert isinstance(block, nn.Sequential) and len(block) == 3
+    conv, norm, relu = block
+    assert isinstance(conv, nn.Conv2d) and isinstance(norm, nn.BatchNorm2d)
+    return nn.Sequential(fuse_conv_bn_eval(conv, norm), relu)
+
+
+class _FoldedUNet(nn.Module):
+    """`UNet` in evaluation mode with conv + batch norm folded, channels-last, and each
+    decoder merge `conv(cat([up, skip]))` computed as `conv_up(up) + conv_skip(skip)`
+    (the conv's input channels split in two): the same sum without the
+    channels-last concatenation, an interleaving copy as costly as a third of a conv."""
+
+    def __init__(self, unet: UNet) -> None:
+        super().__init__()
+        unet = copy.deepcopy(unet).eval()
+        self.stride = unet.stride
+        self.stem = _fold_block(unet.stem)
+        self.down = nn.ModuleList(
+            nn.Sequential(*(_fold_block(block) for block in stage.children()))
+            for stage in unet.down
+        )
+        self.up = unet.up
+        self.merge_up = nn.ModuleList()
+        self.merge_skip = nn.ModuleList()
+        for merge in unet.merge:
+            folded = next(iter(_fold_block(merge).children()))
+            assert isinstance(folded, nn.Conv2d) and folded.bias is not None
+            half = folded.in_channels // 2
+            up_conv = nn.Conv2d(half, folded.out_channels, 3, padding=1)
+            skip_conv = nn.Conv2d(half, folded.out_channels, 3, padding=1, bias=False)
+            with torch.no_grad():
+                up_conv.weight.copy_(folded.weight[:, :half])
+                assert up_conv.bias is not None
+                up_conv.bias.copy_(folded.bias)
+                skip_conv.weight.copy_(folded.weight[:, half:])
+            self.merge_up.append(up_conv)
+            self.merge_skip.append(skip_conv)
+        self.eval().to(memory_format=torch.channels_last)
+
+    def forward(self, x: Tensor) -> Tensor:
+        rows, cols = x.shape[-2:]
+        pad_r, pad_c = (-rows) % self.stride, (-cols) % self.stride
+        if pad_r or pad_c:
+            x = F.pad(x, (0, pad_c, 0, pad_r)).contiguous(memory_format=torch.channels_last)
+        skips: list[Tensor] = [self.stem(x)]
+        for stage in self.down:
+            skips.append(stage(skips[-1]))
+        h = skips.pop()
+        for up, merge_up, merge_skip in zip(self.up, self.merge_up, self.merge_skip, strict=True):
+            h = torch.relu_(merge_up(up(h)).add_(merge_skip(skips.pop())))
+        return h[..., :rows, :cols]
+
+
+class InferenceCostNetwork:
+    """Evaluation-only `CostNetwork` for one sweep at a time (`CostNetwork.for_inference`).
+
+    The same function as `CostNetwork.eval()` to float32 rounding (batch norm uses its
+    running statistics in both), computed without autograd and with fewer passes:
+
+    - PointNet: `relu(x W'^T + b')` with the batch norm folded into `W', b'`
+      (GroupNorm, being per point, is applied as is);
+    - max over each pillar's points and the BEV scatter in one `scatter_reduce_`
+      ('amax') straight into a `(rows * cols, C)` canvas at each point's flat cell:
+      that canvas *is* the channels-last `(1, C, rows, cols)` image, no permute copy
+      (ReLU output is >= 0, so the zero canvas is a neutral start and empty cells
+      stay 0, as in `scatter_to_bev`);
+    - the U-Net with conv + batch norm folded, in channels-last format (oneDNN's
+      fast layout on CPU);
+    - the head as two matrix products on the `(rows * cols, C)` view, the speed's
+      Fourier features entering as a bias of the first.
+
+    Calls run under `torch.inference_mode()`; thread counts are the caller's
+    (`CostmapPredictor` sets them).
+    """
+
+    def __init__(self, network: CostNetwork) -> None:
+        network = network.eval()
+        self.config = network.config
+        with torch.no_grad():
+            self._pointnet = self._fold_pointnet(network.pillar_net)
+            self._unet = _FoldedUNet(network.unet)
+            self._fourier = copy.deepcopy(network.fourier)
+            self._speed_in = network.speed_in.weight.detach().clone()
+            self._head_in_weight = network.head_in.weight.detach()[:, :, 0, 0].t().contiguous()
+            assert network.head_in.bias is not None and network.head_out.bias is not None
+            self._head_in_bias = network.head_in.bias.detach().clone()
+            self._head_out_weight = network.head_out.weight.detach()[:, :, 0, 0].t().contiguous()
+            self._head_out_bias = network.head_out.bias.detach().clone()
+        self.channels = network.pillar_net.channels
+
+    @staticmethod
+    def _fold_pointnet(pillar_net: PillarFeatureNet) -> Callable[[Tensor], Tensor]:
+        weight = pillar_net.linear.weight.detach()
+        norm = pillar_net.norm
+        if isinstance(norm, nn.BatchNorm1d):
+            assert norm.running_mean is not None and norm.running_var is not None
+            scale = norm.weight.detach() / torch.sqrt(norm.running_var + norm.eps)
+            folded_t = (weight * scale[:, None]).t().contiguous()
+            bias = norm.bias.detach() - norm.running_mean * scale
+            return lambda x: torch.relu_(torch.addmm(bias, x, folded_t))
+        linear, group = copy.deepcopy(pillar_net.linear), copy.deepcopy(norm).eval()
+        return lambda x: torch.relu_(group(linear(x)))
+
+    def pointnet(self, point_features: Tensor) -> Tensor:
+        """`(M, 9)` -> per-point features `(M, C)` (>= 0)."""
+        with torch.inference_mode():
+            return self._pointnet(point_features)
+
+    def scatter(
+        self, point_features: Tensor, point_cell: Tensor, grid_shape: tuple[int, int]
+    ) -> Tensor:
+        """Per-point features `(M, C)` at flat cells `(M,)` int64 -> the max per cell as
+        a channels-last `(1, C, rows, cols)` image, zeros where no point fell."""
+        rows, cols = grid_shape
+        with torch.inference_mode():
+            canvas = point_features.new_zeros(rows * cols, self.channels)
+            index = point_cell[:, None].expand(-1, self.channels)
+            canvas.scatter_reduce_(0, index, point_features, reduce="amax", include_self=True)
+            return canvas.view(1, rows, cols, self.channels).permute(0, 3, 1, 2)
+
+    def bev(
+        self,
+        point_features: Tensor,
+        point_cell: Tensor,
+        grid_shape: tuple[int, int],
+        *,
+        chunk_points: int = 1 << 20,
+    ) -> Tensor:
+        """PointNet and scatter over chunks of `chunk_points` points, so that the
+        per-point `(M, C)` activations never exceed one chunk (a 10-million-point sweep
+        would otherwise hold 640 MB of them at C = 16)."""
+        rows, cols = grid_shape
+        with torch.inference_mode():
+            canvas = point_features.new_zeros(rows * cols, self.channels)
+            for start in range(0, int(point_features.shape[0]), chunk_points):
+                h = self._pointnet(point_features[start : start + chunk_points])
+                index = point_cell[start : start + chunk_points, None].expand(-1, self.channels)
+                canvas.scatter_reduce_(0, index, h, reduce="amax", include_self=True)
+            return canvas.view(1, rows, cols, self.channels).permute(0, 3, 1, 2)
+
+    def unet(self, image: Tensor) -> Tensor:
+        """`(1, C, rows, cols)` channels-last -> U-Net features, channels-last."""
+        with torch.inference_mode():
+            features: Tensor = self._unet(image)
+            return features
+
+    def head(self, features: Tensor, speed_mps: float) -> tuple[Tensor, Tensor]:
+        """U-Net features `(1, C, rows, cols)` and one speed -> `mu`, `sigma` `(rows, cols)`."""
+        rows, cols = features.shape[-2:]
+        with torch.inference_mode():
+            speed = torch.tensor([float(speed_mps)], dtype=self._speed_in.dtype)
+            bias = self._head_in_bias + self._fourier(speed)[0] @ self._speed_in.t()
+            # Channels-last: the (1, rows, cols, C) permute is contiguous, a free view.
+            cells = features.permute(0, 2, 3, 1).reshape(rows * cols, -1)
+            hidden = torch.relu_(torch.addmm(bias, cells, self._head_in_weight))
+            raw = torch.addmm(self._head_out_bias, hidden, self._head_out_weight)
+            mu = raw[:, 0].reshape(rows, cols)
+            sigma = F.softplus(raw[:, 1]).add_(self.config.sigma_min).reshape(rows, cols)
+            return mu, sigma
+
+    def __call__(
+        self,
+        pillars: Pillars,
+        speed_mps: float,
+        *,
+        timings_ms: dict[str, float] | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """One pillarised sweep and its speed -> `mu`, `sigma` `(rows, cols)` float32.
+
+        `timings_ms`, when given, receives the milliseconds of each stage
+        (`pointnet_scatter`, `unet`, `head`).
+        """
+        clock = time.perf_counter
+        t0 = clock()
+        cell_of_pillar = pillars.pillar_coords[:, 0].astype(np.int64) * pillars.grid_shape[1]
+        cell_of_pillar += pillars.pillar_coords[:, 1]
+        point_cell = torch.from_numpy(cell_of_pillar[pillars.point_pillar])
+        image = self.bev(torch.from_numpy(pillars.point_features), point_cell, pillars.grid_shape)
+        t1 = clock()
+        features = self.unet(image)
+        t2 = clock()
+        mu, sigma = self.head(features, speed_mps)
+        t3 = clock()
+        if timings_ms is not None:
+            timings_ms.update(
+                pointnet_scatter=(t1 - t0) * 1e3, unet=(t2 - t1) * 1e3, head=(t3 - t2) * 1e3
+            )
+        return mu, sigma

@@ -6,15 +6,27 @@ without one), from a trained `CostNetwork` and its grid.
 Frames. The network's BEV grid is the `PillarConfig` window in the sensor frame (x
 forward, y left). `predict` places it in the world at the sensor's planar pose
 (`baselines.planar_pose`: position and heading; roll and pitch dropped, as the
-dataset's labels are placed) and resamples it onto an axis-aligned world grid around
-the sensor that covers the rotated window: each world cell takes the value of the
+dataset's labels are placed) and resamples it onto the axis-aligned world grid that
+covers the rotated window (plus a one-cell margin; origin on a multiple of the
+resolution, so cells line up from sweep to sweep): each world cell takes the value of the
 sensor cell that contains its centre (nearest; bilinear would blend the unknown
 outside into the map and soften `track`, and the error of nearest is at most half a
 cell). World cells outside the window read `stable` = 1, `stable_std` = 0 and
 `track` = 1 (unknown).
 
-Bad input: a non-`(N, 4)` sweep raises `ShapeError`; NaN / inf points are dropped and
-counted (`last_stats`); a sweep with no usable point gives the all-unknown map.
+Bad input: a sweep that is not a numeric `(N, 4)` array (any float or int dtype is
+converted to float32) raises `ShapeError`; points with any NaN / inf value, outside
+the window or the z range are dropped and counted (`last_stats`); a sweep with no
+usable point (empty, all NaN, all outside) gives the all-unknown map. A non-finite
+`speed_mps` raises `InvalidValueError`, a bad `world_from_sensor` `ShapeError` /
+`InvalidValueError`. Memory is O(N) with small constants: the sweep, the Rust
+pillarisation's output (~50 bytes per kept point) and one chunk of per-point PointNet
+activations; a 10-million-point sweep is fine.
+
+Speed: `predict` runs `CostNetwork.for_inference()` (batch norm folded, channels-last,
+fused scatter; `network.InferenceCostNetwork`) with `num_threads` torch threads (1 by
+default: on a shared 2-core machine, spinning OpenMP workers made 2 threads up to 10x
+slower), and records the milliseconds of each stage in `last_timings_ms`.
 
 Checkpoint: one safetensors file (kind `safenav.costmap_predictor`, format 1), the
 network's state dict under `network.` and the anomaly model's under `anomaly.`,
@@ -28,7 +40,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Mapping
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,18 +52,13 @@ import numpy.typing as npt
 import torch
 
 import safenav
+from safenav._conv import as_f32
 from safenav.costmap import Costmap
 from safenav.errors import CheckpointError, ConfigError, InvalidValueError
 from safenav.io import config_from, decoded_field, load_safetensors, save_safetensors
 from safenav.perception.anomaly import AnomalyConfig, AnomalyModel
-from safenav.perception.baselines import (
-    SweepStats,
-    as_world_from_sensor,
-    checked_sweep,
-    planar_pose,
-    world_grid_around,
-)
-from safenav.perception.network import CostNetwork, CostNetworkConfig, collate_pillars
+from safenav.perception.baselines import SweepStats, as_world_from_sensor, planar_pose
+from safenav.perception.network import CostNetwork, CostNetworkConfig, InferenceCostNetwork
 from safenav.perception.pillars import PillarConfig, pillarize
 
 __all__ = ["CostmapPredictor", "SensorPrediction", "resample_to_world"]
@@ -92,15 +101,20 @@ def resample_to_world(
     fill = UNKNOWN_LAYERS if fill is None else fill
     x, y, yaw = planar_pose(world_from_sensor)
     (x0, x1), (y0, y1) = sensor_grid.x_range_m, sensor_grid.y_range_m
-    reach = max(math.hypot(cx, cy) for cx in (x0, x1) for cy in (y0, y1))
     res = float(sensor_grid.resolution_m)
-    world = world_grid_around((x, y), half_extent_m=reach, resolution_m=res)
-    out_rows, out_cols = world.shape
-    wx = world.origin_m[0] + (np.arange(out_cols) + 0.5) * res - x
-    wy = world.origin_m[1] + (np.arange(out_rows) + 0.5) * res - y
-    gx, gy = np.meshgrid(wx, wy)
     c, s = math.cos(yaw), math.sin(yaw)
-    sx, sy = c * gx + s * gy, -s * gx + c * gy  # sensor_from_world
+    # The world cells (origin on a multiple of res) covering the rotated window, plus
+    # a one-cell margin that reads unknown.
+    corners_x = [x + c * cx - s * cy for cx in (x0, x1) for cy in (y0, y1)]
+    corners_y = [y + s * cx + c * cy for cx in (x0, x1) for cy in (y0, y1)]
+    j0, j1 = math.floor(min(corners_x) / res) - 1, math.ceil(max(corners_x) / res) + 1
+    i0, i1 = math.floor(min(corners_y) / res) - 1, math.ceil(max(corners_y) / res) + 1
+    origin = (j0 * res, i0 * res)
+    wx = origin[0] + (np.arange(j1 - j0) + 0.5) * res - x
+    wy = origin[1] + (np.arange(i1 - i0) + 0.5) * res - y
+    # sensor_from_world of each world cell centre, by outer sums (no meshgrid).
+    sx = c * wx[None, :] + s * wy[:, None]
+    sy = -s * wx[None, :] + c * wy[:, None]
     col = np.floor((sx - x0) / res).astype(np.int64)
     row = np.floor((sy - y0) / res).astype(np.int64)
     inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
@@ -111,7 +125,21 @@ def resample_to_world(
         )
         for name, array in arrays.items()
     }
-    return Costmap(out, resolution_m=res, origin_m=world.origin_m)
+    return Costmap(out, resolution_m=res, origin_m=origin)
+
+
+@contextmanager
+def _torch_threads(num_threads: int | None) -> Iterator[None]:
+    """Torch's intra-op thread count set to `num_threads` (None: unchanged) inside."""
+    before = torch.get_num_threads()
+    if num_threads is None or num_threads == before:
+        yield
+        return
+    torch.set_num_threads(num_threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 class CostmapPredictor:
@@ -121,8 +149,17 @@ class CostmapPredictor:
         network: the cost network (put in evaluation mode here).
         pillar_config: the grid it was trained on (default `PillarConfig()`).
         anomaly: the PU anomaly model for `track`, or None (`track` = 0 in the window).
+        num_threads: torch intra-op threads while predicting (restored afterwards);
+            None leaves torch's setting. Pillarisation uses the Rust core's threads.
 
-    `last_stats` holds the `SweepStats` of the latest `predict`.
+    `last_stats` holds the `SweepStats` of the latest `predict`, `last_timings_ms` the
+    milliseconds of its stages: `pillarise`, `pointnet_scatter`, `unet`, `head`,
+    `track` (the anomaly layer) and, for `predict`, `costmap` (world resampling and
+    `Costmap` construction) and `total`.
+
+    The fast evaluation copy of the network (`CostNetwork.for_inference`) is rebuilt
+    when the network's weights change in place (an optimiser step), so a predictor
+    may be kept across training for validation.
     """
 
     def __init__(
@@ -131,47 +168,72 @@ class CostmapPredictor:
         *,
         pillar_config: PillarConfig | None = None,
         anomaly: AnomalyModel | None = None,
+        num_threads: int | None = 1,
     ) -> None:
         if not isinstance(network, CostNetwork):
             raise ConfigError(f"network: expected a CostNetwork, got {type(network).__name__}")
+        if num_threads is not None and (isinstance(num_threads, bool) or num_threads < 1):
+            raise InvalidValueError(f"num_threads: must be >= 1 or None, got {num_threads}")
         self.network = network.eval()
         self.pillar_config = PillarConfig() if pillar_config is None else pillar_config
         self.anomaly = anomaly
+        self.num_threads = num_threads
         self.last_stats: SweepStats | None = None
+        self.last_timings_ms: dict[str, float] = {}
+        self._inference: InferenceCostNetwork | None = None
+        self._inference_key: tuple[int, ...] = ()
+
+    def _inference_network(self) -> InferenceCostNetwork:
+        # Tensor version counters move on every in-place update (optimiser steps,
+        # load_state_dict); identities change when a parameter is replaced.
+        tensors = [*self.network.parameters(), *self.network.buffers()]
+        key = tuple(t._version for t in tensors) + tuple(id(t) for t in tensors)
+        if self._inference is None or key != self._inference_key or self.network.training:
+            self.network.eval()
+            self._inference = self.network.for_inference()
+            self._inference_key = key
+        return self._inference
 
     def predict_sensor(self, points: Any, *, speed_mps: float) -> SensorPrediction:
-        """The prediction on the sensor-frame grid for one sweep `(N, 4)`."""
+        """The prediction on the sensor-frame grid for one sweep `(N, 4)` (module docs
+        for what is dropped, counted or rejected)."""
+        clock = time.perf_counter
+        start = clock()
         speed = float(speed_mps)
         if not math.isfinite(speed):
             raise InvalidValueError(f"speed_mps: must be finite, got {speed_mps}")
-        sweep, num_non_finite = checked_sweep(points)
+        sweep = as_f32("points", points, (None, 4), describe="(N, 4) [x_m, y_m, z_m, intensity]")
         config = self.pillar_config
         shape = config.grid_shape
+        # The Rust core drops and counts non-finite points itself: no compaction here.
         pillars = pillarize(sweep, **config.as_kwargs())
         stats = SweepStats(
-            num_points=int(sweep.shape[0]) + num_non_finite,
-            num_non_finite=num_non_finite + pillars.num_non_finite,
+            num_points=pillars.num_points,
+            num_non_finite=pillars.num_non_finite,
             num_outside=pillars.num_outside + pillars.num_capped,
             num_used=pillars.num_kept,
         )
+        timings = {"pillarise": (clock() - start) * 1e3}
         if pillars.num_pillars == 0:
+            self.last_timings_ms = timings
             return SensorPrediction(
                 mu=np.full(shape, UNKNOWN_LAYERS["stable"], np.float32),
                 sigma=np.full(shape, UNKNOWN_LAYERS["stable_std"], np.float32),
                 track=np.full(shape, UNKNOWN_LAYERS["track"], np.float32),
                 stats=stats,
             )
-        with torch.no_grad():
-            mu, sigma = self.network(
-                collate_pillars([pillars]), torch.tensor([speed], dtype=torch.float32)
-            )
-        if self.anomaly is None:
-            track = np.zeros(shape, np.float32)
-        else:
-            track, _ = self.anomaly.track_layer(sweep, grid=config)
+        with _torch_threads(self.num_threads):
+            mu, sigma = self._inference_network()(pillars, speed, timings_ms=timings)
+            before_track = clock()
+            if self.anomaly is None:
+                track = np.zeros(shape, np.float32)
+            else:
+                track, _ = self.anomaly.track_layer(sweep, grid=config)
+            timings["track"] = (clock() - before_track) * 1e3
+        self.last_timings_ms = timings
         return SensorPrediction(
-            mu=mu[0].numpy().astype(np.float32),
-            sigma=sigma[0].numpy().astype(np.float32),
+            mu=np.ascontiguousarray(mu.numpy()),
+            sigma=np.ascontiguousarray(sigma.numpy()),
             track=track,
             stats=stats,
         )
@@ -179,10 +241,12 @@ class CostmapPredictor:
     def predict(self, points: Any, *, speed_mps: float, world_from_sensor: Any) -> Costmap:
         """World-frame `Costmap` (`stable`, `stable_std`, `track`) of one sweep
         `(N, 4)` in the sensor frame at `world_from_sensor` (`(4, 4)` or `(7,)`)."""
+        start = time.perf_counter()
         as_world_from_sensor(world_from_sensor)  # check before the work
         prediction = self.predict_sensor(points, speed_mps=speed_mps)
         self.last_stats = prediction.stats
-        return resample_to_world(
+        before_costmap = time.perf_counter()
+        costmap = resample_to_world(
             {
                 "stable": np.clip(prediction.mu, 0.0, 1.0),
                 "stable_std": prediction.sigma,
@@ -191,6 +255,10 @@ class CostmapPredictor:
             sensor_grid=self.pillar_config,
             world_from_sensor=world_from_sensor,
         )
+        end = time.perf_counter()
+        self.last_timings_ms["costmap"] = (end - before_costmap) * 1e3
+        self.last_timings_ms["total"] = (end - start) * 1e3
+        return costmap
 
     # Checkpoints ------------------------------------------------------------------
 
