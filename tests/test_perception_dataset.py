@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safenav.errors import RecordingError
+from safenav.errors import ConfigError, RecordingError
 from safenav.perception.baselines import planar_pose
 from safenav.perception.dataset import (
     build_cost_dataset,
@@ -130,3 +130,29 @@ def test_version_1_files_still_load(tmp_path: Path, episode_path: Path) -> None:
     np.savez(old, **arrays)
     with pytest.raises(RecordingError):
         load_cost_dataset(old)
+
+
+def test_record_drive_follows_the_path_and_stops_at_its_end() -> None:
+    """Pure pursuit along a two-point centreline (open_ground's shape of course):
+    progress all the way, weaving about the line, stopping before the path's end
+    rather than driving off the terrain; the speed command swings."""
+    from safenav.perception.dataset import record_drive
+
+    episode = record_drive(
+        "flat",
+        seed=0,
+        num_steps=400,
+        target_speed_mps=8.0,
+        speed_swing_mps=2.0,
+        speed_period_secs=6.0,
+        lateral_amplitude_m=3.0,
+        lidar_columns=None,
+    )
+    x, y = episode.states[:, 0], episode.states[:, 1]
+    assert 150.0 < x[-1] < 185.0  # the centreline ends at x = 185 m
+    assert episode.num_steps < 400 and np.abs(y).max() < 6.0 and np.abs(y).max() > 1.0
+    commands = episode.commanded_actions[:, 1]
+    assert commands.max() == pytest.approx(10.0, abs=0.05)
+    assert commands.min() == pytest.approx(6.0, abs=0.05)
+    with pytest.raises(ConfigError):
+        record_drive("flat", seed=0, num_steps=10, target_speed_mps=2.0, speed_swing_mps=3.0)

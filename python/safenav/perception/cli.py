@@ -1,10 +1,11 @@
 """`safenav costmap build-dataset | train | evaluate | plot-drive`: the self-supervised
 traversability pipeline from the command line (registered by `safenav.cli`).
 
-Defaults fit a 2-core machine in minutes: four scenarios (four terrain families) x two
-30 s drives (3 and 7 m/s), a 25.6 m x 19.2 m window (from 6.4 m behind the sensor to
-19.2 m ahead) at 0.2 m, 512-column sweeps, every 5th sweep, labels from the next 2 s,
-a network narrower than `CostNetworkConfig()`'s. `--quick` shrinks everything to seconds (tests).
+Defaults fit a 2-core machine in minutes: four scenarios (four terrain families) x
+two 30 s drives (around 3 and 7 m/s, swinging +-1.5 m/s), a 25.6 m x 19.2 m window
+(from 6.4 m behind the sensor to 19.2 m ahead) at 0.2 m, 512-column sweeps, every 5th
+sweep, labels from the next 2 s, a network narrower than `CostNetworkConfig()`'s.
+`--quick` shrinks everything to seconds (tests).
 
 Labels default to the CWT recipe with every band weighted equally
 (`frequency_exponent = 1`) and `power_scale = 250`: with the library default (`1/f`
@@ -117,6 +118,7 @@ def _build_dataset(args: argparse.Namespace) -> int:
                     seed=seed,
                     num_steps=args.steps,
                     target_speed_mps=speed,
+                    speed_swing_mps=min(args.speed_swing_mps, 0.5 * speed),
                     lateral_amplitude_m=amplitude,
                     lidar_columns=args.lidar_columns,
                 )
@@ -367,6 +369,9 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     build.add_argument("--steps", type=int, default=300, help="control steps (0.1 s) per episode")
     build.add_argument(
         "--speed-range-mps", type=float, nargs=2, default=(3.0, 7.0), metavar=("LOW", "HIGH")
+    )
+    build.add_argument(
+        "--speed-swing-mps", type=float, default=1.5, help="sinusoidal speed swing (15 s)"
     )
     build.add_argument("--sweep-stride", type=int, default=5, help="keep every Nth sweep")
     build.add_argument("--horizon-secs", type=float, default=2.0)

@@ -70,6 +70,7 @@ __all__ = [
     "episode_samples",
     "grid_cell_centres",
     "load_cost_dataset",
+    "nearest_layer",
     "record_drive",
     "save_cost_dataset",
     "wheels_about_centre_of_mass",
@@ -254,11 +255,28 @@ def grid_cell_centres(config: PillarConfig, world_from_sensor: Any) -> npt.NDArr
     return np.stack([px + c * gx - s * gy, py + s * gx + c * gy], axis=-1)
 
 
+def nearest_layer(
+    costmap: Costmap, name: str, xy: Any, *, outside: float | None = None
+) -> npt.NDArray[np.float64]:
+    """Nearest-cell values of a layer at world points `(..., 2)`; points off the map
+    read `outside` (default: the map's outside value). Nearest, not bilinear: a 0/1
+    layer stays 0/1 and unknown cells do not blend into known ones."""
+    layer = costmap.layer(name)
+    rows, cols = layer.shape
+    res = costmap.resolution_m
+    points = np.asarray(xy, np.float64)
+    col = np.floor((points[..., 0] - costmap.origin_m[0]) / res).astype(np.int64)
+    row = np.floor((points[..., 1] - costmap.origin_m[1]) / res).astype(np.int64)
+    inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+    values = layer[np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1)]
+    fill = costmap.outside_value if outside is None else outside
+    return np.where(inside, values, fill).astype(np.float64)
+
+
 def _never_driven(steep: Costmap, config: PillarConfig, pose: Any) -> npt.NDArray[np.bool_]:
-    centres = grid_cell_centres(config, pose).reshape(-1, 2).astype(np.float32)
-    track = steep.sample(centres)[:, steep.layer_names.index("track")]
-    # Bilinear samples of a 0/1 map: > 0.5 is the nearer cell being steep.
-    return np.asarray(track > 0.5).reshape(config.grid_shape)
+    # Off the terrain there is no ground at all (nothing to see or drive): not steep.
+    track = nearest_layer(steep, "track", grid_cell_centres(config, pose), outside=0.0)
+    return np.asarray(track > 0.5)
 
 
 def record_drive(
@@ -267,6 +285,8 @@ def record_drive(
     seed: int,
     num_steps: int,
     target_speed_mps: float = 5.0,
+    speed_swing_mps: float = 0.0,
+    speed_period_secs: float = 15.0,
     lateral_amplitude_m: float = 0.0,
     lateral_wavelength_m: float = 40.0,
     lookahead_m: float = 6.0,
@@ -274,38 +294,60 @@ def record_drive(
 ) -> RecordedEpisode:
     """Records `num_steps` control steps of `scenario` driven by pure pursuit of its
     reference path shifted sideways by `lateral_amplitude_m * sin(2 pi s /
-    lateral_wavelength_m + phase)` (arc length `s`, `phase` drawn from `seed`), at
-    `target_speed_mps`. The episode ends early where the simulator ends it (goal,
-    corridor left, rollover). The path point is searched only a short way ahead of
-    the last one, so a loop driven over laps never skips a lap."""
+    lateral_wavelength_m + phase)` (arc length `s`, `phase` drawn from `seed`), at a
+    speed command `target_speed_mps + speed_swing_mps * sin(2 pi t /
+    speed_period_secs)` (speed is not constant within a drive). The episode ends
+    early where the simulator ends it (goal, corridor left, rollover) and where the
+    reference path ends (no drive runs off the end of the terrain). The path point is
+    searched only a short way ahead of the last one, so a loop driven over laps never
+    skips a lap."""
     if num_steps < 1:
         raise ConfigError(f"num_steps: must be >= 1, got {num_steps}")
     if not (math.isfinite(target_speed_mps) and target_speed_mps > 0):
         raise ConfigError(f"target_speed_mps: must be > 0, got {target_speed_mps}")
+    if not (0 <= speed_swing_mps < target_speed_mps and speed_period_secs > 0):
+        raise ConfigError(
+            "speed_swing_mps/speed_period_secs: need 0 <= swing < target_speed_mps and "
+            f"period > 0, got {speed_swing_mps}/{speed_period_secs}"
+        )
     env = OffroadEnv(scenario, config=SimConfig(lidar_columns=lidar_columns))
     try:
         recorder = EpisodeRecorder(env)
         obs, _ = recorder.reset(seed=seed)
-        path = np.asarray(env.reference_path, np.float64)
-        segment = np.hypot(*np.diff(path, axis=0).T)
-        arc = np.concatenate([[0.0], np.cumsum(segment)])
+        coarse = np.asarray(env.reference_path, np.float64)
+        coarse_arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(coarse, axis=0).T))])
+        # Resampled every 0.5 m: a centreline may be two points 180 m apart, and the
+        # nearest-point progress (and the end-of-path stop) needs a fine one.
+        arc = np.append(np.arange(0.0, coarse_arc[-1], 0.5), coarse_arc[-1])
+        path = np.stack([np.interp(arc, coarse_arc, coarse[:, i]) for i in (0, 1)], axis=1)
         heading = np.arctan2(*np.diff(path, axis=0).T[::-1])
         heading = np.append(heading, heading[-1])
         phase = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi)
         offset = lateral_amplitude_m * np.sin(2.0 * math.pi * arc / lateral_wavelength_m + phase)
         target = path + offset[:, None] * np.stack([-np.sin(heading), np.cos(heading)], axis=1)
-        index = 0
-        for _ in range(num_steps):
+        # Start from the nearest point of the first lap (the rear axle sits behind a
+        # loop's start line, nearest to the end of the last lap).
+        start_xy = obs["state"][:2] - REAR_AXLE_TO_CG_M * np.array(
+            [math.cos(float(obs["state"][2])), math.sin(float(obs["state"][2]))]
+        )
+        first_lap = path[arc <= arc[-1] / max(1, env.scenario.laps) - lookahead_m]
+        index = int(np.argmin(np.hypot(*(first_lap - start_xy).T)))
+        for step in range(num_steps):
             state = obs["state"]
             yaw = float(state[2])
             rear = state[:2] - REAR_AXLE_TO_CG_M * np.array([math.cos(yaw), math.sin(yaw)])
-            ahead = slice(index, min(len(path), index + 200))
+            ahead = slice(index, min(len(path), index + 60))
             index += int(np.argmin(np.hypot(*(path[ahead] - rear).T)))
+            if arc[index] >= arc[-1] - lookahead_m:
+                break
             goal = min(len(path) - 1, int(np.searchsorted(arc, arc[index] + lookahead_m)))
             dx, dy = target[goal] - rear
             alpha = math.atan2(dy, dx) - yaw
             steer = math.atan2(2.0 * WHEELBASE_M * math.sin(alpha), max(math.hypot(dx, dy), 1.0))
-            obs, _, terminated, truncated, _ = recorder.step([steer, target_speed_mps])
+            speed = target_speed_mps + speed_swing_mps * math.sin(
+                2.0 * math.pi * step * env.dt_secs / speed_period_secs
+            )
+            obs, _, terminated, truncated, _ = recorder.step([steer, speed])
             if terminated or truncated:
                 break
         return recorder.episode()

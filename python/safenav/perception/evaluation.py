@@ -39,12 +39,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from safenav.costmap import Costmap
 from safenav.errors import ShapeError
 from safenav.io import atomic_write
 from safenav.perception.anomaly import auroc, cell_features
 from safenav.perception.baselines import ElevationCostmap, SlopeCostmap
-from safenav.perception.dataset import CostDatasetSample, grid_cell_centres
+from safenav.perception.dataset import CostDatasetSample, grid_cell_centres, nearest_layer
 from safenav.perception.pillars import PillarConfig
 from safenav.perception.predictor import CostmapPredictor
 
@@ -86,19 +85,6 @@ def sigma_coverage(labels: Any, mu: Any, sigma: Any) -> tuple[float, float]:
     return float((error <= s).mean()), float((error <= 2 * s).mean())
 
 
-def _nearest(costmap: Costmap, name: str, xy: _F64) -> _F64:
-    """Nearest-cell values of a layer at world points `(..., 2)`; outside: the map's
-    outside value. (Bilinear sampling would blend unknown cells into known ones.)"""
-    layer = costmap.layer(name)
-    rows, cols = layer.shape
-    res = costmap.resolution_m
-    col = np.floor((xy[..., 0] - costmap.origin_m[0]) / res).astype(np.int64)
-    row = np.floor((xy[..., 1] - costmap.origin_m[1]) / res).astype(np.int64)
-    inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
-    values = layer[np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1)]
-    return np.where(inside, values, costmap.outside_value).astype(np.float64)
-
-
 def baseline_stable(
     baseline: ElevationCostmap | SlopeCostmap, sample: CostDatasetSample, config: PillarConfig
 ) -> tuple[_F64, _BOOL]:
@@ -108,8 +94,8 @@ def baseline_stable(
         sample.points, speed_mps=sample.speed_mps, world_from_sensor=sample.world_from_sensor
     )
     centres = grid_cell_centres(config, sample.world_from_sensor)
-    stable = _nearest(costmap, "stable", centres)
-    track = _nearest(costmap, "track", centres)
+    stable = nearest_layer(costmap, "stable", centres)
+    track = nearest_layer(costmap, "track", centres)
     return stable, (stable >= 1.0) & (track >= 1.0)
 
 
