@@ -5,7 +5,8 @@
 //!   the default one-point footprint and a reference path.
 //! - `controller/kinematic_2048x100_4wheels`: the same, sampling under the four wheels.
 //! - `controller/kinematic_2048x100_dense_path`: the same as the first with the
-//!   reference path resampled at 0.5 m, so rollouts cross several segments a step.
+//!   reference path resampled at 0.1 m (a planner-resolution path), so rollouts
+//!   cross several segments a step.
 //! - `controller/penn_1024x30_e5`: Kim et al.'s PENN (5 members, 20-40-80-120-40-6
 //!   ReLU, history 4), all members + JRD at every step, same map and path.
 //!
@@ -115,7 +116,7 @@ fn bench(c: &mut Criterion) {
             2048,
             100,
             centre.as_slice(),
-            0.5,
+            0.1,
         ),
         ("penn_1024x30_e5", penn, 1024, 30, centre.as_slice(), 1.0),
     ];

@@ -31,6 +31,18 @@ pub fn sin_cos(x: f32) -> (f32, f32) {
     (sin, cos)
 }
 
+/// `tan x` for `|x| <= pi/4` (Cephes `tanf`'s polynomial, no range reduction): one
+/// polynomial instead of a `sin_cos` and a division.
+#[inline(always)]
+pub fn tan_quarter(x: f32) -> f32 {
+    let z = x * x;
+    let p = ((((9.385_402e-3 * z + 3.119_922_3e-3) * z + 2.443_013_5e-2) * z + 5.341_128e-2) * z
+        + 1.333_879_9e-1)
+        * z
+        + 3.333_315_7e-1;
+    p * z * x + x
+}
+
 /// `x.clamp(lo, hi)` for `lo <= hi` (NaN stays NaN), without `f32::clamp`'s
 /// `lo <= hi` assertion: a possible panic inside a loop stops it vectorising.
 #[inline(always)]
@@ -130,6 +142,17 @@ mod tests {
             }
             x += 17.3;
         }
+    }
+
+    #[test]
+    fn tan_quarter_matches_std() {
+        let mut worst = 0.0f64;
+        for i in -10_000..=10_000 {
+            let x = i as f32 / 10_000.0 * std::f32::consts::FRAC_PI_4;
+            let want = (x as f64).tan();
+            worst = worst.max((tan_quarter(x) as f64 - want).abs() / want.abs().max(1e-3));
+        }
+        assert!(worst < 1e-6, "worst rel error {worst}");
     }
 
     #[test]

@@ -9,7 +9,7 @@
 use super::VY;
 use super::{Dynamics, RolloutChunk, RolloutStart, ACTION_DIM, SPEED_CMD, STATE_DIM, STEER};
 use crate::error::{ensure_positive, Result};
-use crate::fastmath::{clamp, sin_cos};
+use crate::fastmath::{clamp, sin_cos, tan_quarter};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KinematicBicycle {
@@ -41,8 +41,16 @@ impl KinematicBicycle {
     }
 
     /// Advances `num_samples` SoA states one step (`state`/`next`: `(STATE_DIM, n)`).
+    /// `QUARTER`: the steering limit is at most pi/4, so `tan` is one polynomial.
     #[inline(always)]
-    fn step(&self, state: &[f32], control: &[f32], next: &mut [f32], n: usize, dt_secs: f32) {
+    fn step<const QUARTER: bool>(
+        &self,
+        state: &[f32],
+        control: &[f32],
+        next: &mut [f32],
+        n: usize,
+        dt_secs: f32,
+    ) {
         let blend = 1.0 - (-dt_secs / self.speed_time_constant_secs).exp();
         let inv_wheelbase = 1.0 / self.wheelbase_m;
         let (x, rest) = state.split_at(n);
@@ -59,8 +67,13 @@ impl KinematicBicycle {
         for k in 0..n {
             let delta = clamp(steer[k], -self.max_steer_rad, self.max_steer_rad);
             let v = vx[k] + (speed_cmd[k] - vx[k]) * blend;
-            let (sd, cd) = sin_cos(delta);
-            let rate = v * (sd / cd) * inv_wheelbase;
+            let tan_delta = if QUARTER {
+                tan_quarter(delta)
+            } else {
+                let (sd, cd) = sin_cos(delta);
+                sd / cd
+            };
+            let rate = v * tan_delta * inv_wheelbase;
             let heading = yaw[k] + rate * dt_secs;
             let (sh, ch) = sin_cos(heading);
             nx[k] = x[k] + v * ch * dt_secs;
@@ -79,11 +92,17 @@ impl KinematicBicycle {
 ))]
 fn rollout_kernel<'a>(model: &KinematicBicycle, dt_secs: f32, chunk: &mut RolloutChunk<'a>) {
     let n = chunk.num_samples;
+    let quarter = model.max_steer_rad <= std::f32::consts::FRAC_PI_4;
     for t in 0..chunk.horizon_steps {
         let (done, todo) = chunk.states.split_at_mut((t + 1) * STATE_DIM * n);
         let state = &done[t * STATE_DIM * n..];
         let control = &chunk.controls[t * ACTION_DIM * n..][..ACTION_DIM * n];
-        model.step(state, control, &mut todo[..STATE_DIM * n], n, dt_secs);
+        let next = &mut todo[..STATE_DIM * n];
+        if quarter {
+            model.step::<true>(state, control, next, n, dt_secs);
+        } else {
+            model.step::<false>(state, control, next, n, dt_secs);
+        }
     }
 }
 
@@ -175,6 +194,26 @@ mod tests {
         for s in &traj[100..] {
             let r = (s[X].powi(2) + (s[Y] - radius).powi(2)).sqrt();
             assert!((r - radius).abs() / radius < 1e-2, "radius {r} vs {radius}");
+        }
+    }
+
+    /// Steering limits above pi/4 take the `sin / cos` branch: same turn.
+    #[test]
+    fn wide_steering_limits_agree_with_narrow_ones_below_both() {
+        let narrow = KinematicBicycle::new(2.7, 0.6, 0.5).unwrap();
+        let wide = KinematicBicycle::new(2.7, 1.2, 0.5).unwrap();
+        let controls: Vec<[f32; 2]> = (0..50)
+            .map(|t| [0.5 * (t as f32 * 0.2).sin(), 6.0])
+            .collect();
+        let start = [0.0, 0.0, 0.2, 5.0, 0.0, 0.0];
+        let (a, b) = (
+            roll(&narrow, start, &controls, 0.1),
+            roll(&wide, start, &controls, 0.1),
+        );
+        for (sa, sb) in a.iter().zip(&b) {
+            for s in 0..STATE_DIM {
+                assert!((sa[s] - sb[s]).abs() < 1e-4, "{sa:?} vs {sb:?}");
+            }
         }
     }
 

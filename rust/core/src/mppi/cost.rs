@@ -22,6 +22,13 @@ use crate::fastmath::sin_cos;
 use crate::mppi::config::{ControllerConfig, Mode};
 use crate::mppi::path::{ReferencePath, TrackWindow};
 
+/// A vector refinement pass of the path tracker runs while at least one sample in
+/// this many is still walking; fewer finish in scalar code.
+const REFINE_FRACTION: usize = 16;
+/// At most this many refinement passes per step (a walk over many segments at
+/// once, e.g. at huge coordinates, finishes in scalar code).
+const MAX_REFINE_PASSES: usize = 16;
+
 pub(super) struct CostContext<'a> {
     pub config: &'a ControllerConfig,
     pub costmap: &'a Costmap,
@@ -218,16 +225,13 @@ fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut Chunk
             let distance_sq = &mut scratch.distance_sq[..n];
             let unresolved = &mut scratch.unresolved[..n];
             let window = &mut scratch.window;
-            let open = path.track_batch(xs, ys, hints, window, distance_sq, unresolved);
-            let path_row = &mut terms[PATH * n..][..n];
-            // Adding +0 leaves the (never -0) row as it is: the unresolved samples
-            // add their term below, so every row still sees one addition per step.
-            for k in 0..n {
-                path_row[k] += if unresolved[k] {
-                    0.0
-                } else {
-                    w.path * distance_sq[k]
-                };
+            let mut open = path.track_batch(xs, ys, hints, window, distance_sq, unresolved);
+            // Walks across several segments (dense paths) go on in vector passes
+            // while enough samples need them, the last few in scalar code.
+            let mut passes = 0;
+            while open > 0 && open as usize * REFINE_FRACTION >= n && passes < MAX_REFINE_PASSES {
+                open = path.refine_batch(xs, ys, hints, window, distance_sq, unresolved);
+                passes += 1;
             }
             if open > 0 {
                 for k in 0..n {
@@ -235,9 +239,13 @@ fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut Chunk
                         let projection = path.track(hints[k] as usize, xs[k], ys[k]);
                         hints[k] = projection.segment as u32;
                         path.set_window(k, projection.segment, window);
-                        path_row[k] += w.path * projection.distance_sq_m2;
+                        distance_sq[k] = projection.distance_sq_m2;
                     }
                 }
+            }
+            let path_row = &mut terms[PATH * n..][..n];
+            for k in 0..n {
+                path_row[k] += w.path * distance_sq[k];
             }
             if t == horizon {
                 let arc = &mut scratch.arc[..n];

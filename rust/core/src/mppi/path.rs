@@ -42,11 +42,17 @@ struct SegmentLanes {
 /// segment `h - 1 + j`), indices clamped to the path. A step needs only these; as
 /// it moves at most one segment, the window then shifts by one and gathers the
 /// one point and length it adds, which nothing in the step waits for.
+///
+/// A sample whose walk goes on past what one step settles is left "open": its hint
+/// becomes the segment the walk has provably reached (two ahead, or one back), its
+/// window stays that of the previous hint, and `forward[k]` says which way it goes,
+/// so that `refine_batch` can shift the window there with a few gathers.
 #[derive(Debug, Default)]
 pub(crate) struct TrackWindow {
     px: [Vec<f32>; 5],
     py: [Vec<f32>; 5],
     inv: [Vec<f32>; 4],
+    forward: Vec<bool>,
 }
 
 impl TrackWindow {
@@ -55,6 +61,7 @@ impl TrackWindow {
             px: std::array::from_fn(|_| vec![0.0; n]),
             py: std::array::from_fn(|_| vec![0.0; n]),
             inv: std::array::from_fn(|_| vec![0.0; n]),
+            forward: vec![false; n],
         }
     }
 }
@@ -180,24 +187,28 @@ impl ReferencePath {
             .expect("a path has at least one segment")
     }
 
-    /// Local search from segment `hint`: walk to the neighbour while it is closer.
+    /// Local search from segment `hint`: walk forward while the next segment is no
+    /// farther, then back while the previous one is closer. A NaN distance (a
+    /// non-finite point) compares false, so such a point stays on its hint.
     #[inline]
     pub fn track(&self, hint: usize, x: f32, y: f32) -> Projection {
         let last = self.num_segments() - 1;
         let mut best = self.project_on(hint.min(last), x, y);
         while best.segment < last {
             let next = self.project_on(best.segment + 1, x, y);
-            if next.distance_sq_m2 > best.distance_sq_m2 {
+            if next.distance_sq_m2 <= best.distance_sq_m2 {
+                best = next;
+            } else {
                 break;
             }
-            best = next;
         }
         while best.segment > 0 {
             let prev = self.project_on(best.segment - 1, x, y);
-            if prev.distance_sq_m2 >= best.distance_sq_m2 {
+            if prev.distance_sq_m2 < best.distance_sq_m2 {
+                best = prev;
+            } else {
                 break;
             }
-            best = prev;
         }
         best
     }
@@ -240,11 +251,12 @@ impl ReferencePath {
 
     /// One tracking step for a batch of samples: the same result as
     /// `track(hints[k], xs[k], ys[k])` for every `k`, written back into `hints[k]`
-    /// (segment) and `distance_sq_m2[k]`, except for samples whose walk goes on past
-    /// two segments: those are flagged in `unresolved[k]` with `hints[k]` and their
-    /// window left as they were, for the caller to finish with `track` and
-    /// `set_window`. Returns the number flagged. `window` must hold each sample's
-    /// window of segment `hints[k]`.
+    /// (segment) and `distance_sq_m2[k]`, except for samples whose walk goes on
+    /// past what one step settles: those are left open (see `TrackWindow`) and
+    /// flagged in `unresolved[k]`, for the caller to go on with `refine_batch`, or
+    /// to finish with `track(hints[k])` and `set_window` (the walk from the reached
+    /// segment ends where the walk from the old hint would). Returns the number
+    /// flagged. `window` must hold each sample's window of segment `hints[k]`.
     ///
     /// Branch-free so that it vectorises in the caller's kernel: every sample
     /// projects on its hint, the next segment, and the one after the next (moving
@@ -260,10 +272,42 @@ impl ReferencePath {
         distance_sq_m2: &mut [f32],
         unresolved: &mut [bool],
     ) -> u32 {
+        self.track_window::<false>(xs, ys, hints, window, distance_sq_m2, unresolved)
+    }
+
+    /// Carries on the walks `track_batch` (or an earlier `refine_batch`) left open:
+    /// shifts each open sample's window to its reached segment (two gathered
+    /// points and lengths forward, one back) and runs the same step from there;
+    /// settled samples are left as they are. Returns the number still open. Each
+    /// call moves an open walk on by at least one segment (two forward), so dense
+    /// paths, where a step crosses several segments, stay vectorised.
+    #[inline(always)]
+    pub(crate) fn refine_batch(
+        &self,
+        xs: &[f32],
+        ys: &[f32],
+        hints: &mut [u32],
+        window: &mut TrackWindow,
+        distance_sq_m2: &mut [f32],
+        unresolved: &mut [bool],
+    ) -> u32 {
+        self.track_window::<true>(xs, ys, hints, window, distance_sq_m2, unresolved)
+    }
+
+    #[inline(always)]
+    fn track_window<const REFINE: bool>(
+        &self,
+        xs: &[f32],
+        ys: &[f32],
+        hints: &mut [u32],
+        window: &mut TrackWindow,
+        distance_sq_m2: &mut [f32],
+        unresolved: &mut [bool],
+    ) -> u32 {
         let [x0, x1, x2, x3, x4] = &mut window.px;
         let [y0, y1, y2, y3, y4] = &mut window.py;
         let [i0, i1, i2, i3] = &mut window.inv;
-        self.track_lanes(
+        self.track_lanes::<REFINE>(
             xs,
             ys,
             hints,
@@ -281,6 +325,7 @@ impl ReferencePath {
             i1,
             i2,
             i3,
+            &mut window.forward,
             distance_sq_m2,
             unresolved,
         )
@@ -288,11 +333,11 @@ impl ReferencePath {
 
     /// The loop. Every slice is a separate function argument: only those carry
     /// the no-alias facts the vectoriser needs (a tuple or struct of them does
-    /// not).
-    // `!(a > b)` is deliberate: it is `track`'s NaN behaviour.
-    #[allow(clippy::too_many_arguments, clippy::neg_cmp_op_on_partial_ord)]
+    /// not). `REFINE`: only the open samples take part, from their reached
+    /// segment (see `refine_batch`).
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn track_lanes(
+    fn track_lanes<const REFINE: bool>(
         &self,
         xs: &[f32],
         ys: &[f32],
@@ -311,6 +356,7 @@ impl ReferencePath {
         i1: &mut [f32],
         i2: &mut [f32],
         i3: &mut [f32],
+        forward_open: &mut [bool],
         distance_sq_m2: &mut [f32],
         unresolved: &mut [bool],
     ) -> u32 {
@@ -321,6 +367,7 @@ impl ReferencePath {
             &mut distance_sq_m2[..n],
             &mut unresolved[..n],
         );
+        let forward_open = &mut forward_open[..n];
         let (x0, x1, x2, x3, x4) = (
             &mut x0[..n],
             &mut x1[..n],
@@ -349,24 +396,48 @@ impl ReferencePath {
             &lanes.point_y[..=last as usize + 4],
         );
         let inv = &lanes.inv_len_sq[..=last as usize];
+        let point = |i: u32| {
+            let i = (i & 0x7FFF_FFFF).min(last + 4) as usize;
+            (px[i], py[i])
+        };
+        let inv_at = |i: u32| inv[(i & 0x7FFF_FFFF).min(last) as usize];
         let mut count = 0u32;
         for k in 0..n {
             let (x, y) = (xs[k], ys[k]);
             let h = hints[k].min(last);
-            let p = [
+            let old_p = [
                 (x0[k], y0[k]),
                 (x1[k], y1[k]),
                 (x2[k], y2[k]),
                 (x3[k], y3[k]),
                 (x4[k], y4[k]),
             ];
-            let q = [i0[k], i1[k], i2[k], i3[k]];
+            let old_q = [i0[k], i1[k], i2[k], i3[k]];
+            // Refining: the window is that of the previous hint, two segments
+            // back (forward walk) or one ahead (backward walk); shift it to `h`.
+            let active = !REFINE || unresolved[k];
+            let (p, q) = if REFINE {
+                if forward_open[k] {
+                    (
+                        [old_p[2], old_p[3], old_p[4], point(h + 2), point(h + 3)],
+                        [old_q[2], old_q[3], inv_at(h + 1), inv_at(h + 2)],
+                    )
+                } else {
+                    // A backward walk is only left open at h >= 1.
+                    let before = h.saturating_sub(1);
+                    (
+                        [point(before), old_p[0], old_p[1], old_p[2], old_p[3]],
+                        [inv_at(before), old_q[0], old_q[1], old_q[2]],
+                    )
+                }
+            } else {
+                (old_p, old_q)
+            };
             let d0 = distance_sq_to(p[1], p[2], q[1], x, y);
             // Segment h + 1 (unused when h == last).
             let next = (h + 1).min(last);
             let d1 = distance_sq_to(p[2], p[3], q[2], x, y);
-            // `!(a > b)` rather than `a <= b`: `track` walks on over NaN distances.
-            let forward = h < last && !(d1 > d0);
+            let forward = h < last && d1 <= d0;
             let third = if forward {
                 (h + 2).min(last)
             } else {
@@ -382,22 +453,23 @@ impl ReferencePath {
             let backward = !forward && h > 0 && d3 < d0;
             // Forward stops at `next` unless the one after is no farther; backward
             // stops at `third` only on segment 0.
-            let open = (forward && next < last && !(d3 > d1)) || (backward && third > 0);
-            let (segment, d) = if forward {
-                (next, d1)
-            } else if backward {
+            let open = (forward && next < last && d3 <= d1) || (backward && third > 0);
+            let (segment, d) = if open || backward {
+                // An open walk has reached `third` (h + 2 or h - 1).
                 (third, d3)
+            } else if forward {
+                (next, d1)
             } else {
                 (h, d0)
             };
-            // Shift the window by the move: it gains point h + 4 and segment
-            // h + 3 (forward) or point and segment h - 2 (backward).
+            // Shift the window by a settled move: it gains point h + 4 and segment
+            // h + 3 (forward) or point and segment h - 2 (backward). An open walk
+            // keeps the window of `h` (for `refine_batch`).
             let ahead = forward && !open;
             let behind = backward && !open;
             let gained = if ahead { h + 4 } else { h.saturating_sub(2) };
-            let gained_p = (gained & 0x7FFF_FFFF).min(last + 4) as usize;
-            let gained_s = ((if ahead { h + 3 } else { gained }) & 0x7FFF_FFFF).min(last) as usize;
-            let (gx, gy, gi) = (px[gained_p], py[gained_p], inv[gained_s]);
+            let (gx, gy) = point(gained);
+            let gi = inv_at(if ahead { h + 3 } else { gained });
             let shifted_p = if ahead {
                 [p[1], p[2], p[3], p[4], (gx, gy)]
             } else if behind {
@@ -412,25 +484,20 @@ impl ReferencePath {
             } else {
                 q
             };
-            (x0[k], x1[k], x2[k], x3[k], x4[k]) = (
-                shifted_p[0].0,
-                shifted_p[1].0,
-                shifted_p[2].0,
-                shifted_p[3].0,
-                shifted_p[4].0,
-            );
-            (y0[k], y1[k], y2[k], y3[k], y4[k]) = (
-                shifted_p[0].1,
-                shifted_p[1].1,
-                shifted_p[2].1,
-                shifted_p[3].1,
-                shifted_p[4].1,
-            );
-            (i0[k], i1[k], i2[k], i3[k]) = (shifted_q[0], shifted_q[1], shifted_q[2], shifted_q[3]);
-            hints[k] = if open { hints[k] } else { segment };
-            distance_sq_m2[k] = d;
-            unresolved[k] = open;
-            count += u32::from(open);
+            // Settled samples of a refining pass keep everything.
+            let new_p = if active { shifted_p } else { old_p };
+            let new_q = if active { shifted_q } else { old_q };
+            (x0[k], x1[k], x2[k], x3[k], x4[k]) =
+                (new_p[0].0, new_p[1].0, new_p[2].0, new_p[3].0, new_p[4].0);
+            (y0[k], y1[k], y2[k], y3[k], y4[k]) =
+                (new_p[0].1, new_p[1].1, new_p[2].1, new_p[3].1, new_p[4].1);
+            (i0[k], i1[k], i2[k], i3[k]) = (new_q[0], new_q[1], new_q[2], new_q[3]);
+            let still_open = active && open;
+            hints[k] = if active { segment } else { hints[k] };
+            distance_sq_m2[k] = if active { d } else { distance_sq_m2[k] };
+            forward_open[k] = if active { forward } else { forward_open[k] };
+            unresolved[k] = still_open;
+            count += u32::from(still_open);
         }
         count
     }
@@ -511,14 +578,15 @@ mod tests {
         assert!(ReferencePath::new(&[[f32::NAN, 0.0]]).is_err());
     }
 
-    /// Runs the batch tracker as the cost pass does (batch step, then `track` for
-    /// the unresolved samples) and checks every step against the scalar `track`
-    /// from the same hints, bit for bit, and the final arc lengths; returns the
-    /// final segments.
+    /// Runs the batch tracker as the cost pass does (batch step, up to
+    /// `refine_passes` refinement passes, then `track` for the samples still
+    /// open) and checks every step against the scalar `track` from the same hints,
+    /// bit for bit, and the final arc lengths; returns the final segments.
     fn check_batch_against_track(
         path: &ReferencePath,
         start: usize,
         trajectories: &[Vec<[f32; 2]>],
+        refine_passes: usize,
     ) -> Vec<u32> {
         let n = trajectories.len();
         let steps = trajectories[0].len();
@@ -531,7 +599,7 @@ mod tests {
         for t in 0..steps {
             let xs: Vec<f32> = trajectories.iter().map(|p| p[t][0]).collect();
             let ys: Vec<f32> = trajectories.iter().map(|p| p[t][1]).collect();
-            let open = path.track_batch(
+            let mut open = path.track_batch(
                 &xs,
                 &ys,
                 &mut hints,
@@ -540,6 +608,19 @@ mod tests {
                 &mut unresolved,
             );
             assert_eq!(open as usize, unresolved.iter().filter(|u| **u).count());
+            for _ in 0..refine_passes {
+                let before = open;
+                open = path.refine_batch(
+                    &xs,
+                    &ys,
+                    &mut hints,
+                    &mut window,
+                    &mut distance,
+                    &mut unresolved,
+                );
+                assert_eq!(open as usize, unresolved.iter().filter(|u| **u).count());
+                assert!(open <= before);
+            }
             for k in 0..n {
                 if unresolved[k] {
                     let p = path.track(hints[k] as usize, xs[k], ys[k]);
@@ -628,7 +709,9 @@ mod tests {
             for (seed, origin) in [(1u64, [0.0f32, 0.0]), (7, [2.0, 1.0]), (99, [10.0, 3.0])] {
                 let start = path.project(origin[0], origin[1]).segment;
                 let trajectories = wobbly_trajectories(37, 60, speed, seed, origin);
-                check_batch_against_track(&path, start, &trajectories);
+                for refine_passes in [0, 1, 3] {
+                    check_batch_against_track(&path, start, &trajectories, refine_passes);
+                }
             }
         }
     }
@@ -655,11 +738,188 @@ mod tests {
             })
             .collect();
         let start = path.project(20.5, 0.0).segment;
-        let hints = check_batch_against_track(&path, start, &trajectories);
+        let hints = check_batch_against_track(&path, start, &trajectories, 2);
         for (k, trajectory) in trajectories.iter().enumerate() {
             let end = trajectory[trajectory.len() - 1];
             let global = path.project(end[0], end[1]);
             assert_eq!(hints[k] as usize, global.segment);
         }
+    }
+
+    /// Dense paths (many segments crossed per step): the refinement passes reach
+    /// the scalar walk's result bit for bit, and with enough of them no sample is
+    /// left to the scalar code.
+    #[test]
+    fn refinement_settles_multi_segment_moves_on_dense_paths() {
+        for spacing in [0.05f32, 0.1, 0.3] {
+            let count = (60.0 / spacing) as usize;
+            let points: Vec<[f32; 2]> = (0..count)
+                .map(|i| {
+                    let s = i as f32 * spacing;
+                    [s, 3.0 * (s / 8.0).sin()]
+                })
+                .collect();
+            let path = ReferencePath::new(&points).unwrap();
+            for (seed, origin) in [(3u64, [1.0f32, 0.5]), (17, [5.0, -1.0])] {
+                let start = path.project(origin[0], origin[1]).segment;
+                let trajectories = wobbly_trajectories(40, 45, 1.0, seed, origin);
+                for refine_passes in [1, 4, 64] {
+                    check_batch_against_track(&path, start, &trajectories, refine_passes);
+                }
+                // With passes to spare nothing is left open.
+                let n = trajectories.len();
+                let mut hints = vec![start as u32; n];
+                let mut window = TrackWindow::new(n);
+                path.fill_window(start as u32, &mut window);
+                let (mut distance, mut unresolved) = (vec![0.0; n], vec![false; n]);
+                for t in 0..trajectories[0].len() {
+                    let xs: Vec<f32> = trajectories.iter().map(|p| p[t][0]).collect();
+                    let ys: Vec<f32> = trajectories.iter().map(|p| p[t][1]).collect();
+                    let mut open = path.track_batch(
+                        &xs,
+                        &ys,
+                        &mut hints,
+                        &mut window,
+                        &mut distance,
+                        &mut unresolved,
+                    );
+                    let mut passes = 0;
+                    while open > 0 {
+                        open = path.refine_batch(
+                            &xs,
+                            &ys,
+                            &mut hints,
+                            &mut window,
+                            &mut distance,
+                            &mut unresolved,
+                        );
+                        passes += 1;
+                        assert!(passes < 1000, "refinement does not terminate");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Brute force: the squared distance to the nearest of all segments, in f64.
+    fn brute_force_distance_sq(points: &[[f32; 2]], x: f32, y: f32) -> f64 {
+        let (x, y) = (x as f64, y as f64);
+        points
+            .windows(2)
+            .map(|w| {
+                let (ax, ay) = (w[0][0] as f64, w[0][1] as f64);
+                let (dx, dy) = (w[1][0] as f64 - ax, w[1][1] as f64 - ay);
+                let s = (((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)).clamp(0.0, 1.0);
+                (ax + s * dx - x).powi(2) + (ay + s * dy - y).powi(2)
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The same smooth curve sampled sparsely (1 m) and densely (0.05 m): along
+    /// rollouts that stay near it, the batch tracker (with refinement, as the cost
+    /// pass runs it) finds the brute-force nearest distance of each polyline, and
+    /// the two polylines agree to their chord error.
+    #[test]
+    fn dense_and_sparse_paths_match_brute_force_nearest_segment() {
+        let curve = |s: f32| [s, 4.0 * (s / 10.0).sin()];
+        let sample = |spacing: f32| -> Vec<[f32; 2]> {
+            (0..=(80.0 / spacing).round() as usize)
+                .map(|i| curve(i as f32 * spacing))
+                .collect()
+        };
+        let (sparse_points, dense_points) = (sample(1.0), sample(0.05));
+        let trajectories: Vec<Vec<[f32; 2]>> = (0..24)
+            .map(|k| {
+                let offset = -1.5 + 3.0 * k as f32 / 23.0;
+                let speed = 0.6 + 0.05 * k as f32;
+                (1..60)
+                    .map(|t| {
+                        let s = t as f32 * speed;
+                        let c = curve(s);
+                        [c[0], c[1] + offset]
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut tracked = Vec::new();
+        for points in [&sparse_points, &dense_points] {
+            let path = ReferencePath::new(points).unwrap();
+            let n = trajectories.len();
+            let start = path.project(0.0, 0.0).segment;
+            let mut hints = vec![start as u32; n];
+            let mut window = TrackWindow::new(n);
+            path.fill_window(start as u32, &mut window);
+            let (mut distance, mut unresolved) = (vec![0.0f32; n], vec![false; n]);
+            let mut all = Vec::new();
+            for t in 0..trajectories[0].len() {
+                let xs: Vec<f32> = trajectories.iter().map(|p| p[t][0]).collect();
+                let ys: Vec<f32> = trajectories.iter().map(|p| p[t][1]).collect();
+                let mut open = path.track_batch(
+                    &xs,
+                    &ys,
+                    &mut hints,
+                    &mut window,
+                    &mut distance,
+                    &mut unresolved,
+                );
+                for _ in 0..2 {
+                    open = path.refine_batch(
+                        &xs,
+                        &ys,
+                        &mut hints,
+                        &mut window,
+                        &mut distance,
+                        &mut unresolved,
+                    );
+                }
+                for k in 0..n {
+                    if unresolved[k] {
+                        let p = path.track(hints[k] as usize, xs[k], ys[k]);
+                        hints[k] = p.segment as u32;
+                        distance[k] = p.distance_sq_m2;
+                        path.set_window(k, p.segment, &mut window);
+                    }
+                    let want = brute_force_distance_sq(points, xs[k], ys[k]);
+                    let got = distance[k] as f64;
+                    assert!(
+                        (got - want).abs() <= 1e-4 * (1.0 + want),
+                        "t {t} k {k}: {got} vs brute force {want}"
+                    );
+                    all.push(got);
+                }
+                let _ = open;
+            }
+            tracked.push(all);
+        }
+        // Chord error of 1 m chords on this curve: below 1 cm, so the distances
+        // (about 0..1.5 m) agree to within 0.03 m^2.
+        for (a, b) in tracked[0].iter().zip(&tracked[1]) {
+            assert!((a.sqrt() - b.sqrt()).abs() < 0.01, "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn a_nan_point_stays_on_its_hint() {
+        let points: Vec<[f32; 2]> = (0..30).map(|i| [i as f32, 0.0]).collect();
+        let path = ReferencePath::new(&points).unwrap();
+        let p = path.track(7, f32::NAN, 0.0);
+        assert_eq!(p.segment, 7);
+        assert!(p.distance_sq_m2.is_nan());
+        let n = 2;
+        let mut hints = vec![7u32; n];
+        let mut window = TrackWindow::new(n);
+        path.fill_window(7, &mut window);
+        let (mut distance, mut unresolved) = (vec![0.0; n], vec![false; n]);
+        let open = path.track_batch(
+            &[f32::NAN, 12.0],
+            &[0.0, f32::NAN],
+            &mut hints,
+            &mut window,
+            &mut distance,
+            &mut unresolved,
+        );
+        assert_eq!(open, 0);
+        assert_eq!(hints, vec![7, 7]);
+        assert!(distance.iter().all(|d| d.is_nan()));
     }
 }
