@@ -3,9 +3,12 @@
 //! `pillars/os1_128x1024`: 128 channels x 1024 columns (131 072 points, 45 deg vertical
 //! field of view) from a sensor 1.8 m over a ground plane with a few boxes; beams that
 //! hit nothing within 120 m are NaN (organised-cloud convention) and are dropped and
-//! counted. Default 40 m x 40 m window at 0.2 m (200 x 200 cells), the module's thread
-//! pool. `pillars/os1_128x1024_one_thread` runs the same work on one thread. The numpy
-//! baseline and the ratio come from `benches/bench_perception.py` (same sweep shape).
+//! counted. The default window (6.4 m behind to 32 m ahead, 16 m to either side, 0.2 m:
+//! 160 x 192 cells) on the module's thread pool (2 threads on the 2-core machine).
+//! `pillars/os1_128x1024_one_thread` runs the same work on one thread and
+//! `pillars/os1_128x1024_window40` on the earlier centred 40 m x 40 m (200 x 200)
+//! window. The numpy baseline and the ratio come from `benches/bench_perception.py`
+//! (same sweep shape, same window).
 
 use std::hint::black_box;
 
@@ -92,6 +95,14 @@ fn bench(c: &mut Criterion) {
     });
     group.bench_function("os1_128x1024_one_thread", |b| {
         b.iter(|| pillarize_in_parts(black_box(&points), &config, 1).expect("valid"))
+    });
+    let window40 = PillarConfig {
+        x_range_m: [-20.0, 20.0],
+        y_range_m: [-20.0, 20.0],
+        ..PillarConfig::default()
+    };
+    group.bench_function("os1_128x1024_window40", |b| {
+        b.iter(|| pillarize(black_box(&points), &window40).expect("valid"))
     });
     group.finish();
 }

@@ -42,7 +42,7 @@ def random_sweep(n: int, seed: int) -> np.ndarray:
 def test_random_sweep_matches_numpy(seed: int) -> None:
     points = random_sweep(50_000, seed)
     # Points exactly on cell edges and window borders.
-    points[:4, :2] = [[-20.0, -20.0], [19.8, 0.0], [20.0, 0.0], [0.2, -0.2]]
+    points[:4, :2] = [[-6.4, -16.0], [31.8, 0.0], [32.0, 0.0], [0.2, -0.2]]
     assert_same(pillarize(points), pillars_numpy(points))
 
 
@@ -71,7 +71,7 @@ def test_features_are_documented_offsets() -> None:
     np.testing.assert_allclose(f[:, 7:9], f[:, :2] - centre[q], atol=1e-5)
     assert len(FEATURE_NAMES) == 9
     # Pillars sorted by cell, every point in its pillar's cell.
-    cell = p.pillar_coords[:, 0].astype(np.int64) * 200 + p.pillar_coords[:, 1]
+    cell = p.pillar_coords[:, 0].astype(np.int64) * p.grid_shape[1] + p.pillar_coords[:, 1]
     assert (np.diff(cell) > 0).all()
     assert (np.abs(f[:, 7:9]) <= 0.1 + 1e-6).all()
 

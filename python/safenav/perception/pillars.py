@@ -40,12 +40,16 @@ _U32 = npt.NDArray[np.uint32]
 class PillarConfig:
     """The BEV window (sensor frame, `[min, max)` in metres) and grid.
 
-    The default is a 40 m x 40 m window centred on the sensor at 0.2 m (200 x 200
-    cells, the paper's grid), z from 3 m below to 3 m above the sensor, no cap.
+    The default (the Rust core's too) is the paper's 0.2 m grid over a window sized
+    for the controller: x from 6.4 m behind to 32 m ahead of the sensor (the 3 s
+    horizon at the 8.33 m/s target speed reaches 25 m, plus the footprint and a
+    margin), y within 16 m to either side: 160 rows x 192 columns (30 720 cells, 23%
+    fewer than the earlier centred 40 m x 40 m window, which saw only 20 m ahead);
+    z from 3 m below to 3 m above the sensor, no cap.
     """
 
-    x_range_m: tuple[float, float] = (-20.0, 20.0)
-    y_range_m: tuple[float, float] = (-20.0, 20.0)
+    x_range_m: tuple[float, float] = (-6.4, 32.0)
+    y_range_m: tuple[float, float] = (-16.0, 16.0)
     z_range_m: tuple[float, float] = (-3.0, 3.0)
     resolution_m: float = 0.2
     max_points_per_pillar: int | None = None

@@ -81,12 +81,14 @@ pub struct PillarConfig {
 }
 
 impl Default for PillarConfig {
-    /// A 40 m x 40 m window centred on the sensor (200 x 200 cells at 0.2 m, the
-    /// paper's grid), z from 3 m below to 3 m above the sensor, no cap.
+    /// The paper's 0.2 m grid over a window sized for the controller: 32 m ahead
+    /// (3 s at the 8.33 m/s target speed is 25 m, plus the footprint and a margin),
+    /// 6.4 m behind and 16 m to either side (160 rows x 192 columns, divisible by the
+    /// U-Net's stride 4); z from 3 m below to 3 m above the sensor, no cap.
     fn default() -> Self {
         Self {
-            x_range_m: [-20.0, 20.0],
-            y_range_m: [-20.0, 20.0],
+            x_range_m: [-6.4, 32.0],
+            y_range_m: [-16.0, 16.0],
             z_range_m: [-3.0, 3.0],
             resolution_m: 0.2,
             max_points_per_pillar: None,
