@@ -143,7 +143,7 @@ def test_inference_network_matches_the_eager_network(batch, norm: str) -> None: 
     )
     features = torch.from_numpy(sweep.point_features)
     whole = fast.scatter(fast.pointnet(features), cells, sweep.grid_shape)
-    chunked = fast.bev(features, cells, sweep.grid_shape, chunk_points=1000)
+    chunked = fast.bev(sweep, chunk_points=1000)
     assert torch.equal(whole, chunked)
     assert whole.is_contiguous(memory_format=torch.channels_last)
     # A snapshot: later weight changes are not seen.

@@ -201,3 +201,59 @@ def test_a_checkpoint_of_another_architecture_is_a_checkpoint_error(
     other = save_safetensors(tmp_path / "other.safetensors", tensors, metadata)
     with pytest.raises(CheckpointError, match="do not match network_config"):
         CostmapPredictor.from_checkpoint(other)
+
+
+TEN_MILLION_POINTS = """
+import numpy as np, torch
+from safenav.perception import CostmapPredictor
+from safenav.perception.network import CostNetwork
+
+def status(key):
+    line = next(l for l in open("/proc/self/status") if l.startswith(key))
+    return int(line.split()[1]) * 1024
+
+# A raster over the default window, every other point NaN (as an Ouster sweep's sky
+# beams): 10 M points, 5 M kept, built without temporaries.
+n = 10_000_000
+points = np.empty((n, 4), np.float32)
+row = np.linspace(-6.4, 32.0, 4000, endpoint=False, dtype=np.float32)
+column = np.linspace(-16.0, 16.0, n // 4000, endpoint=False, dtype=np.float32)
+points[:, 0] = np.tile(row, n // 4000)
+points[:, 1] = np.repeat(column, 4000)
+points[:, 2] = -1.8
+points[:, 3] = 0.5
+points[1::2] = np.nan
+torch.manual_seed(0)
+predictor = CostmapPredictor(CostNetwork())
+predictor.predict(points[:4000], speed_mps=5.0, world_from_sensor=np.eye(4))  # warm up
+try:  # reset the peak to the current RSS (Linux >= 4.0)
+    with open("/proc/self/clear_refs", "w") as handle:
+        handle.write("5")
+except OSError:
+    pass
+before = status("VmRSS")
+costmap = predictor.predict(points, speed_mps=5.0, world_from_sensor=np.eye(4))
+stats = predictor.last_stats
+print(status("VmHWM") - before, stats.num_points, stats.num_non_finite, stats.num_used)
+"""
+
+
+def test_ten_million_points_run_in_bounded_memory() -> None:
+    """10 M points (5 M kept) through pillarisation and the predictor add well under
+    600 MB to the process's peak RSS (measured ~300 MB: ~52 bytes per kept point of
+    pillarisation output and scratch, plus one chunk of PointNet activations). A
+    float64 `(N, 9)` copy of the point features alone (720 MB), or a float64 copy of the
+    input plus the work (~620 MB), would exceed the bound."""
+    import subprocess
+    import sys
+
+    result = subprocess.run(
+        [sys.executable, "-c", TEN_MILLION_POINTS],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    extra, num_points, num_non_finite, num_used = map(int, result.stdout.split())
+    assert (num_points, num_non_finite, num_used) == (10_000_000, 5_000_000, 5_000_000)
+    assert extra < 600 << 20, f"peak RSS grew by {extra >> 20} MiB"

@@ -364,10 +364,9 @@ class InferenceCostNetwork:
     - PointNet: `relu(x W'^T + b')` with the batch norm folded into `W', b'`
       (GroupNorm, being per point, is applied as is);
     - max over each pillar's points and the BEV scatter in one `scatter_reduce_`
-      ('amax') straight into a `(rows * cols, C)` canvas at each point's flat cell:
-      that canvas *is* the channels-last `(1, C, rows, cols)` image, no permute copy
-      (ReLU output is >= 0, so the zero canvas is a neutral start and empty cells
-      stay 0, as in `scatter_to_bev`);
+      ('amax') straight into a `(C, rows * cols)` canvas at each point's flat cell,
+      over chunks of points (ReLU output is >= 0, so the zero canvas is a neutral
+      start and empty cells stay 0, as in `scatter_to_bev`);
     - the U-Net with conv + batch norm folded, in channels-last format (oneDNN's
       fast layout on CPU);
     - the head as two matrix products on the `(rows * cols, C)` view, the speed's
@@ -394,53 +393,62 @@ class InferenceCostNetwork:
 
     @staticmethod
     def _fold_pointnet(pillar_net: PillarFeatureNet) -> Callable[[Tensor], Tensor]:
+        """`(M, 9)` -> `(C, M)`: channel-major, the layout the scatter is fast in."""
         weight = pillar_net.linear.weight.detach()
         norm = pillar_net.norm
         if isinstance(norm, nn.BatchNorm1d):
             assert norm.running_mean is not None and norm.running_var is not None
             scale = norm.weight.detach() / torch.sqrt(norm.running_var + norm.eps)
-            folded_t = (weight * scale[:, None]).t().contiguous()
-            bias = norm.bias.detach() - norm.running_mean * scale
-            return lambda x: torch.relu_(torch.addmm(bias, x, folded_t))
+            folded = (weight * scale[:, None]).contiguous()
+            bias = (norm.bias.detach() - norm.running_mean * scale)[:, None].contiguous()
+            return lambda x: torch.relu_(torch.addmm(bias, folded, x.t()))
         linear, group = copy.deepcopy(pillar_net.linear), copy.deepcopy(norm).eval()
-        return lambda x: torch.relu_(group(linear(x)))
+        return lambda x: torch.relu_(group(linear(x))).t()
 
     def pointnet(self, point_features: Tensor) -> Tensor:
-        """`(M, 9)` -> per-point features `(M, C)` (>= 0)."""
+        """`(M, 9)` -> per-point features, channel-major `(C, M)` (>= 0)."""
         with torch.inference_mode():
             return self._pointnet(point_features)
 
     def scatter(
         self, point_features: Tensor, point_cell: Tensor, grid_shape: tuple[int, int]
     ) -> Tensor:
-        """Per-point features `(M, C)` at flat cells `(M,)` int64 -> the max per cell as
-        a channels-last `(1, C, rows, cols)` image, zeros where no point fell."""
+        """Per-point features `(C, M)` at flat cells `(M,)` int64 -> the max per cell
+        as a channels-last `(1, C, rows, cols)` image, zeros where no point fell."""
         rows, cols = grid_shape
         with torch.inference_mode():
-            canvas = point_features.new_zeros(rows * cols, self.channels)
-            index = point_cell[:, None].expand(-1, self.channels)
-            canvas.scatter_reduce_(0, index, point_features, reduce="amax", include_self=True)
-            return canvas.view(1, rows, cols, self.channels).permute(0, 3, 1, 2)
+            canvas = point_features.new_zeros(self.channels, rows * cols)
+            self._scatter_max(canvas, point_features, point_cell)
+            return self._image(canvas, grid_shape)
 
-    def bev(
-        self,
-        point_features: Tensor,
-        point_cell: Tensor,
-        grid_shape: tuple[int, int],
-        *,
-        chunk_points: int = 1 << 20,
-    ) -> Tensor:
-        """PointNet and scatter over chunks of `chunk_points` points, so that the
-        per-point `(M, C)` activations never exceed one chunk (a 10-million-point sweep
-        would otherwise hold 640 MB of them at C = 16)."""
+    def _scatter_max(self, canvas: Tensor, point_features: Tensor, point_cell: Tensor) -> None:
+        # Along the last dim of (C, cells) with a broadcast (C, M) index: ~3.5x faster
+        # than along dim 0 of (cells, C), and the index is a view, never materialised.
+        index = point_cell[None, :].expand(self.channels, -1)
+        canvas.scatter_reduce_(1, index, point_features, reduce="amax", include_self=True)
+
+    def _image(self, canvas: Tensor, grid_shape: tuple[int, int]) -> Tensor:
         rows, cols = grid_shape
+        image = canvas.view(1, self.channels, rows, cols)
+        return image.contiguous(memory_format=torch.channels_last)
+
+    def bev(self, pillars: Pillars, *, chunk_points: int = 1 << 20) -> Tensor:
+        """PointNet and scatter of one pillarised sweep -> the channels-last
+        `(1, C, rows, cols)` image, over chunks of `chunk_points` points so that the
+        per-point activations `(C, M)` and flat cells `(M,)` int64 never exceed one
+        chunk (a 10-million-point sweep would otherwise add 720 MB of them at C = 16)."""
+        rows, cols = pillars.grid_shape
+        cell_of_pillar = pillars.pillar_coords[:, 0].astype(np.int64) * cols
+        cell_of_pillar += pillars.pillar_coords[:, 1]
+        features = torch.from_numpy(pillars.point_features)
         with torch.inference_mode():
-            canvas = point_features.new_zeros(rows * cols, self.channels)
-            for start in range(0, int(point_features.shape[0]), chunk_points):
-                h = self._pointnet(point_features[start : start + chunk_points])
-                index = point_cell[start : start + chunk_points, None].expand(-1, self.channels)
-                canvas.scatter_reduce_(0, index, h, reduce="amax", include_self=True)
-            return canvas.view(1, rows, cols, self.channels).permute(0, 3, 1, 2)
+            canvas = features.new_zeros(self.channels, rows * cols)
+            for start in range(0, pillars.num_kept, chunk_points):
+                stop = start + chunk_points
+                h = self._pointnet(features[start:stop])
+                cell = torch.from_numpy(cell_of_pillar[pillars.point_pillar[start:stop]])
+                self._scatter_max(canvas, h, cell)
+            return self._image(canvas, pillars.grid_shape)
 
     def unet(self, image: Tensor) -> Tensor:
         """`(1, C, rows, cols)` channels-last -> U-Net features, channels-last."""
@@ -476,10 +484,7 @@ class InferenceCostNetwork:
         """
         clock = time.perf_counter
         t0 = clock()
-        cell_of_pillar = pillars.pillar_coords[:, 0].astype(np.int64) * pillars.grid_shape[1]
-        cell_of_pillar += pillars.pillar_coords[:, 1]
-        point_cell = torch.from_numpy(cell_of_pillar[pillars.point_pillar])
-        image = self.bev(torch.from_numpy(pillars.point_features), point_cell, pillars.grid_shape)
+        image = self.bev(pillars)
         t1 = clock()
         features = self.unet(image)
         t2 = clock()
