@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from safenav import _core
 from safenav.errors import ConfigError, InvalidValueError, SafenavError, ShapeError
@@ -127,3 +130,52 @@ def test_ten_million_points() -> None:
     assert p.num_points == n and p.num_kept > n // 2
     assert int(p.pillar_num_points.sum()) == p.num_kept
     assert_same(p, pillars_numpy(points))
+
+
+FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+special = st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45, 3e38, -3e38, 19.8, 20.0])
+sweeps = hnp.arrays(
+    np.float32,
+    st.tuples(st.integers(0, 300), st.just(4)),
+    elements=st.one_of(st.floats(-40, 40, width=32), special),
+)
+windows = st.fixed_dictionaries(
+    {
+        "x_range_m": st.sampled_from([(-20.0, 20.0), (-6.4, 32.0), (0.0, 0.4), (1.0, -1.0)]),
+        "y_range_m": st.sampled_from([(-20.0, 20.0), (-16.0, 16.0), (-0.2, 0.2), (0.0, np.inf)]),
+        "z_range_m": st.sampled_from([(-3.0, 3.0), (-50.0, 50.0), (0.0, 0.0), (np.nan, 1.0)]),
+        "resolution_m": st.sampled_from([0.2, 0.4, 1e-30, 0.0, -0.2, np.nan, 1e30]),
+        "max_points_per_pillar": st.sampled_from([None, 1, 3, 0, -1, 2**40]),
+    }
+)
+
+
+@FUZZ
+@given(points=sweeps, window=windows)
+def test_fuzz_pillarize_matches_numpy_or_raises_a_safenav_error(points, window) -> None:  # type: ignore[no-untyped-def]
+    """Any float32 sweep (NaN, inf, huge, subnormal, cell edges) and any window: the
+    Rust core and the numpy reference agree, or both raise a SafenavError."""
+    try:
+        want = pillars_numpy(points, **window)
+    except SafenavError as expected:
+        with pytest.raises(SafenavError) as got:
+            pillarize(points, **window)
+        assert type(got.value) is type(expected)
+        return
+    got = pillarize(points, **window)
+    assert_same(got, want)
+
+
+@FUZZ
+@given(
+    points=hnp.arrays(
+        st.sampled_from([np.float32, np.float64, np.int32, np.uint8, np.bool_]),
+        hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=6),
+    )
+)
+def test_fuzz_wrong_arrays_raise_shape_errors(points) -> None:  # type: ignore[no-untyped-def]
+    if points.dtype == np.float32 and points.ndim == 2 and points.shape[1] == 4:
+        assert pillarize(points).num_points == points.shape[0]
+    else:
+        with pytest.raises(ShapeError, match="points"):
+            pillarize(points)

@@ -9,6 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 import safenav
 from safenav.errors import CheckpointError, ShapeError
@@ -257,3 +260,32 @@ def test_ten_million_points_run_in_bounded_memory() -> None:
     extra, num_points, num_non_finite, num_used = map(int, result.stdout.split())
     assert (num_points, num_non_finite, num_used) == (10_000_000, 5_000_000, 5_000_000)
     assert extra < 600 << 20, f"peak RSS grew by {extra >> 20} MiB"
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    points=hnp.arrays(
+        st.sampled_from([np.float32, np.float64]),
+        hnp.array_shapes(min_dims=1, max_dims=3, min_side=0, max_side=40),
+        elements=st.one_of(
+            st.floats(-8, 8, width=32), st.sampled_from([np.nan, np.inf, -np.inf, 1e30])
+        ),
+    ),
+    speed=st.one_of(st.floats(-5, 30), st.sampled_from([np.nan, np.inf])),
+)
+def test_fuzz_predict_gives_a_costmap_or_a_safenav_error(points, speed) -> None:  # type: ignore[no-untyped-def]
+    torch.manual_seed(0)
+    predictor = CostmapPredictor(CostNetwork(TINY), pillar_config=GRID)
+    try:
+        costmap = predictor.predict(points, speed_mps=speed, world_from_sensor=yawed_pose(1, 2, 3))
+    except BaseException as error:  # a PanicException is a BaseException
+        assert isinstance(error, safenav.SafenavError), f"{type(error).__name__}: {error}"
+        assert points.ndim != 2 or points.shape[1] != 4 or not math.isfinite(speed)
+        return
+    stats = predictor.last_stats
+    assert stats is not None
+    assert stats.num_points == points.shape[0]
+    assert stats.num_points == stats.num_non_finite + stats.num_outside + stats.num_used
+    for name in ("stable", "stable_std", "track"):
+        assert np.isfinite(costmap.layer(name)).all()
+    assert ((costmap.layer("stable") >= 0) & (costmap.layer("stable") <= 1)).all()

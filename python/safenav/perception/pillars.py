@@ -17,6 +17,7 @@ Pillars are sorted by cell index `row * cols + col`; kept points stay in input o
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,6 +32,8 @@ __all__ = ["FEATURE_NAMES", "NUM_FEATURES", "PillarConfig", "Pillars", "pillariz
 FEATURE_NAMES: tuple[str, ...] = tuple(_core.PILLAR_FEATURE_NAMES)
 """Columns of `Pillars.point_features`."""
 NUM_FEATURES = len(FEATURE_NAMES)
+MAX_CELLS = 1 << 24
+"""The most cells a grid may have (the Rust core's limit: 4096 x 4096)."""
 
 _F32 = npt.NDArray[np.float32]
 _U32 = npt.NDArray[np.uint32]
@@ -56,11 +59,22 @@ class PillarConfig:
 
     @property
     def grid_shape(self) -> tuple[int, int]:
-        """`(rows, cols)`; each span must be a whole number of cells."""
-        return (
-            _cells("y_range_m", self.y_range_m, self.resolution_m),
-            _cells("x_range_m", self.x_range_m, self.resolution_m),
-        )
+        """`(rows, cols)`; each span must be a whole number of cells (and the z range
+        finite with min < max: this is the config's validation, as in the Rust core)."""
+        # In the Rust core's order, so both raise the same error first.
+        cols = _cells("x_range_m", self.x_range_m, self.resolution_m)
+        rows = _cells("y_range_m", self.y_range_m, self.resolution_m)
+        z_lo, z_hi = (float(np.float32(v)) for v in self.z_range_m)
+        if not (math.isfinite(z_lo) and math.isfinite(z_hi) and z_lo < z_hi):
+            raise InvalidValueError(
+                f"z_range_m: expected finite (min, max) with min < max, got {self.z_range_m}"
+            )
+        if rows * cols > MAX_CELLS:
+            raise ConfigError(
+                f"x_range_m/y_range_m: at most {MAX_CELLS} cells, got {rows} x {cols}"
+            )
+        shape = (rows, cols)
+        return shape
 
     @property
     def origin_m(self) -> tuple[float, float]:
@@ -77,6 +91,18 @@ class PillarConfig:
         }
 
 
+def _checked_cap(max_points_per_pillar: int | None) -> int | None:
+    if max_points_per_pillar is None:
+        return None
+    cap = int(max_points_per_pillar)
+    if cap != max_points_per_pillar or not 1 <= cap <= 2**32 - 1:
+        raise InvalidValueError(
+            "max_points_per_pillar: must be an integer in [1, 2^32 - 1] (or None for no "
+            f"cap), got {max_points_per_pillar}"
+        )
+    return cap
+
+
 def _cells(name: str, span: tuple[float, float], resolution_m: float) -> int:
     # The same float32 -> float64 arithmetic as the Rust core's check.
     lo, hi, res = (float(np.float32(v)) for v in (span[0], span[1], resolution_m))
@@ -85,7 +111,7 @@ def _cells(name: str, span: tuple[float, float], resolution_m: float) -> int:
     if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
         raise InvalidValueError(f"{name}: expected finite (min, max) with min < max, got {span}")
     n = (hi - lo) / res
-    if abs(n - round(n)) > 1e-3 or round(n) < 1:
+    if not math.isfinite(n) or abs(n - round(n)) > 1e-3 or round(n) < 1:
         raise ConfigError(
             f"{name}: the span {hi - lo} m must be a whole number of cells of "
             f"resolution_m = {resolution_m} m, got {n} cells"
@@ -154,16 +180,24 @@ def pillarize(
         max_points_per_pillar: keep at most this many points per pillar (the first in
             input order) and count the rest in `num_capped`; None: no cap.
 
+    Dropped and counted, never an error: points with any NaN / inf value
+    (`num_non_finite`), finite points outside the window or z range (`num_outside`,
+    huge values included), points over the cap (`num_capped`). An empty `(0, 4)`
+    sweep, or one where every point is dropped, gives zero pillars. Memory is O(N):
+    the output (44 bytes per kept point) plus ~8 bytes per point of scratch; a
+    10-million-point sweep needs nothing special. Nothing here panics.
+
     Raises:
-        ShapeError: `points` is not a float32 C-contiguous `(N, 4)` array.
-        ConfigError, InvalidValueError: an inconsistent or invalid window.
+        ShapeError: `points` is not a float32 C-contiguous `(N, 4)` array (wrong
+            dtype, ndim, width, strides, or not an array).
+        ConfigError, InvalidValueError: an inconsistent or invalid window or cap.
     """
     config = PillarConfig(
         x_range_m=(float(x_range_m[0]), float(x_range_m[1])),
         y_range_m=(float(y_range_m[0]), float(y_range_m[1])),
         z_range_m=(float(z_range_m[0]), float(z_range_m[1])),
         resolution_m=float(resolution_m),
-        max_points_per_pillar=max_points_per_pillar,
+        max_points_per_pillar=_checked_cap(max_points_per_pillar),
     )
     out = _core.pillarize(points, **config.as_kwargs())
     rows, cols = out["grid_shape"]
@@ -200,13 +234,9 @@ def pillars_numpy(
         y_range_m=(float(y_range_m[0]), float(y_range_m[1])),
         z_range_m=(float(z_range_m[0]), float(z_range_m[1])),
         resolution_m=float(resolution_m),
-        max_points_per_pillar=max_points_per_pillar,
+        max_points_per_pillar=_checked_cap(max_points_per_pillar),
     )
     rows, cols = config.grid_shape
-    if max_points_per_pillar is not None and max_points_per_pillar < 1:
-        raise InvalidValueError(
-            f"max_points_per_pillar: must be >= 1 (or None for no cap), got {max_points_per_pillar}"
-        )
     pts = np.asarray(points, dtype=np.float32)
     if pts.ndim != 2 or pts.shape[1] != 4:
         raise ShapeError(f"points: expected shape (N, 4), got {pts.shape}")
