@@ -7,9 +7,10 @@ GFLOP/s of each. Run: ``python benches/bench_penn.py --samples 1024 --horizon 30
 
 ``--checkpoint PATH`` adds the trained-weights check (the ``controller/penn_1024x30_e5``
 case from Python): ``Controller.command`` with the checkpoint's ensemble against the
-same architecture with random weights, timed alternately call by call so that load
-drifts hit both alike, with the ratio trained / random (it must not exceed ~1: the
-kernels are dense, but subnormal weights or activations would slow them).
+same architecture with random weights (and that random ensemble again, the noise
+floor), timed in rotating order call by call so that load drifts hit all alike, with
+the ratio trained / random (it must not exceed ~1 beyond the noise floor: the kernels
+are dense, but subnormal weights or activations would slow them).
 """
 
 from __future__ import annotations
@@ -72,6 +73,9 @@ def parse_arguments() -> argparse.Namespace:
         "--checkpoint", default=None, help="a trained PENN: time it against random weights"
     )
     parser.add_argument(
+        "--only-checkpoint", action="store_true", help="skip the eager and Rust-only cases"
+    )
+    parser.add_argument(
         "--torch-threads",
         type=int,
         default=None,
@@ -97,6 +101,9 @@ def main() -> None:
         rng.normal(0.0, 1.0, (num_samples, horizon_steps, 2)) * [0.3, 2.0] + [0.0, 5.0]
     ).astype(np.float32)
     controls_tensor = torch.from_numpy(controls)
+    if arguments.checkpoint is not None and arguments.only_checkpoint:
+        compare_trained(arguments, model, start_state)
+        return
 
     def torch_eager() -> object:
         with torch.inference_mode():
@@ -197,8 +204,11 @@ def compare_trained(arguments: argparse.Namespace, model: PENN, start_state: np.
         history_steps=architecture["history_steps"],
         activation=architecture["activation"],
     )
+    random_dynamics = safenav.EnsembleDynamics.from_module(random_model)
+    # The same random ensemble twice: the spread between these two is the noise floor.
     variants = {
-        "random weights": safenav.EnsembleDynamics.from_module(random_model),
+        "random weights": random_dynamics,
+        "random weights again": random_dynamics,
         "trained checkpoint": safenav.EnsembleDynamics.from_checkpoint(arguments.checkpoint),
     }
     weights = [value for key, value in tensors.items() if key.startswith("layers.")]
@@ -219,8 +229,12 @@ def compare_trained(arguments: argparse.Namespace, model: PENN, start_state: np.
             )
             controllers[name] = safenav.Controller(dynamics, config=config)
         durations: dict[str, list[float]] = {name: [] for name in controllers}
+        names = list(controllers)
         for repeat in range(arguments.warmup + arguments.repeats):
-            for name, controller in controllers.items():
+            # Rotate the order each repeat so no variant always runs first.
+            shift = repeat % len(names)
+            for name in names[shift:] + names[:shift]:
+                controller = controllers[name]
                 start = time.perf_counter()
                 controller.command(start_state)
                 if repeat >= arguments.warmup:
@@ -231,7 +245,8 @@ def compare_trained(arguments: argparse.Namespace, model: PENN, start_state: np.
             f"Controller.command {arguments.samples}x{arguments.horizon}, {threads_used} "
             f"thread(s): random {medians['random weights']:.2f} ms, trained "
             f"{medians['trained checkpoint']:.2f} ms, trained / random "
-            f"{medians['trained checkpoint'] / medians['random weights']:.3f}"
+            f"{medians['trained checkpoint'] / medians['random weights']:.3f} (random again / "
+            f"random {medians['random weights again'] / medians['random weights']:.3f})"
         )
 
 

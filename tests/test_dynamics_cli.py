@@ -14,6 +14,8 @@ from safenav.dynamics.data import Episode, build_transitions
 from safenav.dynamics.experiments import (
     aggressive_mask,
     aggressive_states,
+    plot_learning_curves,
+    read_learning_curves,
     run_deployment_comparison,
     run_learning_curves,
 )
@@ -143,6 +145,10 @@ def test_learning_curves_at_a_tiny_budget(tmp_path) -> None:
     assert float(row["nll_std"]) == pytest.approx(np.std(values, ddof=1), rel=1e-4, abs=1e-6)
     assert result.png_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "active" in result.verdict and "2 seed(s)" in result.verdict
+    # The CSV holds everything: the verdict and figure can be redone from it.
+    png, verdict = plot_learning_curves(result.csv_path, tmp_path / "again.png")
+    assert verdict == result.verdict and png.read_bytes()[:4] == b"\x89PNG"
+    assert len(read_learning_curves(result.csv_path)) == len(result.points)
     assert set(result.checkpoints) == {
         (s, seed) for s in ("active", "random", "sinusoidal", "task_only") for seed in (0, 1)
     }
@@ -186,7 +192,7 @@ def test_deploy_compares_settings_on_the_same_seeds(tmp_path, capsys) -> None:
         "w_D=0",
         "+w_D=5",
         "+w_D=50",
-        "+w_D=5, reject>0.5",
+        "+w_D=5 reject>0.5",
     ]
     assert len(runs) == 8 and {row["seed"] for row in runs} == {"0", "1"}
     for row in runs:

@@ -44,6 +44,8 @@ __all__ = [
     "aggressive_states",
     "evaluate_model",
     "held_out_episodes",
+    "plot_learning_curves",
+    "read_learning_curves",
     "run_deployment_comparison",
     "run_learning_curves",
     "write_deployment_csv",
@@ -601,6 +603,38 @@ def _write_summary_csv(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     return _write_text(path, buffer.getvalue())
 
 
+def read_learning_curves(csv_path: str | os.PathLike[str]) -> list[CurvePoint]:
+    """The points of a ``learning_curve.csv`` that :func:`run_learning_curves` wrote."""
+    with open(csv_path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    fixed = ("strategy", "seed", "round", "steps_collected", "num_samples", "epochs_trained")
+    if not rows or any(key not in rows[0] for key in fixed):
+        raise ConfigError(f"{csv_path}: not a learning_curve.csv (columns {fixed} expected)")
+    return [
+        CurvePoint(
+            strategy=row["strategy"],
+            seed=int(row["seed"]),
+            round=int(row["round"]),
+            steps_collected=int(row["steps_collected"]),
+            num_samples=int(row["num_samples"]),
+            epochs_trained=int(row["epochs_trained"]),
+            metrics={k: float(v) for k, v in row.items() if k not in fixed and v != "nan"},
+        )
+        for row in rows
+    ]
+
+
+def plot_learning_curves(
+    csv_path: str | os.PathLike[str], png_path: str | os.PathLike[str]
+) -> tuple[Path, str]:
+    """Redraws the figure (and recomputes the verdict) from a ``learning_curve.csv``."""
+    points = read_learning_curves(csv_path)
+    strategies = list(dict.fromkeys(p.strategy for p in points))
+    verdict = _verdict(points, strategies)
+    seeds = {p.seed for p in points}
+    return _plot(_summarise(points), strategies, Path(png_path), verdict, len(seeds)), verdict
+
+
 def _write_text(path: Path, text: str) -> Path:
     def write(tmp: Path) -> None:
         tmp.write_text(text)
@@ -639,6 +673,9 @@ def _plot(
                 std = np.array([r[f"{key}_std"] for r in series])
                 (line,) = ax.plot(x, mean, marker="o", label=strategy)
                 ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.15)
+            if key.endswith("nll"):
+                # One under-trained model's NLL can be 1e5: keep the rest readable.
+                ax.set_yscale("symlog", linthresh=10.0)
             ax.set_title(key)
             ax.set_xlabel("transitions collected")
             ax.grid(alpha=0.3)
@@ -650,7 +687,7 @@ def _plot(
     figure.tight_layout()
 
     def write(tmp: Path) -> None:
-        figure.savefig(tmp, format="png", dpi=70)
+        figure.savefig(tmp, format="png", dpi=60)
 
     try:
         return atomic_write(path, write)
@@ -727,7 +764,7 @@ def run_deployment_comparison(
     settings: list[tuple[str, float, float | None]] = [("w_D=0", 0.0, None)]
     settings += [(f"+w_D={w:g}", w, None) for w in weights]
     if disagreement_reject is not None:
-        label = f"+w_D={weights[0]:g}, reject>{disagreement_reject:g}"
+        label = f"+w_D={weights[0]:g} reject>{disagreement_reject:g}"
         settings.append((label, weights[0], disagreement_reject))
     seeds = tuple(seed + run for run in range(num_runs))
     results = []
