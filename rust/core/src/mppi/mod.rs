@@ -526,40 +526,69 @@ fn write_controls(chunk: &mut ChunkBuffers, sequence: &[[f32; ACTION_DIM]]) {
     }
 }
 
-/// `sum_k w_k v_k[t][a]` and `sum_k w_k term_k` (over `w_k > 0`) over one chunk, each
-/// row summed as in [`row_sums`], `ROWS` rows at a time so that their additions
-/// overlap. The order of additions is fixed by the code, so every clone agrees.
+/// `sum_k w_k v_k[t][a]` and `sum_k w_k term_k` over the samples with `w_k > 0` of
+/// one chunk, each row summed as in [`row_sums`], `ROWS` rows at a time so that
+/// their additions overlap. Most weights underflow to exactly 0 (in the benches
+/// ~95%), so a chunk with few positive weights sums just those samples instead, in
+/// the same lanes and order: skipping a sample is the same as adding its `-0.0`.
+/// The order of additions is fixed by the code, so every clone agrees.
 #[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2+fma"))]
 fn weighted_sums(chunk: &ChunkBuffers, weights: &[f32]) -> (Vec<f64>, [f64; NUM_TERMS]) {
     let n = chunk.num_samples;
     let weights = &weights[..n];
     let num_rows = chunk.horizon_steps * ACTION_DIM;
-    let mut sums = vec![0.0f64; num_rows];
     let controls = &chunk.controls[..num_rows * n];
+    let positive: Vec<usize> = (0..n).filter(|&k| weights[k] > 0.0).collect();
+    if positive.len() * SPARSE_BELOW <= n {
+        let sums = controls
+            .chunks_exact(n)
+            .map(|row| sparse_row_sum(row, weights, &positive))
+            .collect();
+        let terms = std::array::from_fn(|term| {
+            sparse_row_sum(&chunk.terms[term * n..][..n], weights, &positive)
+        });
+        return (sums, terms);
+    }
+    let mut sums = vec![0.0f64; num_rows];
     let mut blocks = controls.chunks_exact(ROWS * n);
     let mut out = sums.chunks_exact_mut(ROWS);
     for (block, out) in (&mut blocks).zip(&mut out) {
         let rows: [&[f32]; ROWS] = std::array::from_fn(|r| &block[r * n..][..n]);
-        out.copy_from_slice(&row_sums(rows, weights, false));
+        out.copy_from_slice(&row_sums(rows, weights));
     }
     for (row, sum) in blocks.remainder().chunks_exact(n).zip(out.into_remainder()) {
-        *sum = row_sums([row], weights, false)[0];
+        *sum = row_sums([row], weights)[0];
     }
     let rows: [&[f32]; NUM_TERMS] = std::array::from_fn(|term| &chunk.terms[term * n..][..n]);
-    (sums, row_sums(rows, weights, true))
+    (sums, row_sums(rows, weights))
+}
+
+/// A chunk sums only its positive-weight samples when they are at most one in
+/// this many.
+const SPARSE_BELOW: usize = 4;
+
+/// [`row_sums`] of one row over the samples `positive` (in increasing order): the
+/// same lanes, the same order of additions, the zero-weight ones left out.
+#[inline(always)]
+fn sparse_row_sum(row: &[f32], weights: &[f32], positive: &[usize]) -> f64 {
+    let mut a = [-0.0f64; SUM_LANES];
+    for &k in positive {
+        a[k % SUM_LANES] += row[k] as f64 * weights[k] as f64;
+    }
+    ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
 }
 
 const ROWS: usize = 8;
 /// Partial sums per row in [`row_sums`]: sample `k` goes to lane `k % SUM_LANES`.
 const SUM_LANES: usize = 8;
 
-/// `sum_k rows[r][k] * weights[k]` in f64 for each row, counting only `weights[k] > 0`
-/// if `positive_only` (their rows may hold infinities). Lane `j` sums samples
+/// `sum_k rows[r][k] * weights[k]` in f64 for each row over the samples with
+/// `weights[k] > 0` (the others' rows may hold infinities). Lane `j` sums samples
 /// `k = j (mod SUM_LANES)` in order from -0, then the lanes are added pairwise,
 /// `((l0 + l1) + (l2 + l3)) + ((l4 + l5) + (l6 + l7))`: vector-friendly, and a pure
 /// function of the chunk's values, so independent of threads and of the target.
 #[inline(always)]
-fn row_sums<const R: usize>(rows: [&[f32]; R], weights: &[f32], positive_only: bool) -> [f64; R] {
+fn row_sums<const R: usize>(rows: [&[f32]; R], weights: &[f32]) -> [f64; R] {
     let n = weights.len();
     let rows = rows.map(|row| &row[..n]);
     let mut acc = [[-0.0f64; SUM_LANES]; R];
@@ -568,12 +597,13 @@ fn row_sums<const R: usize>(rows: [&[f32]; R], weights: &[f32], positive_only: b
         let w32: &[f32; SUM_LANES] = weights[k0..][..SUM_LANES].try_into().expect("lanes");
         let w: [f64; SUM_LANES] = std::array::from_fn(|j| w32[j] as f64);
         // A select, not a skip, so the loop vectorises; it still drops `inf * 0`.
-        let keep: [bool; SUM_LANES] = std::array::from_fn(|j| !positive_only || w32[j] > 0.0);
+        // Adding -0.0 leaves every value (signed zeros included) as it is.
+        let keep: [bool; SUM_LANES] = std::array::from_fn(|j| w32[j] > 0.0);
         for (acc_r, row) in acc.iter_mut().zip(&rows) {
             let x: &[f32; SUM_LANES] = row[k0..][..SUM_LANES].try_into().expect("lanes");
             *acc_r = std::array::from_fn(|j| {
                 let term = x[j] as f64 * w[j];
-                acc_r[j] + if keep[j] { term } else { 0.0 }
+                acc_r[j] + if keep[j] { term } else { -0.0 }
             });
         }
     }
@@ -581,7 +611,7 @@ fn row_sums<const R: usize>(rows: [&[f32]; R], weights: &[f32], positive_only: b
         let (w, j) = (weights[k], k - full);
         for (acc_r, row) in acc.iter_mut().zip(&rows) {
             let term = row[k] as f64 * w as f64;
-            acc_r[j] += if !positive_only || w > 0.0 { term } else { 0.0 };
+            acc_r[j] += if w > 0.0 { term } else { -0.0 };
         }
     }
     acc.map(|a| ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7])))
@@ -591,14 +621,13 @@ fn row_sums<const R: usize>(rows: [&[f32]; R], weights: &[f32], positive_only: b
 mod tests {
     use super::*;
 
-    /// Scalar reference of the documented lane order.
-    fn lane_reference(row: &[f32], weights: &[f32], positive_only: bool) -> f64 {
+    /// Scalar reference of the documented lane order: lane `k % 8` adds the
+    /// positive-weight samples in order.
+    fn lane_reference(row: &[f32], weights: &[f32]) -> f64 {
         let mut lanes = [-0.0f64; SUM_LANES];
         for (k, (&x, &w)) in row.iter().zip(weights).enumerate() {
-            if !positive_only || w > 0.0 {
+            if w > 0.0 {
                 lanes[k % SUM_LANES] += x as f64 * w as f64;
-            } else {
-                lanes[k % SUM_LANES] += 0.0;
             }
         }
         let l = lanes;
@@ -612,16 +641,38 @@ mod tests {
             state = crate::rng::mix64(state);
             (state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
         };
-        for n in [0usize, 1, 7, 8, 9, 37, 128] {
+        for (n, zero_every) in [
+            (0usize, 5usize),
+            (1, 5),
+            (7, 5),
+            (8, 5),
+            (9, 5),
+            (37, 5),
+            (128, 5),
+            (128, 1),
+            (100, 1),
+        ] {
+            // `zero_every == 1`: all but every 23rd weight zero (the sparse path).
             let weights: Vec<f32> = (0..n)
-                .map(|k| if k % 5 == 3 { 0.0 } else { next().abs() })
+                .map(|k| {
+                    let zero = if zero_every == 1 {
+                        k % 23 != 4
+                    } else {
+                        k % 5 == 3
+                    };
+                    if zero {
+                        0.0
+                    } else {
+                        next().abs()
+                    }
+                })
                 .collect();
             let rows: Vec<Vec<f32>> = (0..3)
                 .map(|r| {
                     (0..n)
                         .map(|k| {
                             // Infinite costs only where the weight is 0 (infeasible).
-                            if r == 2 && k % 5 == 3 {
+                            if r == 2 && weights[k] == 0.0 {
                                 f32::INFINITY
                             } else {
                                 10.0 * next()
@@ -631,15 +682,13 @@ mod tests {
                 })
                 .collect();
             let refs: [&[f32]; 3] = std::array::from_fn(|r| rows[r].as_slice());
-            let got = row_sums(refs, &weights, true);
-            let got_all = row_sums([refs[0]], &weights, false);
-            assert_eq!(
-                got_all[0].to_bits(),
-                lane_reference(&rows[0], &weights, false).to_bits()
-            );
+            let got = row_sums(refs, &weights);
+            let positive: Vec<usize> = (0..n).filter(|&k| weights[k] > 0.0).collect();
             for r in 0..3 {
-                let want = lane_reference(&rows[r], &weights, true);
+                let want = lane_reference(&rows[r], &weights);
                 assert_eq!(got[r].to_bits(), want.to_bits(), "n {n} row {r}");
+                let sparse = sparse_row_sum(&rows[r], &weights, &positive);
+                assert_eq!(sparse.to_bits(), want.to_bits(), "sparse n {n} row {r}");
                 let exact: f64 = rows[r]
                     .iter()
                     .zip(&weights)
