@@ -240,6 +240,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
     from tqdm.auto import tqdm
 
     from safenav.io import decoded_field, load_safetensors
@@ -276,11 +277,16 @@ def _evaluate(args: argparse.Namespace) -> int:
     if not held_out:
         raise InvalidValueError(f"--data: {data} has no held-out samples under the split")
     train = [samples[i] for i in split.train]
-    # The figure per scenario: its held-out sweep with the most labelled cells.
+
+    # The figure per scenario: its held-out sweep with the most label mass (the sum of
+    # the labelled costs: long drives over rough ground, not just long drives).
+    def mass(i: int) -> float:
+        return float(np.nansum(samples[i].label_cost))
+
     best: dict[str, int] = {}
     for i in held_out:
         s = samples[i]
-        if s.scenario not in best or s.num_labelled > samples[best[s.scenario]].num_labelled:
+        if s.scenario not in best or mass(i) > mass(best[s.scenario]):
             best[s.scenario] = i
     report = evaluate_predictor(
         predictor,
