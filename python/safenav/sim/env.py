@@ -11,11 +11,12 @@ Observation (`Dict`, fixed shapes as Gymnasium needs):
 
 - `state` `(6,)` float32: `[x_m, y_m, yaw_rad, vx_mps, vy_mps, yaw_rate_radps]`, body
   velocities.
-- `imu` `(samples_per_step, 10)` float32: the IMU samples of this step's physics steps
-  (200 Hz: 20 per 0.1 s), columns `IMU_COLUMNS` (`time_secs`, body-frame specific force
-  xyz incl. gravity (+9.81 on z at rest), angular velocity xyz, angular acceleration
-  xyz). Rows past `imu_count` are zero (an episode that ended inside the step; all
-  zero after `reset`).
+- `imu` `(samples_per_step, 10)` float32: the IMU samples of this step (at
+  `SimConfig.imu_rate_hz`, by default the physics rate: 200 Hz, 20 per 0.1 s; at a
+  lower rate each sample is the mean over its physics steps), columns `IMU_COLUMNS`
+  (`time_secs`, body-frame specific force xyz incl. gravity (+9.81 on z at rest),
+  angular velocity xyz, angular acceleration xyz). Rows past `imu_count` are zero (an
+  episode that ended inside the step; all zero after `reset`).
 - `imu_count` (Discrete): valid rows of `imu`.
 - with a LiDAR: `lidar_points` `(channels * columns, 4)` float32 `[x, y, z,
   intensity]` in the sensor frame, the latest sweep padded with zeros; `lidar_count`
@@ -73,11 +74,15 @@ BOUND = 1.0e6
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Rates and sensors. `lidar_columns=None` turns the LiDAR off; `imu`, `lidar`,
-    `limits` are overrides of the Rust configs' fields by name (e.g. `imu={
+    """Rates and sensors. `lidar_columns=None` turns the LiDAR off; `imu_rate_hz=None`
+    runs the IMU at the physics rate, otherwise it must be >= 100 Hz and divide the
+    physics rate a whole number of times (each sample is then the mean over its physics
+    steps; `InvalidValueError` / `ConfigError` naming `imu_rate_hz` otherwise); `imu`,
+    `lidar`, `limits` are overrides of the Rust configs' fields by name (e.g. `imu={
     "accel_noise_std_mps2": 0.0}`, `lidar={"dropout_probability": 0.0}`)."""
 
     physics_rate_hz: float = 200.0
+    imu_rate_hz: float | None = None
     control_period_secs: float = 0.1
     lidar_columns: int | None = 1024
     lidar_rate_hz: float = 10.0
@@ -93,6 +98,7 @@ class SimConfig:
         )
         return {
             "physics_rate_hz": self.physics_rate_hz,
+            "imu_rate_hz": self.physics_rate_hz if self.imu_rate_hz is None else self.imu_rate_hz,
             "control_period_secs": self.control_period_secs,
             "vehicle": dict(vehicle),
             "imu": dict(self.imu),
@@ -192,7 +198,7 @@ class OffroadEnv(gym.Env[dict[str, Any], FloatArray]):
         self.terrain = self._terrain(self._terrain_seed)
         self._start = self.scenario.start
         self.sim = self._new_sim(0)
-        self.samples_per_step = int(self.sim.physics_steps_per_control)
+        self.samples_per_step = int(self.sim.imu_samples_per_control)
         self.dt_secs = float(self.sim.control_period_secs)
         low, high = self.sim.action_bounds
         self.action_space = spaces.Box(

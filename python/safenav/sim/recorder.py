@@ -2,20 +2,24 @@
 
 On-disk format (`FORMAT`, version `FORMAT_VERSION`): one uncompressed `.npz` (a zip of
 `.npy` members, each CRC-checked on read), written atomically (temporary file, fsync,
-rename). Members, with `T` env steps, `M` physics steps, `S` sweeps and `P` points:
+rename). Members, with `T` env steps, `M` physics steps, `N` IMU samples (`N = M` at
+the default IMU rate, the physics rate), `S` sweeps and `P` points:
 
 - `manifest` `(bytes,)` uint8: UTF-8 JSON with `format`, `format_version`,
   `safenav_version`, `scenario_name`, `scenario` (`SimScenario.to_dict()`),
   `sim_config`, `seed` (noise seed), `terrain_seed`, `dt_secs`, `physics_dt_secs`,
-  `imu_columns`, `truth_columns`, `num_steps`, `num_sweeps`, `termination`.
+  `imu_dt_secs`, `imu_columns`, `truth_columns`, `num_steps`, `num_sweeps`,
+  `termination`.
 - `states` `(T+1, 6)` float32: `[x_m, y_m, yaw_rad, vx_mps, vy_mps, yaw_rate_radps]`,
   row 0 after reset.
 - `actions` `(T, 2)` float32: applied (clamped) `[steer_rad, speed_cmd_mps]`;
   `states[t+1]` follows `actions[t]`. `commanded_actions` `(T, 2)`: as passed to `step`.
 - `rewards` `(T,)` float32.
-- `imu` `(M, 10)` float32: every IMU sample (`IMU_COLUMNS`); `truth` `(M, 22)` float32:
-  the ground truth of every physics step (`TRUTH_COLUMNS`); `step_offsets` `(T+1,)`
-  int64: step `t`'s rows are `[off[t], off[t+1])`; `initial_truth` `(22,)`: after reset.
+- `imu` `(N, 10)` float32: every IMU sample (`IMU_COLUMNS`); `step_offsets` `(T+1,)`
+  int64: step `t`'s IMU rows are `[off[t], off[t+1])`. `truth` `(M, 22)` float32: the
+  ground truth of every physics step (`TRUTH_COLUMNS`); `truth_offsets` `(T+1,)` int64:
+  step `t`'s truth rows; `initial_truth` `(22,)`: after reset. Version 1 files (IMU at
+  the physics rate, no `truth_offsets`) are read with `truth_offsets = step_offsets`.
 - `sweep_points` `(P, 4)` float32: all sweeps' points `[x, y, z, intensity]` in the
   sensor frame, concatenated; `sweep_offsets` `(S+1,)` int64: sweep `k` is
   `sweep_points[off[k]:off[k+1]]`; `sweep_poses` `(S, 7)` float32: world_from_sensor
@@ -51,7 +55,7 @@ if TYPE_CHECKING:
 __all__ = ["FORMAT", "FORMAT_VERSION", "EpisodeRecorder", "RecordedEpisode", "read_episode"]
 
 FORMAT = "safenav.episode"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 IntArray = npt.NDArray[np.int64]
 
 _MEMBERS: dict[str, tuple[type, int]] = {
@@ -62,6 +66,7 @@ _MEMBERS: dict[str, tuple[type, int]] = {
     "imu": (np.float32, 2),
     "truth": (np.float32, 2),
     "step_offsets": (np.int64, 1),
+    "truth_offsets": (np.int64, 1),
     "initial_truth": (np.float32, 1),
     "sweep_points": (np.float32, 2),
     "sweep_offsets": (np.int64, 1),
@@ -83,6 +88,7 @@ class RecordedEpisode:
     imu: FloatArray
     truth: FloatArray
     step_offsets: IntArray
+    truth_offsets: IntArray
     initial_truth: FloatArray
     sweep_points: FloatArray
     sweep_offsets: IntArray
@@ -113,6 +119,10 @@ class RecordedEpisode:
     def imu_of_step(self, step: int) -> FloatArray:
         """The IMU samples `(n, 10)` of env step `step`."""
         return self.imu[self.step_offsets[step] : self.step_offsets[step + 1]]
+
+    def truth_of_step(self, step: int) -> FloatArray:
+        """The ground-truth rows `(n, 22)` of env step `step` (one per physics step)."""
+        return self.truth[self.truth_offsets[step] : self.truth_offsets[step + 1]]
 
     def sweep(self, k: int) -> FloatArray:
         """Sweep `k`'s points `(N, 4)`."""
@@ -170,6 +180,7 @@ class EpisodeRecorder:
         self._imu: list[FloatArray] = []
         self._truth: list[FloatArray] = []
         self._offsets = [0]
+        self._truth_offsets = [0]
         self._initial_truth = np.asarray(info["ground_truth"][0], np.float32)
         self._sweeps: list[tuple[FloatArray, FloatArray, int, int]] = []
         self._add_sweeps(0)
@@ -195,6 +206,7 @@ class EpisodeRecorder:
         self._imu.append(obs["imu"][:n].copy())
         self._truth.append(np.asarray(info["ground_truth"], np.float32))
         self._offsets.append(self._offsets[-1] + n)
+        self._truth_offsets.append(self._truth_offsets[-1] + len(self._truth[-1]))
         self._add_sweeps(len(self._actions))
         self._termination = info["termination"]
         return obs, reward, terminated, truncated, info
@@ -216,6 +228,7 @@ class EpisodeRecorder:
             "terrain_seed": int(env.terrain_seed_used),
             "dt_secs": float(env.dt_secs),
             "physics_dt_secs": float(env.sim.physics_dt_secs),
+            "imu_dt_secs": float(env.sim.imu_dt_secs),
             "imu_columns": list(_core.IMU_COLUMNS),
             "truth_columns": list(_core.TRUTH_COLUMNS),
             "num_steps": len(self._actions),
@@ -237,6 +250,7 @@ class EpisodeRecorder:
             imu=stack(self._imu, cols_imu),
             truth=stack(self._truth, cols_truth),
             step_offsets=np.asarray(self._offsets, np.int64),
+            truth_offsets=np.asarray(self._truth_offsets, np.int64),
             initial_truth=self._initial_truth,
             sweep_points=stack([s[0] for s in self._sweeps], 4),
             sweep_offsets=np.concatenate([[0], np.cumsum(sweep_sizes)]).astype(np.int64),
@@ -259,21 +273,24 @@ def read_episode(path: str | os.PathLike[str]) -> RecordedEpisode:
         data = p.read_bytes()
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             names = set(npz.files)
+            if "truth_offsets" not in names and "step_offsets" in names:
+                names.add("truth_offsets")  # version 1: IMU rows are truth rows
             missing = sorted(({"manifest"} | set(_MEMBERS)) - names)
             if missing:
                 raise RecordingError(f"{p}: not a safenav episode (missing {missing})")
             manifest = json.loads(bytes(npz["manifest"]).decode("utf-8"))
-            arrays = {name: npz[name] for name in _MEMBERS}
+            arrays = {name: npz[name] for name in _MEMBERS if name in npz.files}
+            arrays.setdefault("truth_offsets", arrays["step_offsets"])
     except RecordingError:
         raise
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, UnicodeDecodeError) as e:
         raise RecordingError(f"{p}: truncated or corrupted recording ({e})") from e
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise RecordingError(f"{p}: not a {FORMAT} file")
-    if manifest.get("format_version") != FORMAT_VERSION:
+    if manifest.get("format_version") not in (1, FORMAT_VERSION):
         raise RecordingError(
             f"{p}: format version {manifest.get('format_version')}, this safenav reads "
-            f"{FORMAT_VERSION}"
+            f"1 to {FORMAT_VERSION}"
         )
     _check_consistent(p, manifest, arrays)
     return RecordedEpisode(manifest=manifest, **arrays)
@@ -296,8 +313,9 @@ def _check_consistent(
     off = a["step_offsets"]
     if len(off) != t + 1 or off[0] != 0 or np.any(np.diff(off) < 0) or off[-1] != len(a["imu"]):
         raise bad("step_offsets")
-    if len(a["truth"]) != len(a["imu"]):
-        raise bad("truth and imu lengths differ")
+    to = a["truth_offsets"]
+    if len(to) != t + 1 or to[0] != 0 or np.any(np.diff(to) < 0) or to[-1] != len(a["truth"]):
+        raise bad("truth_offsets")
     s = len(a["sweep_poses"])
     so = a["sweep_offsets"]
     if s != manifest.get("num_sweeps") or len(so) != s + 1 or len(a["sweep_steps"]) != s:

@@ -453,7 +453,7 @@ fn parse_lidar(d: &Bound<'_, PyDict>) -> PyResult<LidarConfig> {
     Ok(l)
 }
 
-/// `SimulatorConfig` from `{physics_rate_hz, solver_iterations, control_period_secs,
+/// `SimulatorConfig` from `{physics_rate_hz, imu_rate_hz, solver_iterations, control_period_secs,
 /// vehicle: {...}, imu: {...}, limits: {...}, lidar: {...} | None}`; missing keys keep
 /// the defaults (the LiDAR is on unless `lidar` is None).
 fn parse_sim_config(d: &Bound<'_, PyDict>) -> PyResult<SimulatorConfig> {
@@ -463,7 +463,7 @@ fn parse_sim_config(d: &Bound<'_, PyDict>) -> PyResult<SimulatorConfig> {
         let n = format!("config.{key}");
         match key.as_str() {
             "control_period_secs" => c.control_period_secs = number(&v, &n)?,
-            "physics_rate_hz" | "solver_iterations" => {
+            "physics_rate_hz" | "imu_rate_hz" | "solver_iterations" => {
                 c.world.set(&key, &numbers(&v, &n)?).into_py_result()?
             }
             "vehicle" => set_from_dict(&mut c.world.vehicle, &dict(&v, &n)?, "vehicle")?,
@@ -478,6 +478,7 @@ fn parse_sim_config(d: &Bound<'_, PyDict>) -> PyResult<SimulatorConfig> {
                     &[
                         "control_period_secs",
                         "physics_rate_hz",
+                        "imu_rate_hz",
                         "solver_iterations",
                         "vehicle",
                         "imu",
@@ -878,6 +879,16 @@ impl PySimulator {
     #[getter]
     fn physics_dt_secs(&self) -> f32 {
         self.inner.config().world.dt_secs()
+    }
+    /// IMU samples per control step (`control_period_secs * imu_rate_hz`).
+    #[getter]
+    fn imu_samples_per_control(&self) -> u64 {
+        self.inner.imu_samples_per_control()
+    }
+    /// Time between IMU samples (`1 / imu_rate_hz`).
+    #[getter]
+    fn imu_dt_secs(&self) -> f32 {
+        1.0 / self.inner.config().world.imu_rate_hz
     }
     #[getter]
     fn control_period_secs(&self) -> f32 {

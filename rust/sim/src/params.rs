@@ -199,11 +199,12 @@ impl SetByName for EpisodeLimits {
 }
 
 impl SetByName for SimConfig {
-    const NAMES: &'static [&'static str] = &["physics_rate_hz", "solver_iterations"];
+    const NAMES: &'static [&'static str] = &["physics_rate_hz", "imu_rate_hz", "solver_iterations"];
 
     fn set(&mut self, name: &str, v: &[f32]) -> Result<()> {
         match name {
             "physics_rate_hz" => self.physics_rate_hz = scalar("physics_rate_hz", v)?,
+            "imu_rate_hz" => self.imu_rate_hz = scalar("imu_rate_hz", v)?,
             "solver_iterations" => self.solver_iterations = count("solver_iterations", v)?,
             _ => return Err(unknown("sim", name, Self::NAMES)),
         }

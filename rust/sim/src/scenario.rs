@@ -378,7 +378,9 @@ pub fn q3() -> Scenario {
         goal_xy_m: lap[0],
         centreline_xy_m: lap.clone(),
         half_width_m: 5.0,
-        goal_radius_m: 3.0,
+        // The whole start line: a car that passes it off-centre (around the speed
+        // bumps beyond it) has finished too.
+        goal_radius_m: 5.0,
         goal_min_travel_m: (f64::from(LAPS) * polyline_length_m(&lap) - 10.0) as f32,
     };
     Scenario {
@@ -407,7 +409,8 @@ pub fn q3() -> Scenario {
         },
         course,
         terrain_seed: Some(3),
-        max_episode_secs: 150.0,
+        // 830 m of centreline: three laps at the 5.5 m/s a closed-loop drive averages.
+        max_episode_secs: 200.0,
         laps: LAPS,
     }
 }

@@ -52,6 +52,7 @@ impl SimulatorConfig {
         self.world.validate()?;
         ensure_positive("control_period_secs", self.control_period_secs)?;
         self.physics_steps_per_control()?;
+        self.imu_samples_per_control()?;
         if let Some(l) = &self.lidar {
             l.validate()?;
             self.physics_steps_per_sweep()?;
@@ -67,6 +68,24 @@ impl SimulatorConfig {
             self.world.dt_secs(),
             "physics steps",
         )
+    }
+
+    /// IMU samples in one control period: the period must be a whole number of IMU
+    /// periods, so every control step carries the same number of samples.
+    pub fn imu_samples_per_control(&self) -> Result<u64> {
+        let per_sample = self.world.physics_steps_per_imu_sample()?;
+        let steps = self.physics_steps_per_control()?;
+        if !steps.is_multiple_of(per_sample) {
+            return Err(Error::config(
+                "control_period_secs",
+                format!(
+                    "must be a whole number of IMU periods ({per_sample} physics steps at \
+                     imu_rate_hz = {}), got {steps} physics steps",
+                    self.world.imu_rate_hz
+                ),
+            ));
+        }
+        Ok(steps / per_sample)
     }
 
     /// Physics steps between two LiDAR sweeps (`None` without a LiDAR).
@@ -90,7 +109,8 @@ pub struct ControlStep {
     /// Ground truth after each physics step taken (`physics_steps_per_control`, fewer
     /// when the episode ended inside the period).
     pub states: Vec<VehicleState>,
-    /// The measured IMU sample of each of those steps.
+    /// The measured IMU samples completed in those steps (one per physics step at the
+    /// physics rate, one per `physics_steps_per_imu_sample` otherwise).
     pub imu: Vec<ImuSample>,
     /// Sweeps completed during the period, oldest first.
     pub sweeps: Vec<LidarSweep>,
@@ -113,6 +133,7 @@ pub struct Simulator {
     lidar: Option<Lidar>,
     world: SimWorld,
     steps_per_control: u64,
+    imu_per_control: u64,
     steps_per_sweep: Option<u64>,
     seed: u64,
 }
@@ -128,6 +149,7 @@ impl Simulator {
     ) -> Result<Self> {
         config.validate()?;
         let steps_per_control = config.physics_steps_per_control()?;
+        let imu_per_control = config.imu_samples_per_control()?;
         let steps_per_sweep = config.physics_steps_per_sweep()?;
         let lidar = config.lidar.map(|l| Lidar::new(l, seed)).transpose()?;
         let world = SimWorld::new(
@@ -147,6 +169,7 @@ impl Simulator {
             lidar,
             world,
             steps_per_control,
+            imu_per_control,
             steps_per_sweep,
             seed,
         })
@@ -188,6 +211,11 @@ impl Simulator {
 
     pub fn physics_steps_per_control(&self) -> u64 {
         self.steps_per_control
+    }
+
+    /// IMU samples per control step.
+    pub fn imu_samples_per_control(&self) -> u64 {
+        self.imu_per_control
     }
 
     /// world_from_sensor of the LiDAR now (`None` without one).
@@ -241,7 +269,7 @@ impl Simulator {
                 break;
             }
             out.states.push(o.state);
-            out.imu.push(o.imu);
+            out.imu.extend(o.imu);
             if let (Some(lidar), Some(per)) = (&self.lidar, self.steps_per_sweep) {
                 let k = self.world.step_index();
                 if k.is_multiple_of(per) {
@@ -329,6 +357,30 @@ mod tests {
         assert!(matches!(
             sim.step([f32::NAN, 0.0]),
             Err(Error::Value { .. })
+        ));
+    }
+
+    #[test]
+    fn a_100_hz_imu_gives_ten_samples_per_control_step() {
+        let mut cfg = config(512);
+        cfg.lidar = None;
+        cfg.world.imu_rate_hz = 100.0;
+        let mut sim = Simulator::new(flat(), None, start(), cfg.clone(), 1).unwrap();
+        assert_eq!(sim.imu_samples_per_control(), 10);
+        for k in 0..3 {
+            let out = sim.step([0.0, 3.0]).unwrap();
+            assert_eq!((out.states.len(), out.imu.len()), (20, 10));
+            let t: Vec<f32> = out.imu.iter().map(|s| s.time_secs).collect();
+            for (i, ti) in t.iter().enumerate() {
+                let expected = 0.1 * k as f32 + 0.01 * (i + 1) as f32;
+                assert!((ti - expected).abs() < 1e-5, "{t:?}");
+            }
+        }
+        // A control period that is not a whole number of IMU periods is refused.
+        cfg.control_period_secs = 0.015;
+        assert!(matches!(
+            Simulator::new(flat(), None, start(), cfg, 0),
+            Err(Error::Config { name, .. }) if name == "control_period_secs"
         ));
     }
 

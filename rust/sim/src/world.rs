@@ -1,7 +1,8 @@
 //! The simulated world: rapier3d physics (z-up, single-threaded, enhanced
 //! determinism) with the terrain heightfield, the car on rapier's ray-cast vehicle
-//! controller, terrain-dependent wheel properties set every step, the IMU at the
-//! physics rate, and episode events (rollover, stuck, off course, goal, blow-up).
+//! controller, terrain-dependent wheel properties set every step, the IMU at its own
+//! rate (a whole divisor of the physics rate), and episode events (rollover, stuck,
+//! off course, goal, blow-up).
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Arc;
@@ -81,8 +82,13 @@ impl Default for EpisodeLimits {
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
-    /// Physics (and IMU) rate; at least 100 Hz.
+    /// Physics rate; at least 100 Hz.
     pub physics_rate_hz: f32,
+    /// IMU output rate: at least 100 Hz and a whole divisor of `physics_rate_hz`. Each
+    /// output sample is the mean of the physics steps' samples since the previous one
+    /// (integrate-and-dump, the box-car anti-aliasing of a real IMU's decimation),
+    /// stamped at the last of them; noise and bias are added per output sample.
+    pub imu_rate_hz: f32,
     pub vehicle: VehicleParams,
     pub imu: ImuConfig,
     pub limits: EpisodeLimits,
@@ -93,6 +99,7 @@ impl Default for SimConfig {
     fn default() -> Self {
         Self {
             physics_rate_hz: 200.0,
+            imu_rate_hz: 200.0,
             vehicle: VehicleParams::default(),
             imu: ImuConfig::default(),
             limits: EpisodeLimits::default(),
@@ -109,6 +116,7 @@ impl SimConfig {
                 format!("must be in [100, 2000], got {}", self.physics_rate_hz),
             ));
         }
+        self.physics_steps_per_imu_sample()?;
         if self.solver_iterations == 0 || self.solver_iterations > 64 {
             return Err(Error::value(
                 "solver_iterations",
@@ -124,6 +132,30 @@ impl SimConfig {
 
     pub fn dt_secs(&self) -> f32 {
         1.0 / self.physics_rate_hz
+    }
+
+    /// Physics steps per IMU sample: `physics_rate_hz / imu_rate_hz`, which must be a
+    /// whole number with `imu_rate_hz` in `[100, physics_rate_hz]`.
+    pub fn physics_steps_per_imu_sample(&self) -> Result<u64> {
+        let (imu, physics) = (self.imu_rate_hz, self.physics_rate_hz);
+        if !(imu.is_finite() && imu >= 100.0 && imu <= physics) {
+            return Err(Error::value(
+                "imu_rate_hz",
+                format!("must be in [100, physics_rate_hz = {physics}] Hz, got {imu}"),
+            ));
+        }
+        let ratio = physics / imu;
+        let rounded = ratio.round();
+        if (ratio - rounded).abs() > 1e-3 {
+            return Err(Error::config(
+                "imu_rate_hz",
+                format!(
+                    "must divide physics_rate_hz = {physics} Hz a whole number of times, \
+                     got {imu} Hz ({ratio:.3} physics steps per sample)"
+                ),
+            ));
+        }
+        Ok(rounded as u64)
     }
 }
 
@@ -186,8 +218,9 @@ impl VehicleState {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutcome {
     pub state: VehicleState,
-    /// The measured (noisy) IMU sample of this step.
-    pub imu: ImuSample,
+    /// The measured (noisy) IMU sample completed by this step: every step at the
+    /// physics rate, every `physics_steps_per_imu_sample`-th otherwise.
+    pub imu: Option<ImuSample>,
     /// The first terminal event so far, if any (latched).
     pub termination: Option<Termination>,
 }
@@ -233,6 +266,9 @@ pub struct SimWorld {
     controller: DynamicRayCastVehicleController,
     speed_controller: SpeedController,
     imu_noise: ImuNoise,
+    steps_per_imu: u64,
+    /// Sums of the true IMU quantities since the last output sample.
+    imu_sum: [Vector; 3],
     steer_rad: f32,
     step_index: u64,
     prev_imu_point_vel: Vector,
@@ -346,6 +382,7 @@ impl SimWorld {
         }
 
         let imu_noise = ImuNoise::new(config.imu, seed);
+        let steps_per_imu = config.physics_steps_per_imu_sample()?;
         let mut world = Self {
             config,
             terrain,
@@ -356,6 +393,8 @@ impl SimWorld {
             controller,
             speed_controller: SpeedController::default(),
             imu_noise,
+            steps_per_imu,
+            imu_sum: [Vector::ZERO; 3],
             steer_rad: 0.0,
             step_index: 0,
             prev_imu_point_vel: Vector::ZERO,
@@ -468,7 +507,7 @@ impl SimWorld {
                 self.termination = Some(Termination::PhysicsBlowUp);
                 return Ok(StepOutcome {
                     state: self.last_state,
-                    imu: ImuSample::default(),
+                    imu: None,
                     termination: self.termination,
                 });
             }
@@ -489,29 +528,20 @@ impl SimWorld {
         self.prev_com_vel = com_vel;
 
         let time = self.time_secs();
-        let truth = ImuSample {
-            time_secs: time,
-            specific_force_in_body_mps2: arr3(specific_force),
-            angular_velocity_in_body_radps: arr3(angvel_body),
-            angular_accel_in_body_radps2: arr3(angaccel_body),
-        };
-        let imu = self.imu_noise.measure(&truth, self.step_index);
         let state = self.measure_state(time, com_accel, angaccel_body);
         if !(state.planar().iter().all(|v| v.is_finite())
             && state.position_m[2].is_finite()
-            && imu
-                .specific_force_in_body_mps2
-                .iter()
-                .all(|v| v.is_finite()))
+            && specific_force.is_finite())
         {
             self.blown_up = true;
             self.termination = Some(Termination::PhysicsBlowUp);
             return Ok(StepOutcome {
                 state: self.last_state,
-                imu: ImuSample::default(),
+                imu: None,
                 termination: self.termination,
             });
         }
+        let imu = self.accumulate_imu(time, [specific_force, angvel_body, angaccel_body]);
         self.last_state = state;
         self.update_termination(speed_cmd, dt);
         Ok(StepOutcome {
@@ -519,6 +549,35 @@ impl SimWorld {
             imu,
             termination: self.termination,
         })
+    }
+
+    /// Adds this step's true `[specific force, angular velocity, angular acceleration]`
+    /// (body frame) to the running sums; at the end of an IMU period returns their mean
+    /// with noise, keyed by the IMU sample's index so episodes replay bit for bit (at
+    /// the physics rate the mean of one step is that step's value, unchanged).
+    fn accumulate_imu(&mut self, time: f32, truth: [Vector; 3]) -> Option<ImuSample> {
+        for (sum, v) in self.imu_sum.iter_mut().zip(truth) {
+            *sum += v;
+        }
+        if !self.step_index.is_multiple_of(self.steps_per_imu) {
+            return None;
+        }
+        let [f, w, a] = if self.steps_per_imu == 1 {
+            self.imu_sum
+        } else {
+            self.imu_sum.map(|v| v / self.steps_per_imu as f32)
+        };
+        self.imu_sum = [Vector::ZERO; 3];
+        let mean = ImuSample {
+            time_secs: time,
+            specific_force_in_body_mps2: arr3(f),
+            angular_velocity_in_body_radps: arr3(w),
+            angular_accel_in_body_radps2: arr3(a),
+        };
+        Some(
+            self.imu_noise
+                .measure(&mean, self.step_index / self.steps_per_imu),
+        )
     }
 
     /// Controllers, wheel properties, vehicle update and one rapier step. False when
@@ -765,7 +824,7 @@ mod tests {
             "CoM height {z}, expected {}",
             p.rest_cg_height_m
         );
-        let f = last.imu.specific_force_in_body_mps2;
+        let f = last.imu.unwrap().specific_force_in_body_mps2;
         assert!((f[2] - 9.81).abs() < 0.02, "IMU z {}", f[2]);
         assert!(f[0].abs() < 0.02 && f[1].abs() < 0.02, "IMU xy {f:?}");
         assert_eq!(last.state.wheels_in_contact, 4);
@@ -866,7 +925,7 @@ mod tests {
         let out = run(&mut w, [0.0, speed], secs);
         out.iter()
             .filter(|o| o.state.position_m[0] > 5.0)
-            .map(|o| (o.imu.specific_force_in_body_mps2[2] - 9.81).abs())
+            .map(|o| (o.imu.unwrap().specific_force_in_body_mps2[2] - 9.81).abs())
             .fold(0.0, f32::max)
     }
 
@@ -904,6 +963,77 @@ mod tests {
         )
         .unwrap();
         SimWorld::new(Arc::new(terrain), None, start(0.0, 0.0), ideal_config(), 0).unwrap()
+    }
+
+    #[test]
+    fn a_decimated_imu_outputs_the_mean_of_its_physics_steps() {
+        // The same drive with the IMU at 200 Hz and at 100 Hz (ideal sensor): each
+        // 100 Hz sample is the mean of the two 200 Hz samples it spans, stamped at the
+        // second; the physics is unchanged.
+        let drive = |imu_rate_hz: f32| {
+            let config = SimConfig {
+                imu_rate_hz,
+                ..ideal_config()
+            };
+            let mut w = SimWorld::new(
+                flat_terrain(100.0, 40.0),
+                None,
+                start(-10.0, 2.0),
+                config,
+                0,
+            )
+            .unwrap();
+            (0..400)
+                .map(|k| w.step([0.3 * (k as f32 * 0.02).sin(), 6.0]).unwrap())
+                .collect::<Vec<_>>()
+        };
+        let fast = drive(200.0);
+        let slow = drive(100.0);
+        assert!(fast.iter().all(|o| o.imu.is_some()));
+        assert_eq!(slow.iter().filter(|o| o.imu.is_some()).count(), 200);
+        for k in 0..400 {
+            assert_eq!(fast[k].state, slow[k].state);
+            assert_eq!(slow[k].imu.is_some(), k % 2 == 1);
+            if let Some(s) = slow[k].imu {
+                let (a, b) = (fast[k - 1].imu.unwrap(), fast[k].imu.unwrap());
+                assert_eq!(s.time_secs, b.time_secs);
+                for i in 0..3 {
+                    let mean =
+                        (a.specific_force_in_body_mps2[i] + b.specific_force_in_body_mps2[i]) / 2.0;
+                    assert!((s.specific_force_in_body_mps2[i] - mean).abs() < 1e-4);
+                    let mean = (a.angular_velocity_in_body_radps[i]
+                        + b.angular_velocity_in_body_radps[i])
+                        / 2.0;
+                    assert!((s.angular_velocity_in_body_radps[i] - mean).abs() < 1e-6);
+                }
+            }
+        }
+        // Rates below 100 Hz, above the physics rate or not dividing it are errors
+        // naming the field.
+        for (rate, physics) in [
+            (50.0, 200.0),
+            (400.0, 200.0),
+            (150.0, 200.0),
+            (f32::NAN, 200.0),
+        ] {
+            let config = SimConfig {
+                imu_rate_hz: rate,
+                physics_rate_hz: physics,
+                ..SimConfig::default()
+            };
+            match config.validate() {
+                Err(Error::Value { name, .. }) | Err(Error::Config { name, .. }) => {
+                    assert_eq!(name, "imu_rate_hz")
+                }
+                other => panic!("{rate} Hz: {other:?}"),
+            }
+        }
+        let ok = SimConfig {
+            imu_rate_hz: 100.0,
+            physics_rate_hz: 500.0,
+            ..SimConfig::default()
+        };
+        assert_eq!(ok.physics_steps_per_imu_sample().unwrap(), 5);
     }
 
     #[test]
@@ -973,7 +1103,7 @@ mod tests {
                 let o = w.step([steer, 6.0]).unwrap();
                 trace.extend(o.state.position_m.map(f32::to_bits));
                 trace.extend(o.state.orientation_xyzw.map(f32::to_bits));
-                trace.extend(o.imu.specific_force_in_body_mps2.map(f32::to_bits));
+                trace.extend(o.imu.unwrap().specific_force_in_body_mps2.map(f32::to_bits));
             }
             trace
         };
@@ -1013,7 +1143,7 @@ mod tests {
             let out = run(&mut w, [0.0, 6.0], 6.0);
             let zs: Vec<f32> = out[200..]
                 .iter()
-                .map(|o| o.imu.specific_force_in_body_mps2[2])
+                .map(|o| o.imu.unwrap().specific_force_in_body_mps2[2])
                 .collect();
             let mean = zs.iter().sum::<f32>() / zs.len() as f32;
             (zs.iter().map(|z| (z - mean).powi(2)).sum::<f32>() / zs.len() as f32).sqrt()
