@@ -589,7 +589,9 @@ def _write_csv(points: Sequence[CurvePoint], path: Path) -> Path:
     writer.writerow(header + keys)
     for p in points:
         row = [p.strategy, p.seed, p.round, p.steps_collected, p.num_samples, p.epochs_trained]
-        writer.writerow(row + [f"{p.metrics.get(key, math.nan):.6g}" for key in keys])
+        # repr: the shortest text that reads back as the same float, so the verdict and
+        # figure redone from the CSV are exactly the run's.
+        writer.writerow(row + [repr(float(p.metrics.get(key, math.nan))) for key in keys])
     return _write_text(path, buffer.getvalue())
 
 
