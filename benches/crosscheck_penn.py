@@ -7,8 +7,13 @@ held-out set, three implementations.
   5, 4 x 200, learned log-variance bounds) wrapped in ``OneDTransitionRewardModel``
   (input normalisation, delta targets) and trained by its ``ModelTrainer`` with a
   ``BootstrapIterator`` (its PETS recipe). mbrl-lib is not a safenav dependency: point
-  ``--mbrl-path`` at a throw-away install (its pins, hydra-core 1.0.3 in particular, do
-  not import on Python 3.11; see the report), and a row records why when it fails;
+  ``--mbrl-path`` at a throw-away install, and a row records why when it fails. Its
+  pins do not import on Python 3.11: hydra-core 1.0.3 fails at ``import hydra`` with
+  "ValueError: mutable default <class 'hydra.conf.JobConf.JobConfig.OverrideDirname'>
+  for field override_dirname is not allowed: use default_factory". What works (the
+  models need no gym): ``pip download mbrl==0.2.0 --no-deps``, unzip the wheel into
+  ``/tmp/mbrl-target2``, then ``pip install --no-deps --target /tmp/mbrl-target2
+  hydra-core==1.3.2 omegaconf==2.3.0 antlr4-python3-runtime==4.9.3 PyYAML termcolor``;
 - ``plain``: five ``nn.Sequential`` Gaussian MLPs written here, ``nn.GaussianNLLLoss``,
   per-member bootstrap, z-scored inputs and residual targets, best epoch by validation
   NLL.
