@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 
 import numpy as np
 import pytest
@@ -204,3 +205,51 @@ def test_deploy_compares_settings_on_the_same_seeds(tmp_path, capsys) -> None:
     assert driven["w_D=0"] != driven["+w_D=50"], rows
     with pytest.raises(ConfigError, match="disagreement_weights"):
         run_deployment_comparison(checkpoint, disagreement_weights=[0.0], scenario="flat")
+
+
+def test_deploy_target_speeds_and_percentile_reject(tmp_path, capsys) -> None:
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        checkpoint = save_checkpoint(PENN(), tmp_path / "m.safetensors")
+    args = ["dynamics", "deploy", "--checkpoint", str(checkpoint), "--scenario", "flat"]
+    args += ["--runs", "2", "--max-steps", "12", "--num-samples", "32"]
+    args += ["--disagreement-weight", "5", "--target-speed", "2", "12", "--speed-weight", "3"]
+    args += ["--reject-percentile", "90", "--out", str(tmp_path / "d.csv"), "--quiet"]
+    assert main(args) == 0
+    with open(tmp_path / "d.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    means = [row for row in rows if row["seed"] == "mean"]
+    # One comparison per target speed, each with its own percentile threshold.
+    assert [(row["target_speed_mps"], row["setting"][:13]) for row in means] == [
+        ("2", "w_D=0"),
+        ("2", "+w_D=5"),
+        ("2", "+w_D=5 reject"),
+        ("12", "w_D=0"),
+        ("12", "+w_D=5"),
+        ("12", "+w_D=5 reject"),
+    ]
+    assert all(row["scenario"] == "flat" and row["speed_weight"] == "3" for row in rows)
+    assert all(row["termination"].startswith("2 runs: max_steps 2") for row in means)
+    for speed in ("2", "12"):
+        runs = [r for r in rows if r["target_speed_mps"] == speed and r["seed"] != "mean"]
+        base = [r for r in runs if r["setting"] == "w_D=0"]
+        label = next(r["setting"] for r in runs if "reject" in r["setting"])
+        assert label.endswith("(p90)")
+        threshold = float(label.split("reject>")[1].split()[0])
+        # The 90th percentile of the w_D = 0 per-step JRDs lies within their range.
+        assert 0 < threshold <= max(float(r["max_jrd"]) for r in base) * 1.001
+        rejects = {float(r["disagreement_reject"]) for r in runs if "reject" in r["setting"]}
+        assert len(rejects) == 1 and rejects.pop() == pytest.approx(threshold, rel=5e-3)
+    # The target reaches the controller: the same seeds drive differently.
+    driven = {
+        r["target_speed_mps"]: r["distance_m"]
+        for r in rows
+        if r["setting"] == "w_D=0" and r["seed"] == "0"
+    }
+    assert driven["2"] != driven["12"], rows
+    with pytest.raises(ConfigError, match="target_speed_mps"):
+        run_deployment_comparison(checkpoint, scenario="flat", target_speed_mps=-1.0)
+    with pytest.raises(ConfigError, match="speed_weight"):
+        run_deployment_comparison(checkpoint, scenario="flat", speed_weight=math.nan)
+    with pytest.raises(ConfigError, match="reject_percentile"):
+        run_deployment_comparison(checkpoint, scenario="flat", reject_percentile=100.0)

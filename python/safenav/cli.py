@@ -291,26 +291,35 @@ def _dynamics_deploy(args: argparse.Namespace) -> int:
     from safenav.dynamics.experiments import run_deployment_comparison
 
     _torch_one_thread(args)
-    results = run_deployment_comparison(
-        args.checkpoint,
-        seed=args.seed,
-        scenario=args.scenario,
-        disagreement_weights=args.disagreement_weight,
-        disagreement_reject=args.disagreement_reject,
-        num_runs=args.runs,
-        max_steps=args.max_steps,
-        num_samples=args.num_samples,
-        num_threads=args.num_threads,
-        log=None if args.quiet else lambda line: print(line, flush=True),
-    )
+    results = []
+    # One comparison per (scenario, target speed), all in one table and one CSV.
+    for scenario in args.scenario:
+        for target_speed in args.target_speed or [None]:
+            results += run_deployment_comparison(
+                args.checkpoint,
+                seed=args.seed,
+                scenario=scenario,
+                disagreement_weights=args.disagreement_weight,
+                disagreement_reject=args.disagreement_reject,
+                reject_percentile=args.reject_percentile,
+                num_runs=args.runs,
+                max_steps=args.max_steps,
+                num_samples=args.num_samples,
+                num_threads=args.num_threads,
+                target_speed_mps=target_speed,
+                speed_weight=args.speed_weight,
+                log=None if args.quiet else lambda line: print(line, flush=True),
+            )
     print(
-        f"{'setting':28s} {'mean JRD':>9s} {'failures':>8s} {'goals':>6s} {'speed m/s':>9s}"
-        "  terminations"
+        f"{'scenario':10s} {'v* m/s':>6s} {'setting':34s} {'mean JRD':>9s} {'failures':>8s} "
+        f"{'goals':>6s} {'speed m/s':>9s}  terminations"
     )
     for r in results:
         runs = len(r.terminations)
+        target = "default" if r.target_speed_mps is None else f"{r.target_speed_mps:g}"
         print(
-            f"{r.label:28s} {np.nanmean(r.mean_jrd):9.5f} {r.failures:5d}/{runs:<2d} "
+            f"{r.scenario:10s} {target:>6s} {r.label:34s} {np.nanmean(r.mean_jrd):9.5f} "
+            f"{r.failures:5d}/{runs:<2d} "
             f"{r.goals:3d}/{runs:<2d} {np.mean(r.mean_speed_mps):9.2f}  "
             f"{', '.join(r.terminations)}"
         )
@@ -403,11 +412,30 @@ def _add_dynamics(commands: argparse._SubParsersAction[argparse.ArgumentParser])
         "deploy", help="closed loop with the learned PENN: w_D = 0 vs +w_D (deployment)"
     )
     deploy.add_argument("--checkpoint", required=True)
-    deploy.add_argument("--scenario", default="q2")
+    deploy.add_argument(
+        "--scenario", nargs="+", default=["q2"], help="one or more scenarios, each compared"
+    )
+    deploy.add_argument(
+        "--target-speed",
+        type=float,
+        nargs="+",
+        default=None,
+        help="the Speed cost's target in m/s, one or more (default: the core's 8.33)",
+    )
+    deploy.add_argument(
+        "--speed-weight", type=float, default=None, help="the Speed cost's weight (default 1)"
+    )
     deploy.add_argument(
         "--disagreement-weight", type=float, nargs="+", default=[5.0], help="one or more w_D"
     )
     deploy.add_argument("--disagreement-reject", type=float, default=None)
+    deploy.add_argument(
+        "--reject-percentile",
+        type=float,
+        default=None,
+        help="also the first w_D with a reject threshold at this percentile of the "
+        "per-step JRD along the w_D = 0 paths",
+    )
     deploy.add_argument("--runs", type=int, default=2)
     deploy.add_argument("--max-steps", type=int, default=400)
     deploy.add_argument("--num-samples", type=int, default=512)

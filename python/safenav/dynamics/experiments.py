@@ -705,11 +705,15 @@ class DeploymentResult:
     """One controller setting driven over several seeds; per run (tuples in seed order):
     the termination, the learned model's mean and max one-step JRD on the transitions
     actually driven (its disagreement along the path), the mean forward speed, the
-    distance driven, and the steps."""
+    distance driven, and the steps. ``target_speed_mps`` and ``speed_weight``: the Speed
+    cost's target and weight the controller was given (None: the core's defaults)."""
 
     label: str
     disagreement_weight: float
     disagreement_reject: float | None
+    scenario: str = ""
+    target_speed_mps: float | None = None
+    speed_weight: float | None = None
     seeds: tuple[int, ...]
     terminations: tuple[str, ...]
     mean_jrd: tuple[float, ...]
@@ -728,6 +732,13 @@ class DeploymentResult:
         """Runs that reached the goal."""
         return sum(t == "goal_reached" for t in self.terminations)
 
+    def termination_counts(self) -> dict[str, int]:
+        """How many runs ended each way, most frequent first (failures by kind)."""
+        counts: dict[str, int] = {}
+        for t in self.terminations:
+            counts[t] = counts.get(t, 0) + 1
+        return dict(sorted(counts.items(), key=lambda item: (-item[1], item[0])))
+
 
 def run_deployment_comparison(
     checkpoint: str | os.PathLike[str],
@@ -741,14 +752,23 @@ def run_deployment_comparison(
     num_samples: int = 512,
     horizon_steps: int = 30,
     num_threads: int | None = None,
+    target_speed_mps: float | None = None,
+    speed_weight: float | None = None,
+    reject_percentile: float | None = None,
     log: Any = None,
 ) -> list[DeploymentResult]:
     """Drives ``scenario`` closed loop (``safenav.sim.drive``: ground-truth geometry
     costmap, reference path) with the checkpoint's PENN in the controller, in
     ``"deploy"`` mode: w_D = 0 against each of ``disagreement_weights`` (and, when
     ``disagreement_reject`` is given, the first weight plus that reject threshold),
-    over ``num_runs`` seeds from ``seed`` (the same seeds for every setting). ``log``
-    gets one line per run."""
+    over ``num_runs`` seeds from ``seed`` (the same seeds for every setting).
+    ``target_speed_mps``: the Speed cost's target (None: the core's default, 8.33 m/s);
+    above what the training data covers it pushes the car out of the model's support,
+    where the comparison is tested; ``speed_weight``: that cost's weight (None: the
+    core's 1.0). ``reject_percentile``: one more setting, the first
+    weight with a reject threshold at that percentile of the per-step JRD along the
+    w_D = 0 runs' paths (a threshold the unpenalised car itself rarely exceeds).
+    ``log`` gets one line per run."""
     import torch
 
     from safenav.control import WHEEL_FOOTPRINT_M, Controller, ControllerConfig
@@ -761,6 +781,21 @@ def run_deployment_comparison(
     weights = [float(w) for w in disagreement_weights]
     if not weights or any(not math.isfinite(w) or w <= 0 for w in weights):
         raise ConfigError(f"disagreement_weights: expected numbers > 0, got {weights}")
+    if target_speed_mps is not None and not (
+        math.isfinite(target_speed_mps) and target_speed_mps > 0
+    ):
+        raise ConfigError(f"target_speed_mps: expected a number > 0, got {target_speed_mps}")
+    if reject_percentile is not None and not 0 < reject_percentile < 100:
+        raise ConfigError(
+            f"reject_percentile: expected a number in (0, 100), got {reject_percentile}"
+        )
+    base_weights = CostWeights()
+    if target_speed_mps is not None:
+        base_weights = replace(base_weights, target_speed_mps=target_speed_mps)
+    if speed_weight is not None:
+        if not (math.isfinite(speed_weight) and speed_weight >= 0):
+            raise ConfigError(f"speed_weight: expected a number >= 0, got {speed_weight}")
+        base_weights = replace(base_weights, speed=speed_weight)
     model, _ = load_checkpoint(checkpoint)
     dynamics = EnsembleDynamics.from_checkpoint(checkpoint)
     settings: list[tuple[str, float, float | None]] = [("w_D=0", 0.0, None)]
@@ -768,9 +803,16 @@ def run_deployment_comparison(
     if disagreement_reject is not None:
         label = f"+w_D={weights[0]:g} reject>{disagreement_reject:g}"
         settings.append((label, weights[0], disagreement_reject))
+    if reject_percentile is not None:
+        # NaN marks the threshold to take from the w_D = 0 runs (driven first).
+        settings.append(("", weights[0], math.nan))
+    baseline_jrd: list[np.ndarray[Any, Any]] = []
     seeds = tuple(seed + run for run in range(num_runs))
     results = []
     for label, weight, reject in settings:
+        if reject is not None and math.isnan(reject) and reject_percentile is not None:
+            reject = float(np.percentile(np.concatenate(baseline_jrd), reject_percentile))
+            label = f"+w_D={weights[0]:g} reject>{reject:.3g} (p{reject_percentile:g})"
         terminations, jrds, max_jrds, speeds, distances, steps = [], [], [], [], [], []
         for run_seed in seeds:
             config = ControllerConfig(
@@ -782,7 +824,7 @@ def run_deployment_comparison(
                 mode="deploy",
                 num_threads=num_threads,
                 footprint_m=WHEEL_FOOTPRINT_M,
-                weights=CostWeights(disagreement=weight, disagreement_reject=reject),
+                weights=replace(base_weights, disagreement=weight, disagreement_reject=reject),
             )
             drive_log = drive(
                 scenario, Controller(dynamics, config=config), seed=run_seed, max_steps=max_steps
@@ -806,6 +848,8 @@ def run_deployment_comparison(
                 per_step = jensen_renyi_divergence(
                     mu_net.numpy(), torch.exp(2.0 * log_std_net).numpy()
                 ).astype(np.float64)
+                if weight == 0:
+                    baseline_jrd.append(per_step)
                 jrds.append(float(per_step.mean()))
                 max_jrds.append(float(per_step.max()))
             else:
@@ -821,6 +865,9 @@ def run_deployment_comparison(
                 label=label,
                 disagreement_weight=weight,
                 disagreement_reject=reject,
+                scenario=scenario,
+                target_speed_mps=target_speed_mps,
+                speed_weight=speed_weight,
                 seeds=seeds,
                 terminations=tuple(terminations),
                 mean_jrd=tuple(jrds),
@@ -835,7 +882,9 @@ def run_deployment_comparison(
 
 def write_deployment_csv(results: Sequence[DeploymentResult], path: str | os.PathLike[str]) -> Path:
     """One row per setting and seed, then one ``mean`` row per setting (failures and
-    goals as counts over its runs), atomically."""
+    goals as counts over its runs, its termination the count of each kind), atomically.
+    ``scenario``, ``target_speed_mps`` and ``speed_weight`` (empty: the core's default)
+    come last, so several comparisons can share one file."""
     buffer = io.StringIO()
     writer = csv.writer(buffer)
     writer.writerow(
@@ -852,8 +901,15 @@ def write_deployment_csv(results: Sequence[DeploymentResult], path: str | os.Pat
             "mean_speed_mps",
             "distance_m",
             "steps",
+            "scenario",
+            "target_speed_mps",
+            "speed_weight",
         ]
     )
+
+    def speed(r: DeploymentResult) -> list[str]:
+        return ["" if v is None else f"{v:g}" for v in (r.target_speed_mps, r.speed_weight)]
+
     for r in results:
         reject = "" if r.disagreement_reject is None else f"{r.disagreement_reject:g}"
         for index, run_seed in enumerate(r.seeds):
@@ -872,6 +928,8 @@ def write_deployment_csv(results: Sequence[DeploymentResult], path: str | os.Pat
                     f"{r.mean_speed_mps[index]:.4f}",
                     f"{r.distance_m[index]:.2f}",
                     r.steps[index],
+                    r.scenario,
+                    *speed(r),
                 ]
             )
     for r in results:
@@ -882,7 +940,8 @@ def write_deployment_csv(results: Sequence[DeploymentResult], path: str | os.Pat
                 f"{r.disagreement_weight:g}",
                 reject,
                 "mean",
-                f"{len(r.seeds)} runs",
+                f"{len(r.seeds)} runs: "
+                + ", ".join(f"{kind} {n}" for kind, n in r.termination_counts().items()),
                 r.failures,
                 r.goals,
                 f"{np.nanmean(r.mean_jrd):.6g}",
@@ -890,6 +949,8 @@ def write_deployment_csv(results: Sequence[DeploymentResult], path: str | os.Pat
                 f"{np.mean(r.mean_speed_mps):.4f}",
                 f"{np.mean(r.distance_m):.2f}",
                 f"{np.mean(r.steps):.1f}",
+                r.scenario,
+                *speed(r),
             ]
         )
     return _write_text(Path(path), buffer.getvalue())
