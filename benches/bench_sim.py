@@ -1,8 +1,9 @@
 """End-to-end simulator benchmark, all figures measured in this run:
 
 - `OffroadEnv` steps/s and real-time factor on the Q2 course with the LiDAR at 10 Hz
-  (128 x 1024) and the IMU at 200 Hz (every physics step), against physics + IMU alone
-  (the same env without LiDAR) and the bare `_core.Simulator` loop without the env;
+  (128 x 1024) and the IMU at 100 Hz (physics at 200 Hz), against physics + IMU alone
+  (the same env without LiDAR) and the bare `_core.Simulator` loops without the env
+  (with and without the LiDAR: the difference to the env is the Python per-step cost);
 - one 128 x 1024 LiDAR sweep (Rust, rayon) against a numpy heightfield ray marcher
   written here for the comparison (same rays, same terrain): ms per sweep, rays/s and
   the ratio.
@@ -107,31 +108,39 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=200, help="env steps (0.1 s each)")
     parser.add_argument("--columns", type=int, default=1024)
+    parser.add_argument("--imu-rate-hz", type=float, default=100.0)
     args = parser.parse_args()
     scenario = get_scenario("q2")
     print(f"machine: {os.cpu_count()} CPUs; scenario q2 (0.1 m grid); {args.steps} env steps")
 
-    with_lidar = OffroadEnv(scenario, config=SimConfig(lidar_columns=args.columns))
-    physics = OffroadEnv(scenario, config=SimConfig(lidar_columns=None))
+    imu_hz = args.imu_rate_hz
+    with_lidar = OffroadEnv(
+        scenario, config=SimConfig(lidar_columns=args.columns, imu_rate_hz=imu_hz)
+    )
+    physics = OffroadEnv(scenario, config=SimConfig(lidar_columns=None, imu_rate_hz=imu_hz))
     drive(with_lidar, 5)
     drive(physics, 5)
     secs_lidar = drive(with_lidar, args.steps)
     secs_physics = drive(physics, args.steps)
+    secs_bare_lidar = bare_loop(with_lidar, args.steps)
     secs_bare = bare_loop(physics, args.steps)
     sim_secs = args.steps * with_lidar.dt_secs
+
+    def line(label: str, secs: float) -> None:
+        print(
+            f"{label:44s} {args.steps / secs:8.1f} steps/s, real-time factor "
+            f"{sim_secs / secs:6.1f}x"
+        )
+
+    line(f"env, LiDAR 10 Hz 128x{args.columns} + IMU {imu_hz:.0f} Hz:", secs_lidar)
+    line(f"env, physics + IMU {imu_hz:.0f} Hz only:", secs_physics)
+    line("bare _core.Simulator loop with LiDAR (no env):", secs_bare_lidar)
+    line("bare _core.Simulator loop, physics (no env):", secs_bare)
     print(
-        f"env, LiDAR 10 Hz 128x{args.columns} + IMU 200 Hz: {args.steps / secs_lidar:8.1f} "
-        f"steps/s, real-time factor {sim_secs / secs_lidar:6.1f}x"
+        f"LiDAR share of the env step: {1 - secs_physics / secs_lidar:.0%}; Python env "
+        f"overhead per step: {(secs_lidar - secs_bare_lidar) / args.steps * 1e3:.2f} ms with "
+        f"LiDAR, {(secs_physics - secs_bare) / args.steps * 1e3:.2f} ms without"
     )
-    print(
-        f"env, physics + IMU only:               {args.steps / secs_physics:8.1f} steps/s, "
-        f"real-time factor {sim_secs / secs_physics:6.1f}x"
-    )
-    print(
-        f"bare _core.Simulator loop (no env):    {args.steps / secs_bare:8.1f} steps/s, "
-        f"real-time factor {sim_secs / secs_bare:6.1f}x"
-    )
-    print(f"LiDAR share of the env step: {1 - secs_physics / secs_lidar:.0%}")
 
     # One sweep from a sensor pose on the course, Rust vs numpy, the same rays.
     terrain = _core.Terrain(scenario.terrain_dict(), seed=scenario.terrain_seed or 0)

@@ -132,7 +132,7 @@ class Controller:
 def jensen_renyi_divergence(means: _F32, variances: _F32) -> _F32: ...
 def default_config() -> dict[str, Any]: ...
 
-_Sweep = tuple[_F32, _F32, int]
+_Sweep = tuple[_F32, _F32, int, int]  # (padded points, pose, index, count)
 
 @final
 class Terrain:

@@ -19,7 +19,8 @@ Observation (`Dict`, fixed shapes as Gymnasium needs):
   episode that ended inside the step; all zero after `reset`).
 - `imu_count` (Discrete): valid rows of `imu`.
 - with a LiDAR: `lidar_points` `(channels * columns, 4)` float32 `[x, y, z,
-  intensity]` in the sensor frame, the latest sweep padded with zeros; `lidar_count`
+  intensity]` in the sensor frame, the latest sweep padded with zeros (read-only: the
+  same array until the next sweep, copy it to modify it); `lidar_count`
   (Discrete) its valid rows; `lidar_new` (Discrete(2)) 1 when a sweep completed during
   this step (always after `reset`); `lidar_pose` `(7,)` float32 world_from_sensor `[x,
   y, z, qx, qy, qz, qw]` of that sweep.
@@ -288,11 +289,8 @@ class OffroadEnv(gym.Env[dict[str, Any], FloatArray]):
         self._arc_m = self._progress.reset(state[:2].astype(np.float64))
         self._trajectory = [state[:2].copy()]
         self.last_truth = self.sim.truth()[None, :]
-        self.last_sweeps = []
         sweep = self.sim.sweep_now()
-        if sweep is not None:
-            self.last_sweeps = [sweep]
-            self._set_sweep(sweep)
+        self._take_sweeps([] if sweep is None else [sweep])
         obs = self._observation(
             state, np.zeros((0, len(IMU_COLUMNS)), np.float32), sweep is not None
         )
@@ -313,9 +311,7 @@ class OffroadEnv(gym.Env[dict[str, Any], FloatArray]):
         state: FloatArray = out["state"]
         imu: FloatArray = out["imu"]
         self.last_truth = out["truth"]
-        self.last_sweeps = out["sweeps"]
-        if self.last_sweeps:
-            self._set_sweep(self.last_sweeps[-1])
+        self._take_sweeps(out["sweeps"])
         termination: str | None = out["termination"]
         arc = self._progress.update(state[:2].astype(np.float64))
         progress = arc - self._arc_m
@@ -375,25 +371,32 @@ class OffroadEnv(gym.Env[dict[str, Any], FloatArray]):
 
     # ---- observation ----
 
-    def _set_sweep(self, sweep: tuple[FloatArray, FloatArray, int]) -> None:
-        points, pose, _ = sweep
-        n = len(points)
-        self._lidar_points[:n] = points
-        self._lidar_points[n : self._lidar_count] = 0.0
-        self._lidar_count = n
-        self._lidar_pose = pose
+    def _take_sweeps(self, sweeps: list[tuple[FloatArray, FloatArray, int, int]]) -> None:
+        """Keeps the step's sweeps. Rust pads each to the observation's fixed
+        `(max_points, 4)` with the GIL released, so the observation is that array itself
+        (read-only, shared by the observations until the next sweep) and `last_sweeps`
+        holds views of it: no copy of the ~2 MB sweep per step in Python."""
+        self.last_sweeps = []
+        for padded, pose, index, count in sweeps:
+            padded.flags.writeable = False
+            pose.flags.writeable = False
+            self.last_sweeps.append((padded[:count], pose, int(index)))
+            self._lidar_points, self._lidar_count, self._lidar_pose = padded, count, pose
 
     def _observation(self, state: FloatArray, imu: FloatArray, new_sweep: bool) -> dict[str, Any]:
-        padded = np.zeros((self.samples_per_step, len(IMU_COLUMNS)), np.float32)
-        padded[: len(imu)] = imu
+        if len(imu) == self.samples_per_step:
+            padded = imu  # a fresh array from Rust: no padding, no copy
+        else:
+            padded = np.zeros((self.samples_per_step, len(IMU_COLUMNS)), np.float32)
+            padded[: len(imu)] = imu
         obs: dict[str, Any] = {
-            "state": state.astype(np.float32),
+            "state": state,
             "imu": padded,
             "imu_count": np.int64(len(imu)),
         }
         if self.max_points:
-            obs["lidar_points"] = self._lidar_points.copy()
+            obs["lidar_points"] = self._lidar_points
             obs["lidar_count"] = np.int64(self._lidar_count)
             obs["lidar_new"] = np.int64(new_sweep)
-            obs["lidar_pose"] = self._lidar_pose.astype(np.float32)
+            obs["lidar_pose"] = self._lidar_pose
         return obs

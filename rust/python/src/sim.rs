@@ -534,16 +534,40 @@ fn termination_name(t: Option<Termination>) -> Option<&'static str> {
     })
 }
 
-/// `(points (N, 4) float32, world_from_sensor (7,) [x, y, z, qx, qy, qz, qw], index)`.
-fn sweep_tuple<'py>(
-    py: Python<'py>,
-    sweep: LidarSweep,
-) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, u64)> {
-    let flat: Vec<f32> = sweep.points_in_sensor.into_iter().flatten().collect();
+/// A sweep ready to cross into Python: its points flattened and zero-padded to the
+/// LiDAR's `channels * columns` rows (built with the GIL released), so the env's
+/// fixed-shape observation is this one array and needs no copy on the Python side.
+struct FlatSweep {
+    points: Vec<f32>,
+    count: usize,
+    pose: [f32; 7],
+    index: u64,
+}
+
+fn flatten_sweep(sweep: LidarSweep, rows: usize) -> FlatSweep {
+    let count = sweep.points_in_sensor.len();
+    let rows = rows.max(count);
+    let mut points = Vec::with_capacity(rows * 4);
+    points.extend(sweep.points_in_sensor.iter().flatten());
+    points.resize(rows * 4, 0.0);
+    FlatSweep {
+        points,
+        count,
+        pose: pose7(&sweep.world_from_sensor),
+        index: sweep.sweep_index,
+    }
+}
+
+/// `(points (channels * columns, 4) float32, zero past count, world_from_sensor (7,)
+/// [x, y, z, qx, qy, qz, qw], index, count)`.
+type SweepTuple<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>, u64, usize);
+
+fn sweep_tuple<'py>(py: Python<'py>, sweep: FlatSweep) -> PyResult<SweepTuple<'py>> {
     Ok((
-        array2(py, flat, 4)?,
-        PyArray1::from_vec(py, pose7(&sweep.world_from_sensor).to_vec()).into_any(),
-        sweep.sweep_index,
+        array2(py, sweep.points, 4)?,
+        PyArray1::from_vec(py, sweep.pose.to_vec()).into_any(),
+        sweep.index,
+        sweep.count,
     ))
 }
 
@@ -753,6 +777,15 @@ pub struct PySimulator {
     inner: Simulator,
 }
 
+impl PySimulator {
+    /// Rows of a padded sweep: the LiDAR's `channels * columns` (0 without one).
+    fn max_lidar_points(&self) -> usize {
+        self.inner
+            .lidar()
+            .map_or(0, |l| l.config().channels * l.config().columns)
+    }
+}
+
 #[pymethods]
 impl PySimulator {
     #[new]
@@ -783,8 +816,9 @@ impl PySimulator {
 
     /// One control period under `action` `(2,)` `[steer_rad, speed_cmd_mps]`.
     ///
-    /// Returns a dict: `state` (6,), `imu` (n, 10) (`IMU_COLUMNS`), `truth` (n, 22)
-    /// (`TRUTH_COLUMNS`), `sweeps` (list of `(points (N, 4), pose (7,), index)`),
+    /// Returns a dict: `state` (6,), `imu` (n, 10) (`IMU_COLUMNS`), `truth` (m, 22)
+    /// (`TRUTH_COLUMNS`), `sweeps` (list of `(points (channels * columns, 4) zero past
+    /// count, pose (7,), index, count)`),
     /// `termination` (str or None), `applied_action` (2,), `clamped` (bool),
     /// `time_secs`, `travel_m`.
     fn step<'py>(
@@ -799,15 +833,20 @@ impl PySimulator {
             "(2,) [steer_rad, speed_cmd_mps]",
         )?;
         let action = [a[0], a[1]];
+        let rows = self.max_lidar_points();
         let inner = &mut self.inner;
-        let (out, imu, truth) = py
+        let (out, imu, truth, flat_sweeps) = py
             .detach(|| {
-                inner.step(action).map(|out| {
+                inner.step(action).map(|mut out| {
                     let mut imu = Vec::with_capacity(out.imu.len() * IMU_COLUMNS.len());
                     out.imu.iter().for_each(|s| imu_row(s, &mut imu));
                     let mut truth = Vec::with_capacity(out.states.len() * TRUTH_COLUMNS.len());
                     out.states.iter().for_each(|s| truth_row(s, &mut truth));
-                    (out, imu, truth)
+                    let sweeps: Vec<FlatSweep> = std::mem::take(&mut out.sweeps)
+                        .into_iter()
+                        .map(|s| flatten_sweep(s, rows))
+                        .collect();
+                    (out, imu, truth, sweeps)
                 })
             })
             .into_py_result()?;
@@ -819,7 +858,7 @@ impl PySimulator {
         d.set_item("imu", array2(py, imu, IMU_COLUMNS.len())?)?;
         d.set_item("truth", array2(py, truth, TRUTH_COLUMNS.len())?)?;
         let sweeps = PyList::empty(py);
-        for s in out.sweeps {
+        for s in flat_sweeps {
             sweeps.append(sweep_tuple(py, s)?)?;
         }
         d.set_item("sweeps", sweeps)?;
@@ -834,15 +873,12 @@ impl PySimulator {
         Ok(d)
     }
 
-    /// A sweep from the current pose, `(points (N, 4), pose (7,), index)`, or None
-    /// without a LiDAR.
-    #[allow(clippy::type_complexity)]
-    fn sweep_now<'py>(
-        &self,
-        py: Python<'py>,
-    ) -> PyResult<Option<(Bound<'py, PyAny>, Bound<'py, PyAny>, u64)>> {
+    /// A sweep from the current pose, `(points (channels * columns, 4) zero past count,
+    /// pose (7,), index, count)`, or None without a LiDAR.
+    fn sweep_now<'py>(&self, py: Python<'py>) -> PyResult<Option<SweepTuple<'py>>> {
+        let rows = self.max_lidar_points();
         let inner = &self.inner;
-        match py.detach(|| inner.sweep_now()) {
+        match py.detach(|| inner.sweep_now().map(|s| flatten_sweep(s, rows))) {
             None => Ok(None),
             Some(s) => sweep_tuple(py, s).map(Some),
         }
