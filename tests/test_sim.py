@@ -150,14 +150,47 @@ def test_env_sweep_points_lie_on_the_ground_below_the_sensor() -> None:
     assert not obs["lidar_points"][n:].any()
 
 
-def test_imu_at_rest_reads_plus_g_on_z() -> None:
+def test_at_rest_the_car_settles_at_its_rest_height_and_the_imu_reads_plus_g() -> None:
     env = OffroadEnv("flat", config=NO_LIDAR_IDEAL)
     env.reset(seed=0)
     for _ in range(30):
-        obs, *_ = env.step([0.0, 0.0])
+        obs, _, _, _, info = env.step([0.0, 0.0])
     imu = obs["imu"]
     assert abs(imu[:, FZ].mean() - 9.81) < 0.02
     assert np.abs(imu[:, 1:3]).max() < 0.02
+    # The CoM at the vehicle's rest height (0.8 m by default) above the flat ground,
+    # level, all four wheels down.
+    truth = info["ground_truth"][-1]
+    column = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
+    assert abs(truth[column["z_m"]] - 0.8) < 0.01
+    assert abs(truth[column["roll_rad"]]) < 1e-3 and abs(truth[column["pitch_rad"]]) < 1e-3
+    assert truth[column["wheels_in_contact"]] == 4
+
+
+def test_steady_turning_radius_matches_the_steering_angle() -> None:
+    # Tolerance 5 %: at 2 m/s tyre slip is small, so the CoM circles at the kinematic
+    # radius sqrt(R^2 + b^2), R = wheelbase / tan(steer), b = 1.4 m (CoM ahead of the
+    # rear axle: wheelbase 2.7 m - 1.3 m CoM to front axle).
+    scenario = SimScenario(
+        name="turning_ground",
+        terrain=TerrainSpec(
+            size_xy_m=(100.0, 100.0), origin_xy_m=(-50.0, -50.0), classes=(IDEAL_CLASS,)
+        ),
+        course=Course(centreline_xy_m=((-40.0, 0.0), (40.0, 0.0)), half_width_m=60.0),
+        start=StartPose(xy_m=(0.0, -30.0), speed_mps=2.0),
+    )
+    env = OffroadEnv(scenario, config=NO_LIDAR_IDEAL)
+    for steer in (0.1, 0.25):
+        env.reset(seed=0)
+        radii = []
+        for k in range(150):
+            obs, _, terminated, _, _ = env.step([steer, 2.0])
+            assert not terminated
+            if k >= 100:
+                _, _, _, vx, vy, yaw_rate = obs["state"]
+                radii.append(math.hypot(vx, vy) / yaw_rate)
+        expected = math.hypot(2.7 / math.tan(steer), 1.4)
+        assert abs(np.mean(radii) - expected) < 0.05 * expected, (steer, np.mean(radii), expected)
 
 
 def test_straight_driving_reaches_the_commanded_speed() -> None:
