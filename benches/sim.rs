@@ -1,7 +1,9 @@
 //! Simulator benchmarks: one physics step of the car on the Q2-like course (reported
-//! as a real-time factor), one 128 x 1024 LiDAR sweep with the block-max caster
-//! (rays/s), the same sweep with parry's heightfield cast, and a plain-Rust bilinear
-//! ray marcher over the same rays as the baseline, all measured in the same run. Ratios, not absolute times, are the point.
+//! as a real-time factor); one 128 x 1024 LiDAR sweep with the column-coherent caster
+//! (rays/s) on the rayon pool, on one thread, and from a rolled and pitched sensor;
+//! the same sweep with one independent block-max cast per ray, with parry's
+//! heightfield cast, and with a plain-Rust bilinear ray marcher as the baseline, all
+//! measured in the same run. Ratios, not absolute times, are the point.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -68,6 +70,40 @@ fn sensor_pose() -> Pose {
     )
 }
 
+/// A sensor rolled 3 degrees and pitched 4 degrees, as on rough ground.
+fn tilted_pose() -> Pose {
+    let level = sensor_pose();
+    Pose::from_parts(
+        level.translation,
+        level.rotation
+            * rapier3d::math::Rotation::from_rotation_y(4f32.to_radians())
+            * rapier3d::math::Rotation::from_rotation_x(3f32.to_radians()),
+    )
+}
+
+/// CPU time this thread has run, from the kernel's schedstat (ns; Linux only, None
+/// elsewhere). On this shared machine wall time includes waiting for a core; CPU time
+/// of a one-thread sweep is the closer estimate of an unloaded sweep.
+fn thread_cpu_secs() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
+}
+
+/// Mean CPU seconds per call of `f` on the one-thread pool.
+fn cpu_secs_per(pool: &rayon::ThreadPool, reps: u64, f: &(dyn Fn(u64) + Sync)) -> f64 {
+    pool.install(|| {
+        let t0 = thread_cpu_secs();
+        for k in 0..reps {
+            f(k);
+        }
+        match (t0, thread_cpu_secs()) {
+            (Some(a), Some(b)) => (b - a) / reps as f64,
+            _ => f64::NAN,
+        }
+    })
+}
+
 fn march_sweep(lidar: &Lidar, terrain: &Terrain, max_h: f32, pose: Pose) -> usize {
     let cfg = *lidar.config();
     let origin = pose.translation;
@@ -102,6 +138,11 @@ fn benches(c: &mut Criterion) {
     let lidar = Lidar::new(LidarConfig::default(), 1).expect("lidar");
     let max_h = terrain.heights_m().iter().cloned().fold(f32::MIN, f32::max);
     let pose = sensor_pose();
+    let tilted = tilted_pose();
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("one-thread pool");
 
     let mut group = c.benchmark_group("sim");
     group.throughput(Throughput::Elements(1));
@@ -112,6 +153,15 @@ fn benches(c: &mut Criterion) {
     group.sample_size(20);
     group.bench_function("lidar_128x1024", |b| {
         b.iter(|| black_box(lidar.sweep(&caster, pose, 0)))
+    });
+    group.bench_function("lidar_128x1024_1thread", |b| {
+        b.iter(|| one_thread.install(|| black_box(lidar.sweep(&caster, pose, 0))))
+    });
+    group.bench_function("lidar_128x1024_tilted", |b| {
+        b.iter(|| black_box(lidar.sweep(&caster, tilted, 0)))
+    });
+    group.bench_function("lidar_128x1024_per_ray", |b| {
+        b.iter(|| black_box(lidar.sweep_per_ray(&caster, pose, 0)))
     });
     group.sample_size(10);
     group.bench_function("lidar_128x1024_parry", |b| {
@@ -132,6 +182,29 @@ fn benches(c: &mut Criterion) {
         hits = lidar.sweep(&caster, pose, k).points_in_sensor.len();
     }
     let sweep_secs = t0.elapsed().as_secs_f64() / reps as f64;
+    let time_reps = |f: &dyn Fn(u64) -> usize| {
+        let t0 = Instant::now();
+        let mut n = 0;
+        for k in 0..reps {
+            n = f(k);
+        }
+        (t0.elapsed().as_secs_f64() / reps as f64, n)
+    };
+    let (one_secs, _) =
+        time_reps(&|k| one_thread.install(|| lidar.sweep(&caster, pose, k).points_in_sensor.len()));
+    let cpu_sweep = cpu_secs_per(&one_thread, reps, &|k| {
+        black_box(lidar.sweep(&caster, pose, k));
+    });
+    let cpu_tilted = cpu_secs_per(&one_thread, reps, &|k| {
+        black_box(lidar.sweep(&caster, tilted, k));
+    });
+    let cpu_per_ray = cpu_secs_per(&one_thread, reps, &|k| {
+        black_box(lidar.sweep_per_ray(&caster, pose, k));
+    });
+    let (tilted_secs, tilted_hits) =
+        time_reps(&|k| lidar.sweep(&caster, tilted, k).points_in_sensor.len());
+    let (per_ray_secs, per_ray_hits) =
+        time_reps(&|k| lidar.sweep_per_ray(&caster, pose, k).points_in_sensor.len());
     let t0 = Instant::now();
     let parry_hits = lidar
         .sweep_parry(&terrain, &shape, pose, 0)
@@ -148,7 +221,9 @@ fn benches(c: &mut Criterion) {
     let env_secs_per_sim_sec = step_secs / dt as f64 + 10.0 * sweep_secs;
     println!(
         "summary: step {:.1} us -> physics real-time factor {:.0}x ({} Hz); \
-         sweep {:.2} ms = {:.2} Mrays/s ({} returns); parry {:.1} ms ({} returns, {:.1}x slower); \
+         sweep {:.2} ms = {:.2} Mrays/s ({} returns); one thread {:.2} ms = {:.2} Mrays/s; \
+         one-thread CPU time: sweep {:.2} ms, tilted {:.2} ms, per-ray {:.2} ms ({:.1}x); \
+         tilted {:.2} ms ({} returns); per-ray {:.2} ms ({} returns, {:.1}x slower); parry {:.1} ms ({} returns, {:.1}x slower); \
          march {:.2} ms = {:.2} Mrays/s ({} returns, {:.1}x slower); physics + 10 Hz LiDAR real-time factor {:.1}x; \
          rayon threads {}",
         step_secs * 1e6,
@@ -157,6 +232,17 @@ fn benches(c: &mut Criterion) {
         sweep_secs * 1e3,
         rays / sweep_secs / 1e6,
         hits,
+        one_secs * 1e3,
+        rays / one_secs / 1e6,
+        cpu_sweep * 1e3,
+        cpu_tilted * 1e3,
+        cpu_per_ray * 1e3,
+        cpu_per_ray / cpu_sweep,
+        tilted_secs * 1e3,
+        tilted_hits,
+        per_ray_secs * 1e3,
+        per_ray_hits,
+        per_ray_secs / sweep_secs,
         parry_secs * 1e3,
         parry_hits,
         parry_secs / sweep_secs,

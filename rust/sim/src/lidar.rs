@@ -6,10 +6,13 @@
 //! Rays are cast in parallel (rayon, one task per column) straight against the
 //! terrain, not through rapier's query pipeline (not `Sync`, and walking its BVH to
 //! reach the one terrain collider only adds cost; the car is not in the scene, so no
-//! self-hits need masking). The fast path is [`TerrainRayCaster`] (block-max skip);
-//! [`Lidar::sweep_parry`] casts the same rays with parry's heightfield, for checks. Every sample's noise is
-//! a pure function of `(seed, sweep, ray)`, so sweeps are identical for any thread
-//! count. A sweep is instantaneous (no motion distortion within a rotation).
+//! self-hits need masking). The fast path casts each column's 128 beams as one fan
+//! ([`TerrainRayCaster::cast_fan`]: every beam starts where the beam below it hit,
+//! exact for any sensor pose); [`Lidar::sweep_per_ray`] casts every ray on its own
+//! and [`Lidar::sweep_parry`] with parry's heightfield, for checks and benches. Every
+//! sample's noise is a pure function of `(seed, sweep, ray)`, so sweeps are identical
+//! for any thread count. A sweep is instantaneous (no motion distortion within a
+//! rotation): all columns share the pose at the sweep time.
 
 use rayon::prelude::*;
 
@@ -162,8 +165,9 @@ impl Lidar {
             * Pose::from_translation(Vector::from_array(self.config.position_in_body_m))
     }
 
-    /// Casts one sweep from `world_from_sensor` against the terrain with the
-    /// block-max caster (the fast path).
+    /// Casts one sweep from `world_from_sensor` against the terrain: the fast path,
+    /// one [`TerrainRayCaster::cast_fan`] per column (column-coherent, exact: the same
+    /// ranges as [`Self::sweep_per_ray`]).
     pub fn sweep(
         &self,
         caster: &TerrainRayCaster,
@@ -174,7 +178,29 @@ impl Lidar {
             caster.terrain(),
             world_from_sensor,
             sweep_index,
-            |o, d, max| caster.cast_ray(o, d, max),
+            |o, dirs, max, out| {
+                caster.cast_fan(o, dirs, max, out);
+            },
+        )
+    }
+
+    /// The same sweep with one independent [`TerrainRayCaster::cast_ray`] per ray (the
+    /// reference the column-coherent path is checked and benchmarked against).
+    pub fn sweep_per_ray(
+        &self,
+        caster: &TerrainRayCaster,
+        world_from_sensor: Pose,
+        sweep_index: u64,
+    ) -> LidarSweep {
+        self.sweep_with(
+            caster.terrain(),
+            world_from_sensor,
+            sweep_index,
+            |o, dirs, max, out| {
+                for (d, slot) in dirs.iter().zip(out.iter_mut()) {
+                    *slot = caster.cast_ray(o, *d, max);
+                }
+            },
         )
     }
 
@@ -187,17 +213,26 @@ impl Lidar {
         world_from_sensor: Pose,
         sweep_index: u64,
     ) -> LidarSweep {
-        self.sweep_with(terrain, world_from_sensor, sweep_index, |o, d, max| {
-            shape.cast_ray(o, d, max)
-        })
+        self.sweep_with(
+            terrain,
+            world_from_sensor,
+            sweep_index,
+            |o, dirs, max, out| {
+                for (d, slot) in dirs.iter().zip(out.iter_mut()) {
+                    *slot = shape.cast_ray(o, *d, max);
+                }
+            },
+        )
     }
 
+    /// `cast_column(origin, world_dirs, max_range, hits)` fills one column's hits
+    /// (time of impact, normal), channels top to bottom.
     fn sweep_with(
         &self,
         terrain: &Terrain,
         world_from_sensor: Pose,
         sweep_index: u64,
-        cast: impl Fn(Vector, Vector, f32) -> Option<(f32, Vector)> + Sync,
+        cast_column: impl Fn(Vector, &[Vector], f32, &mut [Option<(f32, Vector)>]) + Sync,
     ) -> LidarSweep {
         let cfg = &self.config;
         let channels = cfg.channels;
@@ -207,34 +242,37 @@ impl Lidar {
         let columns: Vec<Vec<(f32, f32)>> = (0..cfg.columns)
             .into_par_iter()
             .map(|col| {
-                (0..channels)
-                    .map(|ch| {
-                        let ray_id = (col * channels + ch) as u64;
-                        let dir_s = self.directions[col * channels + ch];
-                        let dir_w = rot * dir_s;
-                        match cast(origin, dir_w, cfg.max_range_m) {
-                            Some((toi, normal)) if toi >= cfg.min_range_m => {
-                                let key =
-                                    sweep_index.wrapping_mul(0x1_0000_0000).wrapping_add(ray_id);
-                                let b = rng::bits(self.seed, STREAM_LIDAR, key);
-                                if rng::unit_f32(b) < cfg.dropout_probability {
-                                    return (0.0, 0.0);
-                                }
-                                let noise = if cfg.range_noise_std_m > 0.0 {
-                                    cfg.range_noise_std_m
-                                        * rng::normal(self.seed, STREAM_LIDAR + 1, key)
-                                } else {
-                                    0.0
-                                };
-                                let range = (toi + noise).max(cfg.min_range_m);
-                                let hit = origin + dir_w * toi;
-                                let reflectivity =
-                                    terrain.class_properties_at(hit.x, hit.y).reflectivity;
-                                let cos_incidence = normal.dot(dir_w).abs().min(1.0);
-                                (range, reflectivity * cos_incidence)
+                let dirs_w: Vec<Vector> = self.directions[col * channels..(col + 1) * channels]
+                    .iter()
+                    .map(|&d| rot * d)
+                    .collect();
+                let mut hits = vec![None; channels];
+                cast_column(origin, &dirs_w, cfg.max_range_m, &mut hits);
+                hits.iter()
+                    .zip(&dirs_w)
+                    .enumerate()
+                    .map(|(ch, (hit, &dir_w))| match *hit {
+                        Some((toi, normal)) if toi >= cfg.min_range_m => {
+                            let ray_id = (col * channels + ch) as u64;
+                            let key = sweep_index.wrapping_mul(0x1_0000_0000).wrapping_add(ray_id);
+                            let b = rng::bits(self.seed, STREAM_LIDAR, key);
+                            if rng::unit_f32(b) < cfg.dropout_probability {
+                                return (0.0, 0.0);
                             }
-                            _ => (0.0, 0.0),
+                            let noise = if cfg.range_noise_std_m > 0.0 {
+                                cfg.range_noise_std_m
+                                    * rng::normal(self.seed, STREAM_LIDAR + 1, key)
+                            } else {
+                                0.0
+                            };
+                            let range = (toi + noise).max(cfg.min_range_m);
+                            let hit = origin + dir_w * toi;
+                            let reflectivity =
+                                terrain.class_properties_at(hit.x, hit.y).reflectivity;
+                            let cos_incidence = normal.dot(dir_w).abs().min(1.0);
+                            (range, reflectivity * cos_incidence)
                         }
+                        _ => (0.0, 0.0),
                     })
                     .collect()
             })
@@ -474,6 +512,64 @@ mod tests {
                 .install(|| lidar.sweep(&c, pose, 5))
         };
         assert_eq!(in_pool(1), in_pool(3));
+    }
+
+    /// The column-coherent sweep against independent per-ray casts and parry from a
+    /// rolled and pitched sensor over bumps: ranges within 1e-3 m of the per-ray
+    /// caster (bar grazing rays, see `raycast::fan_tests`), within 0.1 m of parry's
+    /// where parry returns.
+    #[test]
+    fn tilted_sweep_matches_per_ray_and_parry() {
+        let spec = TerrainSpec {
+            undulation_amplitude_m: 0.5,
+            undulation_wavelength_m: 7.0,
+            ..TerrainSpec::flat([60.0, 60.0], 0.1)
+        };
+        let t = Terrain::generate(&spec, 4).unwrap();
+        let s = TerrainShape::from_terrain(&t);
+        let c = TerrainRayCaster::new(std::sync::Arc::new(t.clone()));
+        let lidar = Lidar::new(LidarConfig::default(), 3).unwrap();
+        let rot = Rotation::from_rotation_z(0.7)
+            * Rotation::from_rotation_y(0.08)
+            * Rotation::from_rotation_x(-0.06);
+        let pose = Pose::from_parts(Vector::new(2.0, -3.0, t.height_at(2.0, -3.0) + 1.9), rot);
+        let fan = lidar.sweep(&c, pose, 1);
+        let per_ray = lidar.sweep_per_ray(&c, pose, 1);
+        let parry = lidar.sweep_parry(&t, &s, pose, 1);
+        let n = fan.range_image_m.len();
+        let count = |other: &LidarSweep, tol: f32| {
+            fan.range_image_m
+                .iter()
+                .zip(&other.range_image_m)
+                .filter(|(a, b)| (*a - *b).abs() > tol)
+                .count()
+        };
+        assert!(
+            count(&per_ray, 1e-3) * 1000 < n,
+            "{}",
+            count(&per_ray, 1e-3)
+        );
+        // Parry's heightfield cast misses many of these tilted rays outright (a third
+        // here; every hit of ours lies on the surface, see `raycast::fan_tests`), so
+        // compare only where parry returns: it must see nothing that we miss, and
+        // agree on the range where both return.
+        let (mut both, mut parry_only, mut differ) = (0, 0, 0);
+        for (a, b) in fan.range_image_m.iter().zip(&parry.range_image_m) {
+            match (*a > 0.0, *b > 0.0) {
+                (true, true) => {
+                    both += 1;
+                    differ += usize::from((a - b).abs() > 0.1);
+                }
+                (false, true) => parry_only += 1,
+                _ => {}
+            }
+        }
+        assert!(parry_only * 1000 < n, "{parry_only} parry-only returns");
+        assert!(
+            both > n / 10 && differ * 100 < both,
+            "{differ} of {both} differ"
+        );
+        assert!(fan.points_in_sensor.len() > n / 3);
     }
 
     #[test]

@@ -4,6 +4,12 @@
 //! triangles (split along the (0,0)-(1,1) diagonal). Parry's heightfield cast visits
 //! every cell under the ray, which costs ~1000 triangle tests for a grazing 100 m
 //! LiDAR ray on a 0.1 m grid; the block skip removes almost all of them.
+//!
+//! A LiDAR column's beams share an origin and, for a level sensor, one vertical
+//! plane, so [`TerrainRayCaster::cast_fan`] walks them from the lowest beam up, each
+//! starting where the one below it stopped being free: a column costs about one walk
+//! across the map instead of 128 (a Lipschitz bound on the surface keeps this exact
+//! for a rolled or pitched sensor, where the beams fan out sideways).
 
 use std::sync::Arc;
 
@@ -21,6 +27,18 @@ pub struct TerrainRayCaster {
     block_max: Vec<f32>,
     min_height_m: f32,
     max_height_m: f32,
+    /// Largest gradient norm of any triangle: the surface's Lipschitz constant, which
+    /// bounds how much the height can change between two neighbouring beams.
+    max_slope: f32,
+}
+
+/// One ray's walk: the first hit, and how far (in t) the ray is known to run above
+/// the terrain while over the map (the hit's t, or where it leaves the map or its
+/// range); [`TerrainRayCaster::cast_fan`] starts the next beam from there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RayWalk {
+    pub hit: Option<(f32, Vector)>,
+    pub free_until_t: f32,
 }
 
 /// Visits the cells of a `(n_x, n_y)` grid of square cells of side `cell` that the
@@ -37,8 +55,10 @@ fn dda(
     mut visit: impl FnMut(usize, usize, f32, f32) -> bool,
 ) {
     let start = [p[0] + d[0] * t0, p[1] + d[1] * t0];
-    let mut ix = ((start[0] / cell).floor().max(0.0) as usize).min(n.0 - 1);
-    let mut iy = ((start[1] / cell).floor().max(0.0) as usize).min(n.1 - 1);
+    // Truncation is floor for the non-negative values kept by `max` (and avoids a
+    // libm `floorf` call on baseline x86-64, which has no SSE4.1 `roundss`).
+    let mut ix = ((start[0] / cell).max(0.0) as usize).min(n.0 - 1);
+    let mut iy = ((start[1] / cell).max(0.0) as usize).min(n.1 - 1);
     let axis = |i: usize, d: f32, p: f32| -> (f32, f32) {
         if d > 0.0 {
             (((i + 1) as f32 * cell - p) / d, cell / d)
@@ -146,13 +166,31 @@ impl TerrainRayCaster {
         }
         let min_height_m = h.iter().cloned().fold(f32::INFINITY, f32::min);
         let max_height_m = h.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        let res = terrain.resolution_m();
+        let mut max_slope = 0.0f32;
+        for iy in 0..cy {
+            for ix in 0..cx {
+                let (h00, h10) = (h[iy * nx + ix], h[iy * nx + ix + 1]);
+                let (h01, h11) = (h[(iy + 1) * nx + ix], h[(iy + 1) * nx + ix + 1]);
+                // The two triangles of the (0,0)-(1,1) split: (a, b, c) and (a, c, e).
+                let lower = (h10 - h00).hypot(h11 - h10);
+                let upper = (h11 - h01).hypot(h01 - h00);
+                max_slope = max_slope.max(lower.max(upper) / res);
+            }
+        }
         Self {
             terrain,
             blocks_xy: (bx, by),
             block_max,
             min_height_m,
             max_height_m,
+            max_slope,
         }
+    }
+
+    /// The surface's largest slope (rise over run) over all triangles.
+    pub fn max_slope(&self) -> f32 {
+        self.max_slope
     }
 
     pub fn terrain(&self) -> &Arc<Terrain> {
@@ -162,38 +200,252 @@ impl TerrainRayCaster {
     /// First hit of `origin + t * dir` (t in units of |dir|) for t in [0, max_t]: the
     /// time of impact and the upward unit normal of the hit triangle.
     pub fn cast_ray(&self, origin: Vector, dir: Vector, max_t: f32) -> Option<(f32, Vector)> {
+        self.cast_ray_from(origin, dir, 0.0, max_t).hit
+    }
+
+    /// Casts a fan of rays that share one origin, such as the channels of one LiDAR
+    /// column, given from the highest elevation to the lowest; `out[k]` is
+    /// `cast_ray(origin, dirs[k], max_t)`. Beams are walked from the lowest up, and
+    /// each starts where the beam below it stopped being known to be free (see
+    /// [`Self::warm_start_t`]), so one column costs about one walk across the map plus
+    /// a few cells per beam instead of a walk per beam. Returns how many beams started
+    /// past 0 (for tests and profiling).
+    pub fn cast_fan(
+        &self,
+        origin: Vector,
+        dirs: &[Vector],
+        max_t: f32,
+        out: &mut [Option<(f32, Vector)>],
+    ) -> usize {
+        assert_eq!(dirs.len(), out.len(), "one output per direction");
+        let mut warm = 0;
+        // The bound of `warm_start_t` holds only where the lower beam ran over the map.
+        let inside = self.terrain.contains(origin.x, origin.y);
+        let mut below: Option<(Vector, f32)> = None;
+        for (&dir, slot) in dirs.iter().zip(out.iter_mut()).rev() {
+            let t_start = match below {
+                Some((a, free_t)) if inside => self.warm_start_t(a, free_t, dir),
+                _ => 0.0,
+            };
+            warm += usize::from(t_start > 0.0);
+            let walk = self.walk_clearance(origin, dir, t_start, max_t);
+            *slot = walk.hit;
+            below = Some((dir, walk.free_until_t));
+        }
+        warm
+    }
+
+    /// Where beam `b` may start, given that beam `a` from the same origin runs above
+    /// the terrain over the map for t in [0, `a_free_t`). Parametrise both by the
+    /// distance `s` along `a`'s horizontal direction `c`: `a` is at height
+    /// `z0 + tau_a s` above `p + s c`, `b` at `z0 + tau_b s` above `p + s (c + lambda m)`
+    /// (`m` the horizontal normal). The surface is `max_slope`-Lipschitz, so
+    /// `h(b) <= h(a) + max_slope |lambda| s < z_a + max_slope |lambda| s <= z_b`
+    /// whenever `tau_b - tau_a >= max_slope |lambda|`: `b` is free for the same `s`.
+    /// A level sensor has `lambda = 0` (every column in one vertical plane); a tilted
+    /// one fans its beams out sideways, and past a tilt of about
+    /// `asin(1 / max_slope)` the bound fails and `b` starts from 0 (exact, slower).
+    #[inline]
+    fn warm_start_t(&self, a: Vector, a_free_t: f32, b: Vector) -> f32 {
+        let a_h = (a.x * a.x + a.y * a.y).sqrt();
+        if a_h < 1e-3 {
+            return 0.0;
+        }
+        let (cx, cy) = (a.x / a_h, a.y / a_h);
+        let b_c = b.x * cx + b.y * cy;
+        if b_c < 1e-3 {
+            return 0.0;
+        }
+        let lambda = (b.y * cx - b.x * cy) / b_c;
+        let (tau_a, tau_b) = (a.z / a_h, b.z / b_c);
+        if tau_b - tau_a < self.max_slope * lambda.abs() * 1.001 + 1e-6 {
+            return 0.0;
+        }
+        // Back off a little so that f32 rounding of the two walks cannot skip a hit.
+        let s = a_free_t * a_h;
+        ((s - 1e-3 - 1e-5 * s) / b_c).max(0.0)
+    }
+
+    /// The ray's t-interval `(t0, t1)` over the map's box and the height range from
+    /// `t_start` on, and how far it is known free over the map (`free_until_t`: where
+    /// it leaves the box or its range); `Err(free_until_t)` where nothing is left.
+    #[inline]
+    fn clip(
+        &self,
+        origin: Vector,
+        dir: Vector,
+        t_start: f32,
+        max_t: f32,
+    ) -> std::result::Result<(f32, f32, f32), f32> {
         let t = &*self.terrain;
         let res = t.resolution_m();
         let [ox, oy] = t.origin_xy_m();
         let (nx, ny) = t.grid_shape_xy();
         let size = [(nx - 1) as f32 * res, (ny - 1) as f32 * res];
-        let p = [origin.x - ox, origin.y - oy];
-        let d = [dir.x, dir.y];
-        // Clip to the map's box in x, y and to the height range in z.
-        let (mut t0, mut t1) = (0.0f32, max_t);
-        for (pk, dk, lo, hi) in [
-            (p[0], d[0], 0.0, size[0]),
-            (p[1], d[1], 0.0, size[1]),
+        let (mut t0, mut t1) = (t_start, max_t);
+        let mut free_until_t = max_t;
+        for (k, (pk, dk, lo, hi)) in [
+            (origin.x - ox, dir.x, 0.0, size[0]),
+            (origin.y - oy, dir.y, 0.0, size[1]),
             (
                 origin.z,
                 dir.z,
                 self.min_height_m - 0.01,
                 self.max_height_m + 0.01,
             ),
-        ] {
+        ]
+        .into_iter()
+        .enumerate()
+        {
             if dk == 0.0 {
                 if pk < lo || pk > hi {
-                    return None;
+                    // Off the map: nothing known; above or below the heights: free.
+                    return Err(if k == 2 { free_until_t } else { 0.0 });
                 }
             } else {
                 let (a, b) = ((lo - pk) / dk, (hi - pk) / dk);
                 t0 = t0.max(a.min(b));
                 t1 = t1.min(a.max(b));
             }
+            if k == 1 {
+                free_until_t = t1;
+            }
         }
         if t0 > t1 {
-            return None;
+            return Err(free_until_t);
         }
+        Ok((t0, t1, free_until_t))
+    }
+
+    /// The walk of [`Self::cast_fan`]: the same block skip and cell DDA as
+    /// [`Self::cast_ray`], but instead of intersecting each cell's two triangle
+    /// planes it follows the ray's clearance `g(t) = z(t) - h(t)` above the surface,
+    /// which is linear on each piece of the ray over one triangle (a cell splits at
+    /// its diagonal into at most two pieces). `g` is evaluated once per piece end and
+    /// carried into the next piece, so no sign change can fall between two cells or
+    /// onto a diagonal; the hit is the first piece whose end has `g <= 0`, at the
+    /// linear root of `g` on it.
+    pub fn walk_clearance(&self, origin: Vector, dir: Vector, t_start: f32, max_t: f32) -> RayWalk {
+        let (t0, t1, free_until_t) = match self.clip(origin, dir, t_start, max_t) {
+            Ok(v) => v,
+            Err(free_until_t) => {
+                return RayWalk {
+                    hit: None,
+                    free_until_t,
+                }
+            }
+        };
+        let t = &*self.terrain;
+        let res = t.resolution_m();
+        let inv_res = 1.0 / res;
+        let [ox, oy] = t.origin_xy_m();
+        let (nx, ny) = t.grid_shape_xy();
+        // Grid coordinates in cells; t stays in units of |dir|.
+        let p = [(origin.x - ox) * inv_res, (origin.y - oy) * inv_res];
+        let d = [dir.x * inv_res, dir.y * inv_res];
+        let h = t.heights_m();
+        let z_lo = |a: f32, b: f32| (origin.z + dir.z * a).min(origin.z + dir.z * b);
+        let mut best: Option<(f32, Vector)> = None;
+        // Clearance at the end of the last piece walked; NaN after a skip.
+        let mut g_prev = f32::NAN;
+        dda(
+            p,
+            d,
+            BLOCK as f32,
+            self.blocks_xy,
+            t0,
+            t1,
+            |bx, by, tb0, tb1| {
+                if z_lo(tb0, tb1) > self.block_max[by * self.blocks_xy.0 + bx] + 1e-4 {
+                    g_prev = f32::NAN;
+                    return false;
+                }
+                dda(p, d, 1.0, (nx - 1, ny - 1), tb0, tb1, |ix, iy, tc0, tc1| {
+                    let k = iy * nx + ix;
+                    let (h00, h10, h01, h11) = (h[k], h[k + 1], h[k + nx], h[k + nx + 1]);
+                    if z_lo(tc0, tc1) > h00.max(h10).max(h01).max(h11) + 1e-4 {
+                        g_prev = f32::NAN;
+                        return false;
+                    }
+                    let (cx, cy) = (p[0] - ix as f32, p[1] - iy as f32);
+                    // Triangle (a, b, c) where fx >= fy, (a, c, e) where fy >= fx: the
+                    // height is h00 + sx fx + sy fy with these per-cell slopes.
+                    let lower = (h10 - h00, h11 - h10);
+                    let upper = (h11 - h01, h01 - h00);
+                    let g = |t: f32, (sx, sy): (f32, f32)| {
+                        origin.z + dir.z * t - (h00 + sx * (cx + d[0] * t) + sy * (cy + d[1] * t))
+                    };
+                    // fx - fy along the ray is e0 + de (t - tc0).
+                    let de = d[0] - d[1];
+                    let e0 = cx + d[0] * tc0 - (cy + d[1] * tc0);
+                    let td = if de != 0.0 { tc0 - e0 / de } else { f32::NAN };
+                    let mid = |a: f32, b: f32| e0 + de * (0.5 * (a + b) - tc0) >= 0.0;
+                    let mut pieces = [(tc0, tc1, mid(tc0, tc1)); 2];
+                    let mut count = 1;
+                    if td > tc0 && td < tc1 {
+                        pieces = [(tc0, td, mid(tc0, td)), (td, tc1, mid(td, tc1))];
+                        count = 2;
+                    }
+                    for &(ta, tb, is_lower) in &pieces[..count] {
+                        let slopes = if is_lower { lower } else { upper };
+                        let ga = if g_prev.is_nan() {
+                            g(ta, slopes)
+                        } else {
+                            g_prev
+                        };
+                        let gb = g(tb, slopes);
+                        if ga <= 0.0 || gb <= 0.0 {
+                            let toi = if ga <= 0.0 {
+                                ta
+                            } else {
+                                ta + (tb - ta) * (ga / (ga - gb))
+                            };
+                            let (sx, sy) = slopes;
+                            let n = Vector::new(-sx * inv_res, -sy * inv_res, 1.0);
+                            best = Some((toi, n.normalize()));
+                            return true;
+                        }
+                        g_prev = gb;
+                    }
+                    false
+                });
+                best.is_some()
+            },
+        );
+        match best {
+            Some((toi, _)) => RayWalk {
+                hit: best,
+                free_until_t: toi,
+            },
+            None => RayWalk {
+                hit: None,
+                free_until_t,
+            },
+        }
+    }
+
+    /// [`Self::cast_ray`] for t in [`t_start`, `max_t`], for a caller that knows the
+    /// ray is free before `t_start`.
+    pub fn cast_ray_from(&self, origin: Vector, dir: Vector, t_start: f32, max_t: f32) -> RayWalk {
+        let (t0, t1, free_until_t) = match self.clip(origin, dir, t_start, max_t) {
+            Ok(v) => v,
+            Err(free_until_t) => {
+                return RayWalk {
+                    hit: None,
+                    free_until_t,
+                }
+            }
+        };
+        let missed = |free_until_t: f32| RayWalk {
+            hit: None,
+            free_until_t,
+        };
+        let t = &*self.terrain;
+        let res = t.resolution_m();
+        let [ox, oy] = t.origin_xy_m();
+        let (nx, ny) = t.grid_shape_xy();
+        let p = [origin.x - ox, origin.y - oy];
+        let d = [dir.x, dir.y];
         let h = t.heights_m();
         let node = |ix: usize, iy: usize| h[iy * nx + ix];
         let z_lo = |a: f32, b: f32| (origin.z + dir.z * a).min(origin.z + dir.z * b);
@@ -248,7 +500,13 @@ impl TerrainRayCaster {
                 best.is_some()
             },
         );
-        best
+        match best {
+            Some((toi, _)) => RayWalk {
+                hit: best,
+                free_until_t: toi,
+            },
+            None => missed(free_until_t),
+        }
     }
 }
 
@@ -391,5 +649,196 @@ mod diagonal_tests {
         // diagonal.
         let d = Vector::new(-0.740_763_4, -0.648_479_4, -0.175_339_64);
         assert!(c.cast_ray(o, d, 100.0).is_some());
+    }
+}
+
+#[cfg(test)]
+mod fan_tests {
+    use super::*;
+    use crate::rng::Stream;
+    use crate::scenario;
+    use crate::terrain::{BankSpec, Bump, BumpShape, RoughPatchSpec, TerrainSpec};
+    use rapier3d::math::{Pose, Rotation};
+
+    /// One OS1-128 column's world directions, channels top to bottom.
+    fn column(col: usize, rot: Rotation) -> Vec<Vector> {
+        let az = std::f32::consts::TAU * col as f32 / 1024.0;
+        let fov = 45f32.to_radians();
+        (0..128)
+            .map(|ch| {
+                let el = fov / 2.0 - fov * ch as f32 / 127.0;
+                rot * Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin())
+            })
+            .collect()
+    }
+
+    fn random_terrain(seed: u64) -> Terrain {
+        let mut r = Stream::new(seed, 99);
+        let shapes = [
+            BumpShape::Rock {
+                height_m: 0.6,
+                radius_m: 0.5,
+            },
+            BumpShape::GaussianMound {
+                height_m: 1.0,
+                sigma_m: 1.5,
+            },
+            BumpShape::Pothole {
+                depth_m: 0.3,
+                radius_m: 1.0,
+            },
+        ];
+        let bumps = (0..12)
+            .map(|k| Bump {
+                shape: shapes[k % shapes.len()],
+                center_xy_m: [r.uniform(-25.0, 25.0), r.uniform(-15.0, 15.0)],
+                yaw_rad: r.uniform(0.0, 3.0),
+            })
+            .collect();
+        let spec = TerrainSpec {
+            origin_xy_m: [-30.0, -20.0],
+            undulation_amplitude_m: r.uniform(0.0, 0.8),
+            undulation_wavelength_m: r.uniform(4.0, 20.0),
+            slope_xy: [r.uniform(-0.1, 0.1), r.uniform(-0.1, 0.1)],
+            bumps,
+            rough_patches: Some(RoughPatchSpec {
+                count: 10,
+                amplitude_range_m: [0.02, 0.1],
+                wavelength_range_m: [0.3, 2.0],
+                radius_range_m: [2.0, 6.0],
+            }),
+            bank: seed.is_multiple_of(2).then_some(BankSpec {
+                width_m: 3.0,
+                height_m: 3.0,
+            }),
+            ..TerrainSpec::flat([60.0, 40.0], if seed.is_multiple_of(3) { 0.2 } else { 0.1 })
+        };
+        Terrain::generate(&spec, seed).unwrap()
+    }
+
+    /// Height of the triangulated surface (the (0,0)-(1,1) split), written out
+    /// independently of both casters.
+    fn surface_height(t: &Terrain, x: f32, y: f32) -> f32 {
+        let [ox, oy] = t.origin_xy_m();
+        let (nx, _) = t.grid_shape_xy();
+        let (gx, gy) = ((x - ox) / t.resolution_m(), (y - oy) / t.resolution_m());
+        let (ix, iy) = (gx.floor() as usize, gy.floor() as usize);
+        let (fx, fy) = (gx - ix as f32, gy - iy as f32);
+        let h = |i: usize, j: usize| t.heights_m()[(iy + j) * nx + ix + i];
+        if fx >= fy {
+            h(0, 0) + (h(1, 0) - h(0, 0)) * fx + (h(1, 1) - h(1, 0)) * fy
+        } else {
+            h(0, 0) + (h(1, 1) - h(0, 1)) * fx + (h(0, 1) - h(0, 0)) * fy
+        }
+    }
+
+    /// Casts every `step`-th column of a sweep from `pose` with the fan and with the
+    /// independent triangle-plane caster; returns (rays, hits, warm-started rays).
+    /// Every fan hit must lie on the surface (1e-3 m) and agree with the plane
+    /// caster's range within 1e-3 m. The one allowed disagreement is a grazing ray:
+    /// the plane caster accepts hits up to ~1e-4 m above the surface (its
+    /// tolerances), the fan follows the exact clearance; then the earlier of the two
+    /// must be within 1e-3 m of the surface, and such rays must stay under 0.1 %.
+    /// Normals may be the neighbouring triangle's where a hit lies on a cell edge,
+    /// so only 99 % must match.
+    fn compare(c: &TerrainRayCaster, pose: Pose, step: usize, max_t: f32) -> (usize, usize, usize) {
+        let (mut rays, mut hits, mut warm, mut same_normal, mut grazing) = (0, 0, 0, 0, 0);
+        let o = pose.translation;
+        let clearance = |d: Vector, t: f32| {
+            let q = o + d * t;
+            q.z - surface_height(c.terrain(), q.x, q.y)
+        };
+        let mut out = vec![None; 128];
+        for col in (0..1024).step_by(step) {
+            let dirs = column(col, pose.rotation);
+            warm += c.cast_fan(o, &dirs, max_t, &mut out);
+            for (ch, (&d, fan)) in dirs.iter().zip(&out).enumerate() {
+                let single = c.cast_ray(o, d, max_t);
+                let at =
+                    format!("{pose:?} column {col} channel {ch}: fan {fan:?} vs ray {single:?}");
+                if let Some((ta, na)) = fan {
+                    assert!(
+                        clearance(d, *ta).abs() < 1e-3,
+                        "{at}: fan hit off the surface"
+                    );
+                    assert!(na.z > 0.0 && (na.length() - 1.0).abs() < 1e-4, "{at}");
+                }
+                match (fan, single) {
+                    (None, None) => {}
+                    (Some((ta, na)), Some((tb, nb))) if (ta - tb).abs() <= 1e-3 => {
+                        hits += 1;
+                        same_normal += usize::from((*na - nb).length() < 1e-4);
+                    }
+                    (a, b) => {
+                        let early = a
+                            .map_or(f32::INFINITY, |h| h.0)
+                            .min(b.map_or(f32::INFINITY, |h| h.0));
+                        assert!(clearance(d, early).abs() < 1e-3, "{at}: not a grazing ray");
+                        grazing += 1;
+                    }
+                }
+                rays += 1;
+            }
+        }
+        assert!(
+            same_normal * 100 >= hits * 99,
+            "{same_normal} of {hits} normals match"
+        );
+        assert!(grazing * 1000 < rays, "{grazing} grazing rays of {rays}");
+        (rays, hits, warm)
+    }
+
+    fn pose_over(t: &Terrain, r: &mut Stream, max_tilt_rad: f32) -> Pose {
+        let (x, y) = (r.uniform(-25.0, 25.0), r.uniform(-15.0, 15.0));
+        let z = t.height_at(x, y) + r.uniform(0.5, 3.0);
+        let rot = Rotation::from_rotation_z(r.uniform(-3.1, 3.1))
+            * Rotation::from_rotation_y(r.uniform(-max_tilt_rad, max_tilt_rad))
+            * Rotation::from_rotation_x(r.uniform(-max_tilt_rad, max_tilt_rad));
+        Pose::from_parts(Vector::new(x, y, z), rot)
+    }
+
+    /// The column-coherent fan returns exactly what independent rays return, on random
+    /// terrains (banks, rocks, potholes, rough patches, 0.1 and 0.2 m grids) and random
+    /// level and tilted poses, including tilts past the warm-start bound (cold path).
+    #[test]
+    fn fan_equals_independent_rays_on_random_terrains_and_poses() {
+        let (mut rays, mut hits, mut warm) = (0, 0, 0);
+        for seed in 0..6 {
+            let c = TerrainRayCaster::new(Arc::new(random_terrain(seed)));
+            let mut r = Stream::new(seed, 7);
+            for k in 0..6 {
+                let tilt = [0.0, 0.03, 0.1, 0.3, 0.6, 1.2][k];
+                let pose = pose_over(c.terrain(), &mut r, tilt);
+                let (n, h, w) = compare(&c, pose, 23, [100.0, 20.0][k % 2]);
+                rays += n;
+                hits += h;
+                warm += w;
+            }
+        }
+        assert!(hits > rays / 3, "{hits} hits of {rays}");
+        assert!(warm > rays / 2, "{warm} warm of {rays}");
+    }
+
+    /// On the Q2 course a level sensor warm-starts every beam but the lowest of each
+    /// column, and small roll and pitch keep almost all of them warm.
+    #[test]
+    fn fan_stays_warm_when_level_and_gently_tilted_on_q2() {
+        let s = scenario::q2_like();
+        let c = TerrainRayCaster::new(Arc::new(Terrain::generate(&s.terrain, 1).unwrap()));
+        let level = Pose::from_parts(Vector::new(50.0, 0.0, 1.9), Rotation::from_rotation_z(0.3));
+        let (rays, _, warm) = compare(&c, level, 7, 100.0);
+        assert_eq!(warm, rays - rays / 128, "max slope {}", c.max_slope());
+        let tilted = Pose::from_parts(
+            Vector::new(80.0, 2.0, 1.9),
+            Rotation::from_rotation_z(-0.2)
+                * Rotation::from_rotation_y(0.05)
+                * Rotation::from_rotation_x(-0.04),
+        );
+        let (rays, _, warm) = compare(&c, tilted, 7, 100.0);
+        assert!(
+            warm * 10 > rays * 9,
+            "{warm} of {rays}, max slope {}",
+            c.max_slope()
+        );
     }
 }
