@@ -19,7 +19,7 @@ from safenav.perception.anomaly import (
     cell_features,
     nnpu_risk,
 )
-from safenav.perception.pillars import PillarConfig
+from safenav.perception.pillars import PillarConfig, pillarize
 
 Trained = tuple[AnomalyModel, np.ndarray, np.ndarray, np.ndarray]
 GRID = PillarConfig(x_range_m=(-8.0, 8.0), y_range_m=(-8.0, 8.0))
@@ -152,3 +152,112 @@ def test_bad_features_raise() -> None:
         AnomalyModel.fit(np.zeros((0, 7)), np.zeros((4, 7)))
     with pytest.raises(ShapeError):
         cell_features(np.zeros((5, 3)), grid=GRID)
+
+
+def reference_cell_features(points: np.ndarray, grid: PillarConfig) -> np.ndarray:
+    """The former float64 per-point implementation (`cell_features` and the plane fit
+    of `baselines.surface_terms` before they went float32 / per-cell), kept as the
+    reference: `(rows, cols, 7)` float64."""
+    rows, cols = grid.grid_shape
+    res = float(grid.resolution_m)
+    x0, y0 = grid.origin_m
+    xyz = points[np.isfinite(points).all(axis=1), :3].astype(np.float64)
+    col, row, z = np.floor((xyz[:, 0] - x0) / res), np.floor((xyz[:, 1] - y0) / res), xyz[:, 2]
+    inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+    inside &= (z >= grid.z_range_m[0]) & (z < grid.z_range_m[1])
+    cell = (row[inside] * cols + col[inside]).astype(np.int64)
+    z = z[inside]
+    size = rows * cols
+    count = np.bincount(cell, minlength=size).astype(np.float64)
+    observed = count > 0
+    mean = np.bincount(cell, weights=z, minlength=size) / np.maximum(count, 1.0)
+    second = np.bincount(cell, weights=(z - mean[cell]) ** 2, minlength=size)
+    top, bottom = np.full(size, -np.inf), np.full(size, np.inf)
+    np.maximum.at(top, cell, z)
+    np.minimum.at(bottom, cell, z)
+    height = np.where(observed, top, np.nan).reshape(rows, cols)
+    # The 3 x 3 plane fit, one cell at a time (lstsq on the known neighbours).
+    slope, rough, step = (np.full((rows, cols), np.nan) for _ in range(3))
+    for i, j in itertools.product(range(rows), range(cols)):
+        if not np.isfinite(height[i, j]):
+            continue
+        window = [
+            (dj * res, di * res, height[i + di, j + dj])
+            for di, dj in itertools.product((-1, 0, 1), repeat=2)
+            if 0 <= i + di < rows and 0 <= j + dj < cols and np.isfinite(height[i + di, j + dj])
+        ]
+        w = np.array(window)
+        step[i, j] = w[:, 2].max() - w[:, 2].min()
+        design = np.c_[np.ones(len(w)), w[:, :2]]
+        centred = w[:, :2] - w[:, :2].mean(axis=0)
+        if len(w) < 3 or np.linalg.det(centred.T @ centred) <= 1e-6 * res**4:
+            continue
+        coef, *_ = np.linalg.lstsq(design, w[:, 2], rcond=None)
+        slope[i, j] = np.arctan(np.hypot(coef[1], coef[2]))
+        rough[i, j] = np.sqrt(np.mean((w[:, 2] - design @ coef) ** 2))
+    features = np.stack(
+        [
+            mean,
+            np.sqrt(second / np.maximum(count, 1.0)),
+            np.where(observed, top - bottom, 0.0),
+            slope.reshape(-1),
+            rough.reshape(-1),
+            step.reshape(-1),
+            np.log1p(count),
+        ],
+        axis=1,
+    )
+    features = np.where(observed[:, None] & np.isfinite(features), features, 0.0)
+    return features.reshape(rows, cols, len(FEATURE_NAMES))
+
+
+def test_float32_per_cell_features_match_the_float64_per_point_reference() -> None:
+    """Features agree with the float64 brute force to 2e-5 (m, rad; log count
+    exactly): a sloped, bumpy scene with holes, NaN rows and points outside the
+    window. Points are kept >= 1e-4 m from cell edges, where float32 and float64
+    binning could disagree (documented in `cell_features`)."""
+    grid = PillarConfig(x_range_m=(-2.0, 2.0), y_range_m=(-1.6, 2.0))
+    rng = np.random.default_rng(3)
+    n = 6000
+    x = rng.uniform(-2.4, 2.4, n)
+    y = rng.uniform(-2.0, 2.4, n)
+    # Away from the cell edges (float32 binning); bigger offsets also push z out.
+    frac_x, frac_y = np.modf((x + 2.0) / 0.2)[0], np.modf((y + 1.6) / 0.2)[0]
+    keep = (np.abs(frac_x - 0.5) < 0.49) & (np.abs(frac_y - 0.5) < 0.49)
+    keep &= ~((np.abs(x - 0.7) < 0.5) & (np.abs(y) < 0.5))  # a hole
+    x, y = x[keep], y[keep]
+    z = -1.8 + 0.3 * x - 0.1 * y + 0.2 * np.sin(3 * x * y) + rng.normal(0, 0.02, x.size)
+    points = np.stack([x, y, z, rng.uniform(0, 1, x.size)], axis=1).astype(np.float32)
+    points[::97, 2] = np.nan
+    points[::89, 2] = 40.0  # above the z window
+    got = cell_features(points, grid=grid)
+    want = reference_cell_features(points, grid)
+    assert got.values.dtype == np.float32
+    assert not got.observed.all() and got.observed.sum() > 300
+    np.testing.assert_array_equal(got.observed, want[..., 6] > 0)
+    np.testing.assert_allclose(got.values, want, rtol=0, atol=2e-5)
+    assert got.stats.num_used == round(float(np.expm1(want[..., 6]).sum()))
+
+
+def test_features_bin_points_into_the_network_pillars() -> None:
+    """Points on and next to cell edges land in `pillarize`'s cells (bit for bit)."""
+    rng = np.random.default_rng(5)
+    edges = (-8.0 + 0.2 * np.arange(81)).astype(np.float32)
+    # Edges and their float32 neighbours a few ulps away, where binning in float64
+    # (or with a divide) would disagree.
+    near, down, up = [edges], edges, edges
+    for _ in range(3):
+        down, up = np.nextafter(down, np.float32(-9)), np.nextafter(up, np.float32(9))
+        near += [down, up]
+    candidates = np.concatenate(near)
+    x = rng.choice(candidates, 4000)
+    y = rng.choice(candidates, 4000)
+    z = rng.uniform(-2.0, 0.0, 4000)
+    points = np.stack([x, y, z, np.zeros(4000)], axis=1).astype(np.float32)
+    counts = np.zeros(GRID.grid_shape)
+    pillars = pillarize(points, **GRID.as_kwargs())
+    rows, cols = pillars.pillar_coords.astype(np.int64).T
+    counts[rows, cols] = pillars.pillar_num_points
+    features = cell_features(points, grid=GRID)
+    assert features.stats.num_used == pillars.num_kept
+    np.testing.assert_array_equal(np.expm1(features.values[..., 6]).round(), counts)

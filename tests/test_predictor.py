@@ -208,7 +208,7 @@ def test_a_checkpoint_of_another_architecture_is_a_checkpoint_error(
 
 TEN_MILLION_POINTS = """
 import numpy as np, torch
-from safenav.perception import CostmapPredictor
+from safenav.perception import AnomalyModel, CostmapPredictor
 from safenav.perception.network import CostNetwork
 
 def status(key):
@@ -227,7 +227,7 @@ points[:, 2] = -1.8
 points[:, 3] = 0.5
 points[1::2] = np.nan
 torch.manual_seed(0)
-predictor = CostmapPredictor(CostNetwork())
+predictor = CostmapPredictor(CostNetwork(), anomaly=AnomalyModel())  # untrained: same work
 predictor.predict(points[:4000], speed_mps=5.0, world_from_sensor=np.eye(4))  # warm up
 try:  # reset the peak to the current RSS (Linux >= 4.0)
     with open("/proc/self/clear_refs", "w") as handle:
@@ -237,16 +237,20 @@ except OSError:
 before = status("VmRSS")
 costmap = predictor.predict(points, speed_mps=5.0, world_from_sensor=np.eye(4))
 stats = predictor.last_stats
+track = costmap.layer("track")
+assert 0.0 < track.min() <= track.max() <= 1.0 and track.min() < 1.0  # cells were scored
 print(status("VmHWM") - before, stats.num_points, stats.num_non_finite, stats.num_used)
 """
 
 
 def test_ten_million_points_run_in_bounded_memory() -> None:
-    """10 M points (5 M kept) through pillarisation and the predictor add well under
-    600 MB to the process's peak RSS (measured ~300 MB: ~52 bytes per kept point of
-    pillarisation output and scratch, plus one chunk of PointNet activations). A
-    float64 `(N, 9)` copy of the point features alone (720 MB), or a float64 copy of the
-    input plus the work (~620 MB), would exceed the bound."""
+    """10 M points (5 M kept) through pillarisation, the network and the anomaly
+    (track) layer add under 480 MiB to the process's peak RSS (measured ~355 MiB: ~52
+    bytes per kept point of pillarisation output and scratch, one chunk of PointNet
+    activations; the anomaly features work per cell, in chunks of points). The former
+    float64 per-point anomaly features (~648 MiB), a float64 `(N, 9)` copy of the point
+    features (720 MB) or a float64 copy of the input plus the work (~620 MB) would
+    exceed the bound."""
     import subprocess
     import sys
 
@@ -259,7 +263,7 @@ def test_ten_million_points_run_in_bounded_memory() -> None:
     )
     extra, num_points, num_non_finite, num_used = map(int, result.stdout.split())
     assert (num_points, num_non_finite, num_used) == (10_000_000, 5_000_000, 5_000_000)
-    assert extra < 600 << 20, f"peak RSS grew by {extra >> 20} MiB"
+    assert extra < 480 << 20, f"peak RSS grew by {extra >> 20} MiB"
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])

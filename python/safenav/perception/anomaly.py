@@ -82,11 +82,24 @@ class CellFeatures:
     stats: SweepStats
 
 
+_CHUNK_POINTS = 1 << 20
+"""Points per pass of `cell_features`: its per-point scratch (~20 bytes a point) is
+bounded by this, whatever the sweep's size."""
+
+
 def cell_features(
     points: Any, *, grid: PillarConfig | None = None, window_cells: int = 3
 ) -> CellFeatures:
     """Per-cell geometric features of one sweep `(N, 4)` on `grid` (its frame; the
     `PillarConfig` window and z range). NaN / inf points are dropped and counted.
+
+    Points are binned exactly as `pillarize` bins them (float32, the pillar module's
+    cell convention), so track cells are the network's pillars, in chunks of
+    `_CHUNK_POINTS`, each reduced to per-cell sums (count, z, z^2 in float64), max and
+    min; the window terms then run on the grid (`surface_terms`, float32). Against
+    the former float64 per-point computation the features agree to 2e-5 (m, rad;
+    tests/test_anomaly.py), except that a point within float32 rounding (~4e-6 m) of
+    a cell edge may fall in the neighbouring cell.
 
     Raises:
         ShapeError: `points` is not `(N, 4)`.
@@ -94,56 +107,60 @@ def cell_features(
     grid = PillarConfig() if grid is None else grid
     sweep, num_non_finite = checked_sweep(points)
     rows, cols = grid.grid_shape
-    res = float(grid.resolution_m)
-    x0, y0 = grid.origin_m
-    xyz = sweep[:, :3].astype(np.float64)
-    col = np.floor((xyz[:, 0] - x0) / res)
-    row = np.floor((xyz[:, 1] - y0) / res)
-    z = xyz[:, 2]
-    inside = (
-        (col >= 0)
-        & (col < cols)
-        & (row >= 0)
-        & (row < rows)
-        & (z >= grid.z_range_m[0])
-        & (z < grid.z_range_m[1])
-    )
-    cell = (row[inside] * cols + col[inside]).astype(np.int64)
-    z = z[inside]
     size = rows * cols
-    count = np.bincount(cell, minlength=size).astype(np.float64)
+    res = np.float32(grid.resolution_m)
+    inv_res = np.float32(1.0) / res
+    x0, y0 = (np.float32(v) for v in grid.origin_m)
+    z_low, z_high = (np.float32(v) for v in grid.z_range_m)
+    # Sums of z about the window's middle keep E[z^2] - E[z]^2 well conditioned.
+    z_shift = 0.5 * (float(z_low) + float(z_high))
+    count = np.zeros(size, np.float64)
+    total = np.zeros(size, np.float64)
+    total_sq = np.zeros(size, np.float64)
+    top = np.full(size, -np.inf, np.float32)
+    bottom = np.full(size, np.inf, np.float32)
+    num_used = 0
+    for begin in range(0, sweep.shape[0], _CHUNK_POINTS):
+        chunk = sweep[begin : begin + _CHUNK_POINTS]
+        # `pillarize`'s cell: a truncating cast is the floor once u, v >= 0.
+        col = (chunk[:, 0] - x0) * inv_res
+        row = (chunk[:, 1] - y0) * inv_res
+        z = chunk[:, 2]
+        inside = (col >= 0) & (col < np.float32(cols)) & (row >= 0) & (row < np.float32(rows))
+        inside &= (z >= z_low) & (z < z_high)
+        cell = row[inside].astype(np.intp) * cols + col[inside].astype(np.intp)
+        z = z[inside]
+        num_used += int(cell.size)
+        shifted = z.astype(np.float64) - z_shift
+        count += np.bincount(cell, minlength=size)
+        total += np.bincount(cell, weights=shifted, minlength=size)
+        total_sq += np.bincount(cell, weights=shifted * shifted, minlength=size)
+        np.maximum.at(top, cell, z)
+        np.minimum.at(bottom, cell, z)
     observed = count > 0
     safe = np.maximum(count, 1.0)
-    mean = np.bincount(cell, weights=z, minlength=size) / safe
-    second = np.bincount(cell, weights=(z - mean[cell]) ** 2, minlength=size) / safe
-    top = np.full(size, -np.inf)
-    bottom = np.full(size, np.inf)
-    np.maximum.at(top, cell, z)
-    np.minimum.at(bottom, cell, z)
-    heights = np.where(observed, top, np.nan).reshape(rows, cols)
-    terms = surface_terms(heights, resolution_m=res, window_cells=window_cells)
-    features = np.stack(
-        [
-            mean,
-            np.sqrt(second),
-            np.where(observed, top - bottom, 0.0),
-            terms.slope_rad.reshape(-1),
-            terms.roughness_m.reshape(-1),
-            terms.step_m.reshape(-1),
-            np.log1p(count),
-        ],
-        axis=1,
-    )
+    mean = total / safe
+    variance = np.maximum(total_sq / safe - mean * mean, 0.0)
+    heights = np.where(observed, top, np.float32(np.nan)).reshape(rows, cols)
+    terms = surface_terms(heights, resolution_m=float(res), window_cells=window_cells)
+    features = np.zeros((size, NUM_CELL_FEATURES), np.float32)
+    features[:, 0] = mean + z_shift
+    features[:, 1] = np.sqrt(variance)
+    features[:, 2] = np.where(observed, top - bottom, 0.0)
+    features[:, 3] = terms.slope_rad.reshape(-1)
+    features[:, 4] = terms.roughness_m.reshape(-1)
+    features[:, 5] = terms.step_m.reshape(-1)
+    features[:, 6] = np.log1p(count)
     # Slope / roughness need 3 known neighbours; an isolated cell reads as flat there.
-    features = np.where(observed[:, None] & np.isfinite(features), features, 0.0)
+    features[~(observed[:, None] & np.isfinite(features))] = 0.0
     stats = SweepStats(
         num_points=int(sweep.shape[0]) + num_non_finite,
         num_non_finite=num_non_finite,
-        num_outside=int(sweep.shape[0] - cell.size),
-        num_used=int(cell.size),
+        num_outside=int(sweep.shape[0]) - num_used,
+        num_used=num_used,
     )
     return CellFeatures(
-        values=features.reshape(rows, cols, NUM_CELL_FEATURES).astype(np.float32),
+        values=features.reshape(rows, cols, NUM_CELL_FEATURES),
         observed=observed.reshape(rows, cols),
         stats=stats,
     )

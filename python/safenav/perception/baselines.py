@@ -90,7 +90,9 @@ def checked_sweep(points: Any) -> tuple[_F32, int]:
         ShapeError: not a numeric `(N, 4)` array.
     """
     array = as_f32("points", points, (None, 4), describe="(N, 4) [x_m, y_m, z_m, intensity]")
-    finite = np.isfinite(array).all(axis=1)
+    # One uint32 per row of the (N, 4) bool mask: all four finite <=> 0x01010101 (much
+    # faster than `.all(axis=1)`, which reduces row by row).
+    finite = np.isfinite(array).view(np.uint32)[:, 0] == 0x01010101
     num_non_finite = int(array.shape[0] - int(finite.sum()))
     if num_non_finite:
         array = np.ascontiguousarray(array[finite])
@@ -213,12 +215,12 @@ class ElevationConfig:
 
 @dataclass(frozen=True, eq=False)
 class SurfaceTerms:
-    """Per-cell geometry of a height map, `(rows, cols)` float64, NaN where unavailable:
+    """Per-cell geometry of a height map, `(rows, cols)` float32, NaN where unavailable:
     `slope_rad`, `step_m`, `roughness_m`, and the window's known-cell count."""
 
-    slope_rad: _F64
-    step_m: _F64
-    roughness_m: _F64
+    slope_rad: _F32
+    step_m: _F32
+    roughness_m: _F32
     num_known: _I64
 
 
@@ -226,57 +228,80 @@ def surface_terms(height_m: Any, *, resolution_m: float, window_cells: int) -> S
     """Plane-fit slope, roughness and step over a `window_cells`-wide square window of
     each cell of `height_m` `(rows, cols)` (NaN = unknown). Terms are NaN at unknown
     cells; slope and roughness also where the window has < 3 known cells or they are
-    collinear."""
-    height = np.asarray(height_m, dtype=np.float64)
+    collinear.
+
+    Sliding-window sums of per-cell statistics in float32: heights are taken relative
+    to each window's centre cell (slope, roughness and step do not change under a
+    constant offset), which keeps the float32 moment sums well conditioned; against a
+    float64 evaluation slope agrees to ~1e-5 rad, roughness and step to ~1e-5 m for
+    heights within a few metres."""
+    height = np.asarray(height_m, dtype=np.float32)
     if height.ndim != 2:
         raise ShapeError(f"height_m: expected shape (rows, cols), got {height.shape}")
     rows, cols = height.shape
     half = window_cells // 2
     known = np.isfinite(height)
-    reference = float(height[known].mean()) if known.any() else 0.0
-    z = np.pad(np.where(known, height - reference, 0.0), half)
-    k = np.pad(known.astype(np.float64), half)
-    n = np.zeros((rows, cols))
-    sx, sy, sz = np.zeros((rows, cols)), np.zeros((rows, cols)), np.zeros((rows, cols))
-    sxx, sxy, syy = np.zeros((rows, cols)), np.zeros((rows, cols)), np.zeros((rows, cols))
-    sxz, syz, szz = np.zeros((rows, cols)), np.zeros((rows, cols)), np.zeros((rows, cols))
-    zmax = np.full((rows, cols), -np.inf)
-    zmin = np.full((rows, cols), np.inf)
+    centre = np.where(known, height, np.float32(0.0))
+    padded = np.pad(centre, half)
+    k = np.pad(known.astype(np.float32), half)
+    # Unknown neighbours never win the window's max / min.
+    above = np.pad(np.where(known, height, np.float32(-np.inf)), half, constant_values=-np.inf)
+    below = np.pad(np.where(known, height, np.float32(np.inf)), half, constant_values=np.inf)
+    shape = (rows, cols)
+    n, sx, sy, sz = (np.zeros(shape, np.float32) for _ in range(4))
+    sxx, sxy, syy, sxz, syz = (np.zeros(shape, np.float32) for _ in range(5))
+    zmax = np.full(shape, -np.inf, np.float32)
+    zmin = np.full(shape, np.inf, np.float32)
     res = float(resolution_m)
     for di in range(-half, half + 1):
         for dj in range(-half, half + 1):
             window = (slice(half + di, half + di + rows), slice(half + dj, half + dj + cols))
-            kk, zz = k[window], z[window]
-            dx, dy = dj * res, di * res
+            kk = k[window]
+            zz = (padded[window] - centre) * kk
+            dx, dy = np.float32(dj * res), np.float32(di * res)
             n += kk
-            sx += kk * dx
-            sy += kk * dy
             sz += zz
-            sxx += kk * dx * dx
-            sxy += kk * dx * dy
-            syy += kk * dy * dy
-            sxz += zz * dx
-            syz += zz * dy
-            szz += zz * zz
-            zmax = np.where(kk > 0, np.maximum(zmax, zz), zmax)
-            zmin = np.where(kk > 0, np.minimum(zmin, zz), zmin)
+            if dj:
+                sx += kk * dx
+                sxx += kk * (dx * dx)
+                sxz += zz * dx
+            if di:
+                sy += kk * dy
+                syy += kk * (dy * dy)
+                syz += zz * dy
+            if di and dj:
+                sxy += kk * (dx * dy)
+            np.maximum(zmax, above[window], out=zmax)
+            np.minimum(zmin, below[window], out=zmin)
     with np.errstate(invalid="ignore", divide="ignore"):
-        safe_n = np.maximum(n, 1.0)
+        safe_n = np.maximum(n, np.float32(1.0))
         mx, my, mz = sx / safe_n, sy / safe_n, sz / safe_n
         cxx, cxy, cyy = sxx - n * mx * mx, sxy - n * mx * my, syy - n * my * my
-        cxz, cyz, czz = sxz - n * mx * mz, syz - n * my * mz, szz - n * mz * mz
+        cxz, cyz = sxz - n * mx * mz, syz - n * my * mz
         det = cxx * cyy - cxy * cxy
         fit = known & (n >= 3) & (det > 1e-6 * res**4)
-        b = np.where(fit, (cyy * cxz - cxy * cyz) / np.where(fit, det, 1.0), np.nan)
-        c = np.where(fit, (cxx * cyz - cxy * cxz) / np.where(fit, det, 1.0), np.nan)
-        ssr = np.maximum(czz - b * cxz - c * cyz, 0.0)
+        safe_det = np.where(fit, det, np.float32(1.0))
+        b = np.where(fit, (cyy * cxz - cxy * cyz) / safe_det, np.float32(np.nan))
+        c = np.where(fit, (cxx * cyz - cxy * cxz) / safe_det, np.float32(np.nan))
         slope = np.arctan(np.hypot(b, c))
-        roughness = np.where(fit, np.sqrt(ssr / safe_n), np.nan)
-    step = np.where(known, zmax - zmin, np.nan)
+        # Residuals in a second pass: `czz - b cxz - c cyz` cancels badly in float32
+        # on a clean plane (~3e-5 m of false roughness).
+        bb, cc = np.where(fit, b, np.float32(0.0)), np.where(fit, c, np.float32(0.0))
+        offset = mz - bb * mx - cc * my
+        ssr = np.zeros(shape, np.float32)
+        for di in range(-half, half + 1):
+            for dj in range(-half, half + 1):
+                window = (slice(half + di, half + di + rows), slice(half + dj, half + dj + cols))
+                kk = k[window]
+                dx, dy = np.float32(dj * res), np.float32(di * res)
+                residual = (padded[window] - centre) - offset - bb * dx - cc * dy
+                ssr += kk * residual * residual
+        roughness = np.where(fit, np.sqrt(ssr / safe_n), np.float32(np.nan))
+    step = np.where(known, zmax - zmin, np.float32(np.nan))
     return SurfaceTerms(
-        slope_rad=np.asarray(slope, np.float64),
-        step_m=np.asarray(step, np.float64),
-        roughness_m=np.asarray(roughness, np.float64),
+        slope_rad=np.asarray(slope, np.float32),
+        step_m=np.asarray(step, np.float32),
+        roughness_m=np.asarray(roughness, np.float32),
         num_known=n.astype(np.int64),
     )
 
