@@ -143,3 +143,25 @@ def test_checkpoint_of_another_kind_is_rejected(pipeline: dict[str, Path], tmp_p
     with pytest.raises(CheckpointError):
         CostmapPredictor.from_checkpoint(other)
     assert isinstance(AnomalyModel.load(other), AnomalyModel)
+
+
+def test_the_cli_registers_every_command_without_importing_torch() -> None:
+    """`safenav --help` (and so `safenav demo`) does not pay torch's import: the
+    costmap and dynamics commands import their heavy modules inside the handlers."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys\n"
+        "from safenav.cli import main\n"
+        "for argv in (['--help'], ['costmap', 'train', '--help'], ['dynamics', '--help']):\n"
+        "    try:\n"
+        "        main(argv)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'torch')[:3])\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert result.stdout.strip().splitlines()[-1] == "[]", result.stdout[-500:]

@@ -8,48 +8,107 @@
 - `anomaly`: PU-learned unfamiliar-terrain probability (the `track` layer).
 - `predictor`: `CostmapPredictor`, a sweep to a world-frame `Costmap`.
 - `baselines`: elevation-map and slope costmaps behind the same `predict` call.
+
+Names load lazily (PEP 562): importing `safenav.perception` (e.g. for the CLI's
+`safenav costmap` commands) does not import torch; the first access to a name
+imports its submodule.
 """
 
-from safenav.perception.anomaly import (
-    AnomalyConfig,
-    AnomalyModel,
-    CellFeatures,
-    auroc,
-    cell_features,
-)
-from safenav.perception.baselines import (
-    ElevationConfig,
-    ElevationCostmap,
-    ElevationMap,
-    SlopeCostmap,
-    SweepStats,
-)
-from safenav.perception.dataset import (
-    CostDatasetSample,
-    build_cost_dataset,
-    load_cost_dataset,
-    save_cost_dataset,
-)
-from safenav.perception.labels import (
-    CellLabels,
-    CwtCost,
-    LabelGrid,
-    WelchCost,
-    band_power_welch,
-    cwt_power,
-    label_cells,
-    traverse_cost,
-)
-from safenav.perception.pillars import (
-    FEATURE_NAMES,
-    NUM_FEATURES,
-    PillarConfig,
-    Pillars,
-    pillarize,
-    pillars_numpy,
-)
-from safenav.perception.predictor import CostmapPredictor, SensorPrediction, resample_to_world
-from safenav.perception.synthetic import synthetic_os1_sweep
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from safenav.perception.anomaly import (
+        AnomalyConfig,
+        AnomalyModel,
+        CellFeatures,
+        auroc,
+        cell_features,
+    )
+    from safenav.perception.baselines import (
+        ElevationConfig,
+        ElevationCostmap,
+        ElevationMap,
+        SlopeCostmap,
+        SweepStats,
+    )
+    from safenav.perception.dataset import (
+        CostDatasetSample,
+        build_cost_dataset,
+        load_cost_dataset,
+        save_cost_dataset,
+    )
+    from safenav.perception.labels import (
+        CellLabels,
+        CwtCost,
+        LabelGrid,
+        WelchCost,
+        band_power_welch,
+        cwt_power,
+        label_cells,
+        traverse_cost,
+    )
+    from safenav.perception.pillars import (
+        FEATURE_NAMES,
+        NUM_FEATURES,
+        PillarConfig,
+        Pillars,
+        pillarize,
+        pillars_numpy,
+    )
+    from safenav.perception.predictor import CostmapPredictor, SensorPrediction, resample_to_world
+    from safenav.perception.synthetic import synthetic_os1_sweep
+
+_MODULE_OF: dict[str, str] = {
+    "AnomalyConfig": "safenav.perception.anomaly",
+    "AnomalyModel": "safenav.perception.anomaly",
+    "CellFeatures": "safenav.perception.anomaly",
+    "CellLabels": "safenav.perception.labels",
+    "CostDatasetSample": "safenav.perception.dataset",
+    "CostmapPredictor": "safenav.perception.predictor",
+    "CwtCost": "safenav.perception.labels",
+    "ElevationConfig": "safenav.perception.baselines",
+    "ElevationCostmap": "safenav.perception.baselines",
+    "ElevationMap": "safenav.perception.baselines",
+    "FEATURE_NAMES": "safenav.perception.pillars",
+    "LabelGrid": "safenav.perception.labels",
+    "NUM_FEATURES": "safenav.perception.pillars",
+    "PillarConfig": "safenav.perception.pillars",
+    "Pillars": "safenav.perception.pillars",
+    "SensorPrediction": "safenav.perception.predictor",
+    "SlopeCostmap": "safenav.perception.baselines",
+    "SweepStats": "safenav.perception.baselines",
+    "WelchCost": "safenav.perception.labels",
+    "auroc": "safenav.perception.anomaly",
+    "band_power_welch": "safenav.perception.labels",
+    "build_cost_dataset": "safenav.perception.dataset",
+    "cell_features": "safenav.perception.anomaly",
+    "cwt_power": "safenav.perception.labels",
+    "label_cells": "safenav.perception.labels",
+    "load_cost_dataset": "safenav.perception.dataset",
+    "pillarize": "safenav.perception.pillars",
+    "pillars_numpy": "safenav.perception.pillars",
+    "resample_to_world": "safenav.perception.predictor",
+    "save_cost_dataset": "safenav.perception.dataset",
+    "synthetic_os1_sweep": "safenav.perception.synthetic",
+    "traverse_cost": "safenav.perception.labels",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later look-ups skip this hook
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
 
 __all__ = [
     "FEATURE_NAMES",
