@@ -12,7 +12,9 @@ use crate::imu::ImuSample;
 use crate::lidar::{Lidar, LidarConfig, LidarSweep};
 use crate::raycast::TerrainRayCaster;
 use crate::terrain::Terrain;
-use crate::world::{Course, SimConfig, SimWorld, StartPose, Termination, VehicleState};
+use crate::world::{
+    Course, SimConfig, SimWorld, StartPose, Termination, TerrainShapes, VehicleState,
+};
 
 /// Rates of the loop around the world.
 #[derive(Debug, Clone, PartialEq)]
@@ -127,6 +129,7 @@ pub struct ControlStep {
 pub struct Simulator {
     config: SimulatorConfig,
     terrain: Arc<Terrain>,
+    shapes: TerrainShapes,
     caster: Arc<TerrainRayCaster>,
     course: Option<Course>,
     start: StartPose,
@@ -152,8 +155,10 @@ impl Simulator {
         let imu_per_control = config.imu_samples_per_control()?;
         let steps_per_sweep = config.physics_steps_per_sweep()?;
         let lidar = config.lidar.map(|l| Lidar::new(l, seed)).transpose()?;
-        let world = SimWorld::new(
+        let shapes = TerrainShapes::new(&terrain);
+        let world = SimWorld::with_shapes(
             terrain.clone(),
+            shapes.clone(),
             course.clone(),
             start,
             config.world.clone(),
@@ -163,6 +168,7 @@ impl Simulator {
         Ok(Self {
             config,
             terrain,
+            shapes,
             caster,
             course,
             start,
@@ -177,8 +183,9 @@ impl Simulator {
 
     /// A fresh episode on the same terrain: the car back at the start, new noise seed.
     pub fn reset(&mut self, seed: u64) -> Result<()> {
-        self.world = SimWorld::new(
+        self.world = SimWorld::with_shapes(
             self.terrain.clone(),
+            self.shapes.clone(),
             self.course.clone(),
             self.start,
             self.config.world.clone(),

@@ -255,6 +255,25 @@ fn side_gain_scales(p: &VehicleParams) -> [f32; 4] {
     })
 }
 
+/// A terrain's parry heightfield (for ray casts) and the same heightfield as a
+/// collider shape, built once per terrain; cloning shares both.
+#[derive(Clone)]
+pub struct TerrainShapes {
+    pub shape: Arc<TerrainShape>,
+    collider: SharedShape,
+}
+
+impl TerrainShapes {
+    pub fn new(terrain: &Terrain) -> Self {
+        let shape = TerrainShape::from_terrain(terrain);
+        let collider = SharedShape::new(shape.heightfield.clone());
+        Self {
+            shape: Arc::new(shape),
+            collider,
+        }
+    }
+}
+
 /// A car on a terrain.
 pub struct SimWorld {
     config: SimConfig,
@@ -297,6 +316,20 @@ impl SimWorld {
         config: SimConfig,
         seed: u64,
     ) -> Result<Self> {
+        let shapes = TerrainShapes::new(&terrain);
+        Self::with_shapes(terrain, shapes, course, start, config, seed)
+    }
+
+    /// [`SimWorld::new`] with `terrain`'s shapes built beforehand: the episodes of
+    /// one terrain share them (building Q2's 1.2 M-node heightfield is most of a reset).
+    pub fn with_shapes(
+        terrain: Arc<Terrain>,
+        shapes: TerrainShapes,
+        course: Option<Course>,
+        start: StartPose,
+        config: SimConfig,
+        seed: u64,
+    ) -> Result<Self> {
         config.validate()?;
         if let Some(c) = &course {
             c.validate()?;
@@ -315,7 +348,10 @@ impl SimWorld {
                 ),
             ));
         }
-        let terrain_shape = Arc::new(TerrainShape::from_terrain(&terrain));
+        let TerrainShapes {
+            shape: terrain_shape,
+            collider,
+        } = shapes;
         let p = config.vehicle;
         let dt = config.dt_secs();
 
@@ -324,7 +360,7 @@ impl SimWorld {
         physics.integration_parameters.dt = dt;
         physics.integration_parameters.num_solver_iterations = config.solver_iterations;
         physics.insert_collider(
-            ColliderBuilder::new(SharedShape::new(terrain_shape.heightfield.clone()))
+            ColliderBuilder::new(collider)
                 .position(terrain_shape.world_from_heightfield)
                 .friction(0.8),
             None,
