@@ -120,3 +120,26 @@ def test_labels_in_a_vehicle_frame_grid() -> None:
     )
     assert labels.num_hits.sum() == 1
     assert labels.num_hits[5, 7] == 1 and labels.cost[5, 7] == pytest.approx(0.7)
+
+
+@pytest.mark.parametrize("frequency_hz", [0.32, 1.28, 5.12])
+def test_default_cwt_cost_weighs_every_band_equally_without_saturating(
+    frequency_hz: float,
+) -> None:
+    """`CwtCost()` costs a sinusoid by its amplitude alone (~(A / 3.2 m/s^2)^2, the
+    documented scale), so slow heave does not saturate the labels as the former
+    default (`1/f` weighting, scale 16) did: it put a 1 m/s^2 0.32 Hz heave at 1.0."""
+    costs = [
+        float(
+            np.median(
+                traverse_cost(9.81 + a * np.sin(2 * np.pi * frequency_hz * TIME), dt_secs=DT)[
+                    600:-600
+                ]
+            )
+        )
+        for a in (0.2, 1.0, 2.0)
+    ]
+    np.testing.assert_allclose(costs, [0.004, 0.1, 0.4], rtol=0.15)
+    former = CwtCost(frequency_exponent=-1.0, power_scale=16.0)
+    heave = 9.81 + np.sin(2 * np.pi * 0.32 * TIME)
+    assert np.median(traverse_cost(heave, dt_secs=DT, method=former)[600:-600]) == 1.0

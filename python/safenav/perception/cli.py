@@ -7,10 +7,9 @@ two 30 s drives (around 3 and 7 m/s, swinging +-1.5 m/s), a 25.6 m x 19.2 m wind
 sweep, labels from the next 2 s, a network narrower than `CostNetworkConfig()`'s.
 `--quick` shrinks everything to seconds (tests).
 
-Labels default to the CWT recipe with every band weighted equally
-(`frequency_exponent = 1`) and `power_scale = 250`: with the library default (`1/f`
-weighting, scale 16) the slow heave of the undulating ground dominates and ~98% of
-the rough course's labels saturate at 1, which leaves nothing to regress.
+Labels default to `CwtCost()` (the library's CWT recipe, every band weighted
+equally; see `safenav.perception.labels`); `--frequency-exponent` / `--power-scale`
+override its fields.
 """
 
 from __future__ import annotations
@@ -42,7 +41,15 @@ def _cost_method(args: argparse.Namespace) -> Any:
 
     if args.label == "welch":
         return WelchCost(power_min=args.welch_power_min, power_max=args.welch_power_max)
-    return CwtCost(frequency_exponent=args.frequency_exponent, power_scale=args.power_scale)
+    overrides = {
+        name: value
+        for name, value in (
+            ("frequency_exponent", args.frequency_exponent),
+            ("power_scale", args.power_scale),
+        )
+        if value is not None
+    }
+    return CwtCost(**overrides)
 
 
 def _sha256(path: Path) -> str:
@@ -353,8 +360,15 @@ def _plot_drive(args: argparse.Namespace) -> int:
 
 def _label_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--label", choices=["cwt", "welch"], default="cwt")
-    parser.add_argument("--power-scale", type=float, default=250.0, help="CWT power of cost 1")
-    parser.add_argument("--frequency-exponent", type=float, default=1.0, help="CWT band weight f^e")
+    parser.add_argument(
+        "--power-scale", type=float, default=None, help="CWT power of cost 1 (CwtCost's default)"
+    )
+    parser.add_argument(
+        "--frequency-exponent",
+        type=float,
+        default=None,
+        help="CWT band weight f^e (CwtCost's default)",
+    )
     parser.add_argument("--welch-power-min", type=float, default=0.0)
     parser.add_argument("--welch-power-max", type=float, default=4.0)
 

@@ -6,12 +6,14 @@ Two recipes turn a z-acceleration series into a cost series in [0, 1]:
 - `CwtCost` (the paper's: spectral power of a continuous wavelet transform; the
   METAVerse recipe, REFERENCE §5): the series minus its mean (gravity) is transformed
   with a Morlet wavelet at a few frequencies (default 6 dyadic ones, 0.16..5.12 Hz);
-  `power(t) = sum_f |W(f, t)|^2 * f^frequency_exponent` (default exponent -1: the
-  recipe's `sum_f |W|^2 / f`) and `cost = clip(power / power_scale, 0, 1)` with a fixed,
-  dataset-independent `power_scale`. With pywt's CWT normalisation `|W|^2` of a
-  sinusoid of amplitude A at a band's frequency f is proportional to `A^2 / f`, so the
-  default weighting makes the cost go as `A^2 / f^2` (slow heave weighs most);
-  `frequency_exponent = +1` weighs every band equally (cost ~ A^2).
+  `power(t) = sum_f |W(f, t)|^2 * f^frequency_exponent` and
+  `cost = clip(power / power_scale, 0, 1)` with a fixed, dataset-independent
+  `power_scale`. With pywt's CWT normalisation `|W|^2` of a sinusoid of amplitude A at
+  a band's frequency f is proportional to `A^2 / f`, so the default
+  `frequency_exponent = +1` weighs every band equally (cost ~ A^2 whatever the
+  frequency); the METAVerse-style `-1` (`sum_f |W|^2 / f`) makes it go as `A^2 / f^2`,
+  which lets the slow heave of undulating ground dominate: with it (and scale 16) ~98%
+  of the rough course's (q2's) labels saturate at 1, leaving nothing to regress.
 - `WelchCost` (Castro et al. 2022): Welch PSD of the 1 s window centred on each sample,
   band power over 1-30 Hz, `cost = clip((power - power_min) / (power_max - power_min),
   0, 1)` with the dataset's statistics.
@@ -55,9 +57,10 @@ DYADIC_FREQUENCIES_HZ: tuple[float, ...] = (0.16, 0.32, 0.64, 1.28, 2.56, 5.12)
 class CwtCost:
     """CWT spectral-power cost (see the module docs).
 
-    `power_scale` maps power to cost 1: the default (for the default weighting)
-    makes a 2 m/s^2-amplitude 2.56 Hz vibration (a rough trail at speed) cost ~0.95
-    and a 0.2 m/s^2 one ~0.01, since cost goes with amplitude squared. `wavelet` is
+    `power_scale` maps power to cost 1: the default (for the default, flat band
+    weighting) makes a sinusoidal vibration of amplitude A in any band cost about
+    `(A / 3.2 m/s^2)^2`: 2 m/s^2 (a rough trail at speed) ~0.4, 1 m/s^2 ~0.1 and
+    0.2 m/s^2 ~0.004; cost 1 from ~3.2 m/s^2. `wavelet` is
     any pywt continuous wavelet. The default is the complex Morlet 'cmor1.5-1.0':
     its `|W|^2` is the local energy envelope, while the real 'morl' (also accepted)
     oscillates at twice the signal frequency and reads ~0 at zero crossings.
@@ -65,8 +68,8 @@ class CwtCost:
 
     wavelet: str = "cmor1.5-1.0"
     frequencies_hz: tuple[float, ...] = DYADIC_FREQUENCIES_HZ
-    frequency_exponent: float = -1.0
-    power_scale: float = 16.0
+    frequency_exponent: float = 1.0
+    power_scale: float = 250.0
 
 
 @dataclass(frozen=True)
