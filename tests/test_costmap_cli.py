@@ -165,3 +165,27 @@ def test_the_cli_registers_every_command_without_importing_torch() -> None:
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True
     )
     assert result.stdout.strip().splitlines()[-1] == "[]", result.stdout[-500:]
+
+
+def test_sigma_scale_is_the_validation_nll_minimiser(pipeline: dict[str, Path]) -> None:
+    """The checkpoint's `sigma_scale` is sqrt(mean(r^2 / sigma^2)) over the validation
+    cells of the raw network, and no other scale gives a lower validation NLL."""
+    from safenav.perception.training import predict_batch
+
+    samples, config = load_cost_dataset(pipeline["data"])
+    predictor = CostmapPredictor.from_checkpoint(pipeline["model"])
+    split = split_samples(samples, validation_fraction=0.2, held_out_fraction=0.3, gap_secs=1.0)
+    validation = [samples[i] for i in split.validation]
+    mu, sigma = predict_batch(predictor.network, validation, config)
+    cost = np.stack([s.label_cost for s in validation])
+    mask = np.isfinite(cost)
+    z2 = ((cost[mask] - mu[mask]) / sigma[mask]).astype(np.float64) ** 2
+    assert predictor.sigma_scale == pytest.approx(math.sqrt(z2.mean()), rel=1e-4)
+    assert predictor.sigma_scale != 1.0
+
+    def nll(scale: float) -> float:
+        return float(np.mean(np.log(scale * sigma[mask]) + z2 / (2 * scale**2)))
+
+    best = nll(predictor.sigma_scale)
+    for factor in (0.5, 0.9, 0.99, 1.01, 1.1, 2.0):
+        assert best < nll(predictor.sigma_scale * factor)

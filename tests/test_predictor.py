@@ -293,3 +293,42 @@ def test_fuzz_predict_gives_a_costmap_or_a_safenav_error(points, speed) -> None:
     for name in ("stable", "stable_std", "track"):
         assert np.isfinite(costmap.layer(name)).all()
     assert ((costmap.layer("stable") >= 0) & (costmap.layer("stable") <= 1)).all()
+
+
+def test_sigma_scale_multiplies_stable_std_and_round_trips(tmp_path: Path) -> None:
+    """`sigma_scale` scales `stable_std` (not `stable`), is saved, and a checkpoint
+    written before it existed (no `sigma_scale` metadata) loads with 1."""
+    import json
+
+    from safenav.errors import InvalidValueError
+    from safenav.io import load_safetensors, save_safetensors
+
+    torch.manual_seed(0)
+    network = CostNetwork(TINY)
+    plain = CostmapPredictor(network, pillar_config=GRID)
+    scaled = CostmapPredictor(network, pillar_config=GRID, sigma_scale=0.4)
+    points = ground_sweep()
+    base, half = (
+        plain.predict_sensor(points, speed_mps=3.0),
+        scaled.predict_sensor(points, speed_mps=3.0),
+    )
+    np.testing.assert_array_equal(half.mu, base.mu)
+    np.testing.assert_allclose(half.sigma, 0.4 * base.sigma, rtol=1e-6)
+    path = scaled.save(tmp_path / "scaled.safetensors")
+    assert CostmapPredictor.from_checkpoint(path).sigma_scale == pytest.approx(0.4)
+    tensors, metadata, _ = load_safetensors(
+        path, kind="safenav.costmap_predictor", format_version="1"
+    )
+    old = {k: v for k, v in metadata.items() if k != "sigma_scale"}
+    legacy = save_safetensors(tmp_path / "legacy.safetensors", tensors, old)
+    assert CostmapPredictor.from_checkpoint(legacy).sigma_scale == 1.0
+    for bad in ("-1.0", "0", '"x"', "true"):
+        broken = save_safetensors(
+            tmp_path / "bad.safetensors", tensors, {**old, "sigma_scale": bad}
+        )
+        with pytest.raises(CheckpointError, match="sigma_scale"):
+            CostmapPredictor.from_checkpoint(broken)
+    for value in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(InvalidValueError, match="sigma_scale"):
+            CostmapPredictor(network, sigma_scale=value)
+    assert json.loads(metadata["sigma_scale"]) == pytest.approx(0.4)

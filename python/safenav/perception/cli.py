@@ -223,6 +223,8 @@ def _train(args: argparse.Namespace) -> int:
         "train_nll": result.train_nll,
         "validation_nll": result.validation_nll,
         "best_epoch": result.best_epoch,
+        "sigma_scale": result.sigma_scale,
+        "calibrated_validation_nll": result.calibrated_validation_nll,
     }
     # NaN (an empty validation block's NLL) as None: the checkpoint's JSON is strict.
     path = result.predictor.save(args.out, extra=nan_to_none(extra))
@@ -239,6 +241,10 @@ def _train(args: argparse.Namespace) -> int:
     print(f"train NLL       {result.train_nll[best]:.4f}")
     if result.validation_nll:
         print(f"validation NLL  {result.validation_nll[best]:.4f}")
+        print(
+            f"sigma scale     {result.sigma_scale:.4f} (validation NLL after it "
+            f"{result.calibrated_validation_nll:.4f})"
+        )
     print(f"checkpoint      {path} ({secs:.1f} s in all)")
     return 0
 

@@ -28,10 +28,15 @@ fused scatter; `network.InferenceCostNetwork`) with `num_threads` torch threads 
 default: on a shared 2-core machine, spinning OpenMP workers made 2 threads up to 10x
 slower), and records the milliseconds of each stage in `last_timings_ms`.
 
+Calibration: `stable_std` is the network's sigma times `sigma_scale`, a post-hoc
+factor fitted on the validation split (`training.fit_sigma_scale`: the closed-form
+minimiser of the validation NLL over one scale); 1 leaves sigma as the network gives it.
+
 Checkpoint: one safetensors file (kind `safenav.costmap_predictor`, format 1), the
 network's state dict under `network.` and the anomaly model's under `anomaly.`,
-JSON metadata (`network_config`, `pillar_config`, `anomaly_config`, `extra`) and a
-sha256 of the tensors; written atomically, read back with `CheckpointError` on
+JSON metadata (`network_config`, `pillar_config`, `anomaly_config`, `sigma_scale`
+(checkpoints written before it was added load with 1), `extra`) and a sha256 of
+the tensors; written atomically, read back with `CheckpointError` on
 anything truncated, corrupted or mismatched.
 """
 
@@ -151,6 +156,8 @@ class CostmapPredictor:
         anomaly: the PU anomaly model for `track`, or None (`track` = 0 in the window).
         num_threads: torch intra-op threads while predicting (restored afterwards);
             None leaves torch's setting. Pillarisation uses the Rust core's threads.
+        sigma_scale: the calibration factor applied to the network's sigma
+            (module docs); finite and > 0.
 
     `last_stats` holds the `SweepStats` of the latest `predict`, `last_timings_ms` the
     milliseconds of its stages: `pillarise`, `pointnet_scatter`, `unet`, `head`,
@@ -169,11 +176,16 @@ class CostmapPredictor:
         pillar_config: PillarConfig | None = None,
         anomaly: AnomalyModel | None = None,
         num_threads: int | None = 1,
+        sigma_scale: float = 1.0,
     ) -> None:
         if not isinstance(network, CostNetwork):
             raise ConfigError(f"network: expected a CostNetwork, got {type(network).__name__}")
         if num_threads is not None and (isinstance(num_threads, bool) or num_threads < 1):
             raise InvalidValueError(f"num_threads: must be >= 1 or None, got {num_threads}")
+        scale = float(sigma_scale)
+        if not (math.isfinite(scale) and scale > 0):
+            raise InvalidValueError(f"sigma_scale: must be finite and > 0, got {sigma_scale}")
+        self.sigma_scale = scale
         self.network = network.eval()
         self.pillar_config = PillarConfig() if pillar_config is None else pillar_config
         self.anomaly = anomaly
@@ -224,6 +236,8 @@ class CostmapPredictor:
             )
         with _torch_threads(self.num_threads):
             mu, sigma = self._inference_network()(pillars, speed, timings_ms=timings)
+            if self.sigma_scale != 1.0:
+                sigma = sigma * self.sigma_scale
             before_track = clock()
             if self.anomaly is None:
                 track = np.zeros(shape, np.float32)
@@ -283,6 +297,7 @@ class CostmapPredictor:
                 "anomaly_config": json.dumps(
                     None if self.anomaly is None else dataclasses.asdict(self.anomaly.config)
                 ),
+                "sigma_scale": json.dumps(self.sigma_scale),
                 "extra": json.dumps(None if extra is None else dict(extra), allow_nan=False),
             }
         except (TypeError, ValueError) as error:
@@ -309,6 +324,17 @@ class CostmapPredictor:
         except (ConfigError, InvalidValueError) as error:
             raise CheckpointError(f"{where}: invalid pillar_config ({error})") from None
         anomaly_fields = decoded_field(metadata, "anomaly_config", path=where)
+        # Absent in checkpoints written before calibration: those read as 1.
+        sigma_scale = (
+            decoded_field(metadata, "sigma_scale", path=where) if "sigma_scale" in metadata else 1.0
+        )
+        if not (
+            isinstance(sigma_scale, (int, float))
+            and not isinstance(sigma_scale, bool)
+            and math.isfinite(sigma_scale)
+            and sigma_scale > 0
+        ):
+            raise CheckpointError(f"{where}: sigma_scale must be a number > 0, got {sigma_scale!r}")
         try:
             network = CostNetwork(network_config)
         except (ConfigError, ValueError, RuntimeError) as error:
@@ -350,4 +376,6 @@ class CostmapPredictor:
         unknown = [k for k in tensors if not k.startswith(("network.", "anomaly."))]
         if unknown:
             raise CheckpointError(f"{where}: unexpected tensors {unknown[:8]}")
-        return cls(network, pillar_config=pillar_config, anomaly=anomaly)
+        return cls(
+            network, pillar_config=pillar_config, anomaly=anomaly, sigma_scale=float(sigma_scale)
+        )

@@ -13,6 +13,13 @@ held-out block is only for `evaluation`.
 Speed conditioning: each sample is fed the vehicle's speed when the sweep was taken
 (`CostDatasetSample.speed_mps`), what the predictor gets at run time.
 
+Sigma calibration (`fit_sigma_scale`): after early stopping the network's sigma is
+multiplied by one factor `s` fitted on the validation cells, `s^2 = mean(r^2 / sigma^2)`
+with `r = label - mu`: the Gaussian NLL of the validation labels under `(mu, s sigma)`
+is `log s + r^2 / (2 s^2 sigma^2)` + terms free of `s` per cell, minimised there. Early
+stopping picks the epoch before sigma has shrunk to fit (the validation NLL rises as
+mu overfits), which left sigma ~2x too wide; the scale is stored in the checkpoint.
+
 Anomaly model: positives are the observed (>= 1 point) labelled cells of the
 training samples; unlabeled are up to `anomaly_unlabeled_per_sample` other observed
 cells of each training sample, drawn with the seed.
@@ -51,6 +58,7 @@ __all__ = [
     "CostTrainingResult",
     "SampleSplit",
     "describe",
+    "fit_sigma_scale",
     "predict_batch",
     "split_samples",
     "train_anomaly",
@@ -119,6 +127,8 @@ class CostTrainingConfig:
         network: the `CostNetwork` settings (its own `seed` is replaced by `seed`).
         anomaly: the PU model's settings (its `seed` too).
         anomaly_unlabeled_per_sample: unlabeled cells drawn per training sweep.
+        calibrate_sigma: fit the predictor's `sigma_scale` on `validation` (module
+            docs; 1 without validation cells).
         progress: a tqdm bar over epochs.
     """
 
@@ -131,6 +141,7 @@ class CostTrainingConfig:
     network: CostNetworkConfig = field(default_factory=CostNetworkConfig)
     anomaly: AnomalyConfig = field(default_factory=AnomalyConfig)
     anomaly_unlabeled_per_sample: int = 300
+    calibrate_sigma: bool = True
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -149,7 +160,8 @@ class CostTrainingConfig:
 @dataclass
 class CostTrainingResult:
     """The trained predictor and its curves: `train_nll` and `validation_nll` per
-    epoch (the latter empty without validation samples), the epoch restored."""
+    epoch (the latter empty without validation samples; before the sigma scale), the
+    epoch restored, and the fitted `sigma_scale` with the validation NLL after it."""
 
     predictor: CostmapPredictor
     train_nll: list[float]
@@ -159,6 +171,8 @@ class CostTrainingResult:
     network_secs: float
     anomaly_secs: float
     num_train_cells: int
+    sigma_scale: float = 1.0
+    calibrated_validation_nll: float = math.nan
 
 
 def _batch(
@@ -186,8 +200,11 @@ def _mean_nll(
     samples: Sequence[CostDatasetSample],
     config: PillarConfig,
     batch_size: int,
+    *,
+    sigma_scale: float = 1.0,
 ) -> float:
-    """The NLL averaged over every labelled cell (not over batches)."""
+    """The NLL averaged over every labelled cell (not over batches), of sigma times
+    `sigma_scale`."""
     network.eval()
     total, cells = 0.0, 0
     with torch.no_grad():
@@ -197,9 +214,32 @@ def _mean_nll(
             count = int(torch.isfinite(cost).sum())
             if count:
                 mu, sigma = network(batch, speed)
-                total += float(gaussian_nll(mu, sigma, cost)) * count
+                total += float(gaussian_nll(mu, sigma * sigma_scale, cost)) * count
                 cells += count
     return total / cells if cells else math.nan
+
+
+def fit_sigma_scale(
+    network: CostNetwork,
+    samples: Sequence[CostDatasetSample],
+    config: PillarConfig,
+    batch_size: int = 4,
+) -> float:
+    """`s = sqrt(mean(r^2 / sigma^2))` over the labelled cells of `samples` (`r` =
+    label - mu; module docs): the one scale of sigma that minimises their Gaussian NLL.
+    1 when there is no labelled cell."""
+    total, cells = 0.0, 0
+    for begin in range(0, len(samples), batch_size):
+        chunk = samples[begin : begin + batch_size]
+        mu, sigma = predict_batch(network, chunk, config)
+        cost = np.stack([s.label_cost for s in chunk])
+        labelled = np.isfinite(cost)
+        z = (cost[labelled].astype(np.float64) - mu[labelled]) / sigma[labelled]
+        total += float(np.sum(z * z))
+        cells += int(labelled.sum())
+    if cells == 0 or not math.isfinite(total) or total <= 0:
+        return 1.0
+    return math.sqrt(total / cells)
 
 
 def _check_samples(samples: Sequence[CostDatasetSample], config: PillarConfig, name: str) -> None:
@@ -321,6 +361,12 @@ def train_cost_model(
     bar.close()
     if best_state is not None:
         network.load_state_dict(best_state)
+    sigma_scale, calibrated = 1.0, math.nan
+    if config.calibrate_sigma and validation:
+        sigma_scale = fit_sigma_scale(network, validation, pillar_config, config.batch_size)
+        calibrated = _mean_nll(
+            network, validation, pillar_config, config.batch_size, sigma_scale=sigma_scale
+        )
     network_secs = time.perf_counter() - start
     start = time.perf_counter()
     anomaly = train_anomaly(
@@ -331,7 +377,9 @@ def train_cost_model(
         seed=config.seed,
     )
     anomaly_secs = time.perf_counter() - start
-    predictor = CostmapPredictor(network.eval(), pillar_config=pillar_config, anomaly=anomaly)
+    predictor = CostmapPredictor(
+        network.eval(), pillar_config=pillar_config, anomaly=anomaly, sigma_scale=sigma_scale
+    )
     return CostTrainingResult(
         predictor=predictor,
         train_nll=train_nll,
@@ -341,6 +389,8 @@ def train_cost_model(
         network_secs=network_secs,
         anomaly_secs=anomaly_secs,
         num_train_cells=num_cells,
+        sigma_scale=sigma_scale,
+        calibrated_validation_nll=calibrated,
     )
 
 
