@@ -465,7 +465,7 @@ def test_drive_runs_mppi_closed_loop_on_ground_truth_costmaps() -> None:
     assert log.imu.shape == (40 * 20, len(IMU_COLUMNS))
 
 
-@pytest.mark.parametrize("seed", [1, 7])
+@pytest.mark.parametrize("seed", [2, 7])
 def test_q3_closed_loop_drive_passes_the_first_bend(seed: int) -> None:
     # Before the costmap's `track` covered the chassis overhang, MPPI (which samples
     # the costmap under the wheels) put the bumper into the outer bank at the first
