@@ -38,9 +38,10 @@ import torch
 from torch import Tensor, nn
 
 import safenav
+from safenav._conv import as_f32
 from safenav.errors import CheckpointError, ConfigError, ShapeError
 from safenav.io import config_from, decoded_field, load_safetensors, save_safetensors
-from safenav.perception.baselines import SweepStats, checked_sweep, surface_terms
+from safenav.perception.baselines import SweepStats, surface_terms
 from safenav.perception.pillars import PillarConfig
 
 __all__ = [
@@ -105,7 +106,8 @@ def cell_features(
         ShapeError: `points` is not `(N, 4)`.
     """
     grid = PillarConfig() if grid is None else grid
-    sweep, num_non_finite = checked_sweep(points)
+    sweep = as_f32("points", points, (None, 4), describe="(N, 4) [x_m, y_m, z_m, intensity]")
+    num_non_finite = 0
     rows, cols = grid.grid_shape
     size = rows * cols
     res = np.float32(grid.resolution_m)
@@ -123,11 +125,16 @@ def cell_features(
     for begin in range(0, sweep.shape[0], _CHUNK_POINTS):
         chunk = sweep[begin : begin + _CHUNK_POINTS]
         # `pillarize`'s cell: a truncating cast is the floor once u, v >= 0.
-        col = (chunk[:, 0] - x0) * inv_res
-        row = (chunk[:, 1] - y0) * inv_res
-        z = chunk[:, 2]
-        inside = (col >= 0) & (col < np.float32(cols)) & (row >= 0) & (row < np.float32(rows))
-        inside &= (z >= z_low) & (z < z_high)
+        # Non-finite rows are counted here, chunk by chunk, not compacted out first
+        # (a copy of the sweep); the uint32 view tests a row's 4 finite flags at once.
+        finite = np.isfinite(chunk).view(np.uint32)[:, 0] == 0x01010101
+        num_non_finite += int(finite.size - np.count_nonzero(finite))
+        with np.errstate(invalid="ignore", over="ignore"):
+            col = (chunk[:, 0] - x0) * inv_res
+            row = (chunk[:, 1] - y0) * inv_res
+            z = chunk[:, 2]
+            inside = finite & (col >= 0) & (col < np.float32(cols))
+            inside &= (row >= 0) & (row < np.float32(rows)) & (z >= z_low) & (z < z_high)
         cell = row[inside].astype(np.intp) * cols + col[inside].astype(np.intp)
         z = z[inside]
         num_used += int(cell.size)
@@ -154,9 +161,9 @@ def cell_features(
     # Slope / roughness need 3 known neighbours; an isolated cell reads as flat there.
     features[~(observed[:, None] & np.isfinite(features))] = 0.0
     stats = SweepStats(
-        num_points=int(sweep.shape[0]) + num_non_finite,
+        num_points=int(sweep.shape[0]),
         num_non_finite=num_non_finite,
-        num_outside=int(sweep.shape[0]) - num_used,
+        num_outside=int(sweep.shape[0]) - num_non_finite - num_used,
         num_used=num_used,
     )
     return CellFeatures(

@@ -200,6 +200,7 @@ def _train(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         batch_size=args.batch_size,
         learning_rate=args.learning_rate,
+        weight_decay=args.weight_decay,
         patience=args.patience,
         seed=args.seed,
         network=_network_config(args),
@@ -423,6 +424,7 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     train.add_argument("--epochs", type=int, default=30)
     train.add_argument("--batch-size", type=int, default=4)
     train.add_argument("--learning-rate", type=float, default=2e-3)
+    train.add_argument("--weight-decay", type=float, default=1e-5, help="Adam's weight decay")
     train.add_argument("--patience", type=int, default=6)
     train.add_argument("--pillar-channels", type=int, default=8)
     train.add_argument("--head-channels", type=int, default=16)
