@@ -17,8 +17,10 @@ Sigma calibration (`fit_sigma_scale`): after early stopping the network's sigma 
 multiplied by one factor `s` fitted on the validation cells, `s^2 = mean(r^2 / sigma^2)`
 with `r = label - mu`: the Gaussian NLL of the validation labels under `(mu, s sigma)`
 is `log s + r^2 / (2 s^2 sigma^2)` + terms free of `s` per cell, minimised there. Early
-stopping picks the epoch before sigma has shrunk to fit (the validation NLL rises as
-mu overfits), which left sigma ~2x too wide; the scale is stored in the checkpoint.
+stopping picks an early epoch (the validation NLL rises as mu overfits). The scale is
+stored in the checkpoint. It fits the NLL, not the coverage: with heavy-tailed
+residuals (most |r| / sigma ~0.4, a few percent > 2) it can exceed 1 while +-1 sigma
+already covers more than 68%.
 
 Anomaly model: positives are the observed (>= 1 point) labelled cells of the
 training samples; unlabeled are up to `anomaly_unlabeled_per_sample` other observed
@@ -120,7 +122,9 @@ class CostTrainingConfig:
     Attributes:
         epochs: maximum passes over the training samples.
         batch_size: sweeps per optimiser step.
-        learning_rate, weight_decay: Adam's.
+        learning_rate, weight_decay: Adam's. The early stop at epoch 1-2 is not a
+            too-high rate: 5e-4 with weight decay 1e-4 stopped at epoch 3 with a
+            worse held-out NLL (-1.18 against -1.24 on the CLI's default dataset).
         patience: stop after this many epochs without a lower validation NLL and
             restore the best weights (None: every epoch, still restoring the best).
         seed: seeds the network initialisation, the shuffling and the anomaly model.
