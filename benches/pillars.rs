@@ -4,7 +4,8 @@
 //! field of view) from a sensor 1.8 m over a ground plane with a few boxes; beams that
 //! hit nothing within 120 m are NaN (organised-cloud convention) and are dropped and
 //! counted. The default window (6.4 m behind to 32 m ahead, 16 m to either side, 0.2 m:
-//! 160 x 192 cells) on the module's thread pool (2 threads on the 2-core machine).
+//! 160 x 192 cells) as `pillarize` runs it: sweeps under 512k points stay on one
+//! thread, where splitting them cost more than it saved.
 //! `pillars/os1_128x1024_one_thread` runs the same work on one thread and
 //! `pillars/os1_128x1024_window40` on the earlier centred 40 m x 40 m (200 x 200)
 //! window. The numpy baseline and the ratio come from `benches/bench_perception.py`

@@ -63,8 +63,10 @@ const NON_FINITE: u32 = u32::MAX;
 const OUTSIDE: u32 = u32::MAX - 1;
 const CAPPED: u32 = u32::MAX - 2;
 
-/// Below this many points per worker part the threads cost more than they save.
-const MIN_POINTS_PER_PART: usize = 32 * 1024;
+/// Below this many points per worker part the threads cost more than they save:
+/// on the 2-core development machine a 131k-point OS1 sweep (half of it NaN sky)
+/// took 0.80 ms on one thread and 1.01 ms split in two (criterion, quiet machine).
+const MIN_POINTS_PER_PART: usize = 256 * 1024;
 /// Upper bound on the per-part cell histograms, all parts together.
 const HISTOGRAM_BUDGET_BYTES: usize = 64 << 20;
 
