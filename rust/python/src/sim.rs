@@ -2,7 +2,7 @@
 //! numbers (the Python dataclasses' `to_dict()`), arrays come back as numpy; every
 //! method that simulates or casts rays releases the GIL.
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
@@ -699,6 +699,9 @@ pub fn builtin_scenario<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py,
 #[pyclass(name = "Terrain", module = "safenav._core", frozen)]
 pub struct PyTerrain {
     terrain: Arc<Terrain>,
+    /// The LiDAR's caster over this terrain, built on the first `Lidar.sweep`: its
+    /// block maxima and slope bound cost more than a sweep on large grids.
+    caster: OnceLock<TerrainRayCaster>,
 }
 
 #[pymethods]
@@ -713,6 +716,7 @@ impl PyTerrain {
             .into_py_result()?;
         Ok(Self {
             terrain: Arc::new(terrain),
+            caster: OnceLock::new(),
         })
     }
 
@@ -1021,11 +1025,13 @@ impl PyLidar {
             Vector::new(p[0], p[1], p[2]),
             Rotation::from_xyzw(p[3], p[4], p[5], p[6]).normalize(),
         );
-        let terrain = terrain.get().terrain.clone();
+        let terrain = terrain.get();
         let lidar = &self.lidar;
         let sweep = py.detach(|| {
-            let caster = TerrainRayCaster::new(terrain);
-            lidar.sweep(&caster, pose, sweep_index)
+            let caster = terrain
+                .caster
+                .get_or_init(|| TerrainRayCaster::new(terrain.terrain.clone()));
+            lidar.sweep(caster, pose, sweep_index)
         });
         let columns = self.lidar.config().columns;
         let flat: Vec<f32> = sweep.points_in_sensor.into_iter().flatten().collect();
