@@ -1,4 +1,4 @@
-//! Simulator benchmarks: one physics step of the car on the Q2-like course (reported
+//! Simulator benchmarks: one physics step of the car on the Q2 course (reported
 //! as a real-time factor); one 128 x 1024 LiDAR sweep with the column-coherent caster
 //! (rays/s) on the rayon pool, on one thread, and from a rolled and pitched sensor;
 //! the same sweep with one independent block-max cast per ray, with parry's
@@ -24,7 +24,7 @@ use rapier3d::math::{Pose, Vector};
 const STEPS_PER_EPISODE: u64 = 2000;
 
 fn q2() -> (scenario::Scenario, Arc<Terrain>) {
-    let s = scenario::q2_like();
+    let s = scenario::q2();
     let terrain = Arc::new(Terrain::generate(&s.terrain, 1).expect("q2 terrain"));
     (s, terrain)
 }

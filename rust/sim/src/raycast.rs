@@ -823,7 +823,7 @@ mod fan_tests {
     /// column, and small roll and pitch keep almost all of them warm.
     #[test]
     fn fan_stays_warm_when_level_and_gently_tilted_on_q2() {
-        let s = scenario::q2_like();
+        let s = scenario::q2();
         let c = TerrainRayCaster::new(Arc::new(Terrain::generate(&s.terrain, 1).unwrap()));
         let level = Pose::from_parts(Vector::new(50.0, 0.0, 1.9), Rotation::from_rotation_z(0.3));
         let (rays, _, warm) = compare(&c, level, 7, 100.0);

@@ -266,12 +266,6 @@ pub fn q2() -> Scenario {
     }
 }
 
-/// The old name of [`q2`], kept for callers written against it (benches, ray-caster
-/// tests); the course is [`q2`]'s.
-pub fn q2_like() -> Scenario {
-    q2()
-}
-
 /// A closed counter-clockwise stadium loop (two straights of `straight_m` along x at
 /// `y = -/+ radius_m`, semicircular bends centred at `x = +/- straight_m / 2`),
 /// starting mid bottom straight, points about `spacing_m` apart; last == first.
