@@ -44,7 +44,7 @@ def _demo(args: argparse.Namespace) -> int:
     log = run_closed_loop(
         controller,
         scenario,
-        max_steps=args.max_steps,
+        max_steps=600 if args.max_steps is None else args.max_steps,
         seed=args.seed,
         snapshot_every=args.snapshot_every,
     )
@@ -465,7 +465,12 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--num-samples", type=int, default=1024)
     demo.add_argument("--horizon-steps", type=int, default=40)
-    demo.add_argument("--max-steps", type=int, default=600)
+    demo.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="control steps (default: until the episode ends in the simulator, 600 on wall_course)",
+    )
     demo.add_argument("--num-threads", type=int, default=None)
     demo.add_argument(
         "--snapshot-every",
