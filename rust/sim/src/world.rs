@@ -42,20 +42,7 @@ impl Course {
 
     /// Distance from a point to the centreline polyline.
     pub fn distance_to_centreline_m(&self, x_m: f32, y_m: f32) -> f32 {
-        self.centreline_xy_m
-            .windows(2)
-            .map(|w| {
-                let ([ax, ay], [bx, by]) = (w[0], w[1]);
-                let (dx, dy) = (bx - ax, by - ay);
-                let len2 = dx * dx + dy * dy;
-                let t = if len2 > 0.0 {
-                    (((x_m - ax) * dx + (y_m - ay) * dy) / len2).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                };
-                ((x_m - ax - t * dx).powi(2) + (y_m - ay - t * dy).powi(2)).sqrt()
-            })
-            .fold(f32::INFINITY, f32::min)
+        crate::terrain::distance_to_polyline_m(&self.centreline_xy_m, x_m, y_m)
     }
 }
 
