@@ -37,3 +37,19 @@ def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path: Pat
 def test_creates_missing_parent_directories(tmp_path: Path) -> None:
     path = atomic_write(tmp_path / "a" / "b" / "c.bin", lambda tmp: tmp.write_bytes(b"\x00"))
     assert path.read_bytes() == b"\x00"
+
+
+def test_save_figure_writes_a_png_and_closes_the_figure(tmp_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from safenav.io import save_figure
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [1, 0])
+    path = save_figure(fig, tmp_path / "plot.png", dpi=50)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not plt.fignum_exists(fig.number)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plot.png"]

@@ -45,6 +45,20 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
     return target
 
 
+def save_figure(fig: Any, path: str | os.PathLike[str], *, dpi: float | None = None) -> Path:
+    """Writes a matplotlib figure as PNG atomically and closes it (also on failure).
+    `dpi=None` keeps matplotlib's `savefig.dpi`."""
+    import matplotlib.pyplot as plt
+
+    def write(tmp: Path) -> None:
+        fig.savefig(tmp, format="png", dpi=dpi)
+
+    try:
+        return atomic_write(path, write)
+    finally:
+        plt.close(fig)
+
+
 def _current_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from safenav.io import atomic_write
+from safenav.io import save_figure
 
 if TYPE_CHECKING:
     from safenav.control.closed_loop import DriveLog
@@ -59,14 +59,7 @@ def plot_drive(scenario: Scenario, log: DriveLog, path: str | os.PathLike[str]) 
     ax.set_title(f"safenav demo: {scenario.name}")
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-
-    def write(tmp: Path) -> None:
-        fig.savefig(tmp, format="png")
-
-    try:
-        return atomic_write(path, write)
-    finally:
-        plt.close(fig)
+    return save_figure(fig, path)
 
 
 def plot_sim_drive(log: SimDriveLog, path: str | os.PathLike[str]) -> Path:
@@ -115,11 +108,4 @@ def plot_sim_drive(log: SimDriveLog, path: str | os.PathLike[str]) -> Path:
     )
     top.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-
-    def write(tmp: Path) -> None:
-        fig.savefig(tmp, format="png")
-
-    try:
-        return atomic_write(path, write)
-    finally:
-        plt.close(fig)
+    return save_figure(fig, path)

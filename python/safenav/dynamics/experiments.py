@@ -31,7 +31,7 @@ from safenav.dynamics.collect import (
 )
 from safenav.dynamics.data import Episode, TransitionDataset, build_transitions, split_episodes
 from safenav.errors import ConfigError
-from safenav.io import atomic_write
+from safenav.io import atomic_write, save_figure
 
 __all__ = [
     "CLAIM_METRICS",
@@ -687,14 +687,7 @@ def _plot(
         fontsize=10,
     )
     figure.tight_layout()
-
-    def write(tmp: Path) -> None:
-        figure.savefig(tmp, format="png", dpi=60)
-
-    try:
-        return atomic_write(path, write)
-    finally:
-        plt.close(figure)
+    return save_figure(figure, path, dpi=60)
 
 
 # --- deployment ---------------------------------------------------------------------

@@ -40,7 +40,7 @@ import numpy as np
 import numpy.typing as npt
 
 from safenav.errors import ShapeError
-from safenav.io import atomic_write
+from safenav.io import atomic_write, save_figure
 from safenav.perception.anomaly import auroc, cell_features
 from safenav.perception.baselines import ElevationCostmap, SlopeCostmap
 from safenav.perception.dataset import CostDatasetSample, grid_cell_centres, nearest_layer
@@ -352,18 +352,6 @@ def nan_to_none(value: Any) -> Any:
     return value
 
 
-def _save(fig: Any, path: str | os.PathLike[str], *, dpi: int) -> Path:
-    import matplotlib.pyplot as plt
-
-    def write(tmp: Path) -> None:
-        fig.savefig(tmp, format="png", dpi=dpi)
-
-    try:
-        return atomic_write(path, write)
-    finally:
-        plt.close(fig)
-
-
 def plot_sample(
     sample: CostDatasetSample,
     prediction: dict[str, _F32],
@@ -427,7 +415,7 @@ def plot_sample(
     axes[0].set_ylabel("y [m]")
     fig.suptitle(title or f"{sample.scenario} ({sample.env_family}) t = {sample.time_secs:.1f} s")
     fig.tight_layout()
-    return _save(fig, path, dpi=80)
+    return save_figure(fig, path, dpi=80)
 
 
 def plot_labelled_drive(
@@ -530,4 +518,4 @@ def plot_labelled_drive(
     twin.set_ylabel("cost", color="tab:red")
     bottom.set_xlim(float(time[0]), float(time[-1]))
     fig.tight_layout()
-    return _save(fig, path, dpi=80)
+    return save_figure(fig, path, dpi=80)
