@@ -253,3 +253,102 @@ def test_deploy_target_speeds_and_percentile_reject(tmp_path, capsys) -> None:
         run_deployment_comparison(checkpoint, scenario="flat", speed_weight=math.nan)
     with pytest.raises(ConfigError, match="reject_percentile"):
         run_deployment_comparison(checkpoint, scenario="flat", reject_percentile=100.0)
+
+
+def test_collect_within_a_restricted_command_box(tmp_path, capsys) -> None:
+    from safenav.dynamics.collect import read_episodes
+
+    for policy in ("random", "sinusoidal"):
+        out = tmp_path / policy
+        args = ["dynamics", "collect", "--policy", policy, "--episodes", "2", "--steps", "40"]
+        args += ["--scenario", "flat", "--speed-range", "1", "2.5", "--steer-limit", "0.1"]
+        assert main([*args, "--out", str(out)]) == 0
+        actions = np.concatenate([e.actions for e in read_episodes(out)])
+        # The applied commands (what the recordings hold) stay in the requested box...
+        assert np.abs(actions[:, 0]).max() <= 0.1 + 1e-6
+        assert actions[:, 1].min() >= 1 - 1e-6 and actions[:, 1].max() <= 2.5 + 1e-6
+        # ...and use it (not a constant command).
+        assert np.ptp(actions[:, 0]) > 0.02 and np.ptp(actions[:, 1]) > 0.2
+    base = ["dynamics", "collect", "--policy", "random", "--out", str(tmp_path / "bad")]
+    for extra, name in (
+        (["--speed-range", "5", "2"], "--speed-range"),
+        (["--speed-range", "-1", "2"], "--speed-range"),
+        (["--speed-range", "nan", "2"], "--speed-range"),
+        (["--steer-limit", "0"], "--steer-limit"),
+        (["--steer-limit", "inf"], "--steer-limit"),
+    ):
+        assert main([*base, *extra]) == 2, extra
+        assert name in capsys.readouterr().err
+    active = ["dynamics", "collect", "--policy", "active", "--out", str(tmp_path / "bad")]
+    assert main([*active, "--steer-limit", "0.2"]) == 2
+    assert "--steer-limit" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_jrd_by_speed_matches_the_one_step_metrics_per_bin(tmp_path, capsys) -> None:
+    from safenav.dynamics.experiments import JRD_BY_SPEED_COLUMNS, _subset, jrd_by_speed
+    from safenav.dynamics.training import evaluate_one_step
+
+    rng = np.random.default_rng(4)
+    steps = 60
+    # Speeds spanning 0-7 m/s (and a little reversing), so several bins fill.
+    vx = np.linspace(7.0, -0.5, steps + 1)[:, None]
+    states = np.concatenate(
+        [rng.normal(size=(steps + 1, 3)), vx, rng.normal(0, 0.2, size=(steps + 1, 2))], axis=1
+    )
+    actions = np.stack([rng.uniform(-0.5, 0.5, steps), rng.uniform(0, 8, steps)], axis=1)
+    episodes = [Episode(states=states, actions=actions, dt_secs=0.1, name="e")]
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(1)
+        model = PENN()
+    rows = jrd_by_speed(model, episodes, bin_width_mps=2.0)
+    dataset = build_transitions(episodes, history_steps=model.history_steps)
+    assert [row["vx_low_mps"] for row in rows] == [-2.0, 0.0, 2.0, 4.0, 6.0]
+    assert sum(row["samples"] for row in rows) == len(dataset)
+    newest_vx = dataset.inputs[:, -5]
+    for row in rows:
+        mask = (newest_vx >= row["vx_low_mps"]) & (newest_vx < row["vx_high_mps"])
+        assert row["samples"] == mask.sum()
+        # The reference: evaluate_one_step's own code path on that bin's samples.
+        reference = evaluate_one_step(model, _subset(dataset, mask))
+        assert row["mean_jrd"] == pytest.approx(reference.mean_jrd, rel=1e-5)
+        assert row["median_jrd"] <= row["p90_jrd"]
+        for name, value in zip(("vx", "vy", "yaw_rate"), reference.rmse, strict=True):
+            assert row[f"rmse1_{name}"] == pytest.approx(value, rel=1e-5)
+    with pytest.raises(ConfigError, match="bin_width_mps"):
+        jrd_by_speed(model, episodes, bin_width_mps=0.0)
+    # The CLI writes the same rows.
+    checkpoint = save_checkpoint(model, tmp_path / "m.safetensors")
+    data = tmp_path / "data"
+    collect = ["dynamics", "collect", "--policy", "random", "--episodes", "2", "--steps", "30"]
+    assert main([*collect, "--scenario", "flat", "--out", str(data)]) == 0
+    out = tmp_path / "jrd.csv"
+    evaluate = ["dynamics", "evaluate", "--checkpoint", str(checkpoint), "--data", str(data)]
+    assert main([*evaluate, "--jrd-by-speed", str(out), "--bin-width", "0.5"]) == 0
+    assert "csv" in capsys.readouterr().out
+    with open(out) as handle:
+        written = list(csv.DictReader(handle))
+    assert tuple(written[0]) == JRD_BY_SPEED_COLUMNS
+    assert sum(int(row["samples"]) for row in written) > 0
+    assert main([*evaluate, "--jrd-by-speed", str(out), "--bin-width", "-1"]) == 2
+    assert "bin_width_mps" in capsys.readouterr().err
+
+
+def test_train_bounds_regulariser_tightens_the_log_std_bounds(tmp_path) -> None:
+    from safenav.dynamics.checkpoint import load_checkpoint
+
+    data = tmp_path / "data"
+    collect = ["dynamics", "collect", "--policy", "random", "--episodes", "3", "--steps", "40"]
+    assert main([*collect, "--scenario", "flat", "--out", str(data)]) == 0
+    widths = {}
+    for weight in ("0.01", "5"):
+        out = tmp_path / f"m{weight}.safetensors"
+        train = ["dynamics", "train", "--data", str(data), "--out", str(out), "--quiet"]
+        assert main([*train, "--epochs", "20", "--bounds-regulariser", weight]) == 0
+        model, metadata = load_checkpoint(out)
+        assert metadata.training_config is not None
+        assert metadata.training_config["bounds_regulariser"] == float(weight)
+        widths[weight] = model.log_std_max - model.log_std_min
+    assert widths["5"] < widths["0.01"], widths
+    bad = ["dynamics", "train", "--data", str(data), "--out", str(tmp_path / "x.safetensors")]
+    assert main([*bad, "--bounds-regulariser", "-1"]) == 2

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -144,6 +146,20 @@ def _dynamics_collect(args: argparse.Namespace) -> int:
     )
     from safenav.errors import ConfigError
 
+    # The command box: a restricted one leaves part of the controller's box out of the
+    # data on purpose (the deployment experiment's out-of-data model).
+    box: dict[str, Any] = {}
+    if args.speed_range is not None:
+        low, high = args.speed_range
+        if not (math.isfinite(low) and math.isfinite(high) and 0 <= low < high):
+            raise ConfigError(f"--speed-range: expected 0 <= MIN < MAX, got {low:g} {high:g}")
+        box["speed_range_mps"] = (low, high)
+    if args.steer_limit is not None:
+        if not (math.isfinite(args.steer_limit) and args.steer_limit > 0):
+            raise ConfigError(f"--steer-limit: expected a number > 0, got {args.steer_limit:g}")
+        if args.policy == "active":
+            raise ConfigError("--steer-limit: applies to --policy random and sinusoidal only")
+        box["steer_limit_rad"] = args.steer_limit
     policy: CollectionPolicy
     if args.policy == "active":
         if args.checkpoint is None:
@@ -152,11 +168,12 @@ def _dynamics_collect(args: argparse.Namespace) -> int:
             safenav.EnsembleDynamics.from_checkpoint(args.checkpoint),
             disagreement_weight=args.disagreement_weight,
             num_threads=args.num_threads,
+            **box,
         )
     elif args.policy == "sinusoidal":
-        policy = SinusoidalPolicy()
+        policy = SinusoidalPolicy(**box)
     else:
-        policy = RandomPolicy()
+        policy = RandomPolicy(**box)
     episodes = collect_episodes(
         policy,
         scenario=args.scenario,
@@ -189,6 +206,7 @@ def _dynamics_train(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         learning_rate=args.learning_rate,
         patience=args.patience,
+        bounds_regulariser=args.bounds_regulariser,
         seed=args.seed,
         device=args.device,
         progress=not args.quiet,
@@ -255,6 +273,17 @@ def _dynamics_evaluate(args: argparse.Namespace) -> int:
         )
     else:
         print(f"{args.horizon_steps}-step RMSE    n/a (no episode has enough steps)")
+    if args.jrd_by_speed is not None:
+        from safenav.dynamics.experiments import jrd_by_speed, write_jrd_by_speed_csv
+
+        rows = jrd_by_speed(model, episodes, bin_width_mps=args.bin_width)
+        print(f"{'vx m/s':>11s} {'samples':>8s} {'mean JRD':>9s} {'p90 JRD':>9s} {'RMSE vx':>8s}")
+        for row in rows:
+            print(
+                f"{row['vx_low_mps']:5.1f}-{row['vx_high_mps']:<5.1f} {int(row['samples']):8d} "
+                f"{row['mean_jrd']:9.4f} {row['p90_jrd']:9.4f} {row['rmse1_vx']:8.4f}"
+            )
+        print(f"csv             {write_jrd_by_speed_csv(rows, args.jrd_by_speed)}")
     return 0
 
 
@@ -312,7 +341,7 @@ def _dynamics_deploy(args: argparse.Namespace) -> int:
             )
     print(
         f"{'scenario':10s} {'v* m/s':>6s} {'setting':34s} {'mean JRD':>9s} {'failures':>8s} "
-        f"{'goals':>6s} {'speed m/s':>9s}  terminations"
+        f"{'goals':>6s} {'speed m/s':>9s} {'peak m/s':>8s}  terminations"
     )
     for r in results:
         runs = len(r.terminations)
@@ -320,7 +349,8 @@ def _dynamics_deploy(args: argparse.Namespace) -> int:
         print(
             f"{r.scenario:10s} {target:>6s} {r.label:34s} {np.nanmean(r.mean_jrd):9.5f} "
             f"{r.failures:5d}/{runs:<2d} "
-            f"{r.goals:3d}/{runs:<2d} {np.mean(r.mean_speed_mps):9.2f}  "
+            f"{r.goals:3d}/{runs:<2d} {np.mean(r.mean_speed_mps):9.2f} "
+            f"{np.mean(r.max_speed_mps):8.2f}  "
             f"{', '.join(r.terminations)}"
         )
     if args.out is not None:
@@ -351,6 +381,21 @@ def _add_dynamics(commands: argparse._SubParsersAction[argparse.ArgumentParser])
     collect.add_argument("--scenario", default="open_ground")
     collect.add_argument("--disagreement-weight", type=float, default=5.0)
     collect.add_argument("--num-threads", type=int, default=None)
+    collect.add_argument(
+        "--speed-range",
+        type=float,
+        nargs=2,
+        metavar=("MIN", "MAX"),
+        default=None,
+        help="commanded speeds in m/s (default: the controller's box, 0 12; "
+        "for --policy active the waypoints' target speeds, default 3 12)",
+    )
+    collect.add_argument(
+        "--steer-limit",
+        type=float,
+        default=None,
+        help="steering commands within +-this many rad (random, sinusoidal; default 0.5)",
+    )
     common(collect)
     collect.set_defaults(run=_dynamics_collect)
 
@@ -362,6 +407,13 @@ def _add_dynamics(commands: argparse._SubParsersAction[argparse.ArgumentParser])
     train.add_argument("--learning-rate", type=float, default=1e-3)
     train.add_argument("--patience", type=int, default=10)
     train.add_argument("--members", type=int, default=5)
+    train.add_argument(
+        "--bounds-regulariser",
+        type=float,
+        default=0.01,
+        help="weight pulling the learned log-std bounds together (PETS: 0.01); larger keeps "
+        "sigma from growing beyond what the data shows, so the JRD rises out of the data",
+    )
     train.add_argument("--held-out-fraction", type=float, default=0.2)
     train.add_argument("--device", default=None)
     train.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -372,6 +424,10 @@ def _add_dynamics(commands: argparse._SubParsersAction[argparse.ArgumentParser])
     evaluate.add_argument("--checkpoint", required=True)
     evaluate.add_argument("--data", required=True)
     evaluate.add_argument("--horizon-steps", type=int, default=30)
+    evaluate.add_argument(
+        "--jrd-by-speed", default=None, help="also write JRD and RMSE binned by speed to this CSV"
+    )
+    evaluate.add_argument("--bin-width", type=float, default=1.0, help="speed bin in m/s")
     common(evaluate)
     evaluate.set_defaults(run=_dynamics_evaluate)
 

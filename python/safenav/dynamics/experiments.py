@@ -44,11 +44,14 @@ __all__ = [
     "aggressive_states",
     "evaluate_model",
     "held_out_episodes",
+    "jrd_by_speed",
+    "per_sample_jrd",
     "plot_learning_curves",
     "read_learning_curves",
     "run_deployment_comparison",
     "run_learning_curves",
     "write_deployment_csv",
+    "write_jrd_by_speed_csv",
 ]
 
 STRATEGIES = ("active", "random", "sinusoidal", "task_only")
@@ -693,13 +696,107 @@ def _plot(
 # --- deployment ---------------------------------------------------------------------
 
 
+def per_sample_jrd(model: Any, dataset: TransitionDataset) -> np.ndarray[Any, Any]:
+    """The ensemble's one-step JRD at every sample of ``dataset``, ``(N,)`` float64: the
+    quantity ``evaluate_one_step`` averages into ``mean_jrd``, kept per sample."""
+    import torch
+
+    from safenav.dynamics.jrd import jensen_renyi_divergence
+
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.no_grad():
+            mu_net, log_std_net = model(model.normalise(torch.from_numpy(dataset.inputs)))
+    finally:
+        model.train(was_training)
+    return jensen_renyi_divergence(mu_net.numpy(), torch.exp(2.0 * log_std_net).numpy()).astype(
+        np.float64
+    )
+
+
+#: Columns of :func:`jrd_by_speed`'s rows (and of ``evaluate --jrd-by-speed``'s CSV).
+JRD_BY_SPEED_COLUMNS = (
+    "vx_low_mps",
+    "vx_high_mps",
+    "samples",
+    "mean_jrd",
+    "median_jrd",
+    "p90_jrd",
+    "rmse1_vx",
+    "rmse1_vy",
+    "rmse1_yaw_rate",
+)
+
+
+def jrd_by_speed(
+    model: Any, episodes: Sequence[Episode], *, bin_width_mps: float = 1.0
+) -> list[dict[str, float]]:
+    """The model's one-step JRD (mean, median, 90th percentile) and one-step RMSE on
+    ``episodes``, binned by the forward speed of each sample's newest state: does the
+    disagreement rise where the training data ends? One row per non-empty bin
+    ``[k * bin_width_mps, (k + 1) * bin_width_mps)``, slowest first (reversing samples
+    fall in the bin below 0)."""
+    import torch
+
+    if not (isinstance(bin_width_mps, float | int) and math.isfinite(bin_width_mps)):
+        raise ConfigError(f"bin_width_mps: expected a number > 0, got {bin_width_mps!r}")
+    if bin_width_mps <= 0:
+        raise ConfigError(f"bin_width_mps: expected a number > 0, got {bin_width_mps!r}")
+    dataset = build_transitions(list(episodes), history_steps=model.history_steps)
+    if len(dataset) == 0:
+        raise ConfigError("episodes: no sample (every episode is shorter than the history)")
+    jrd = per_sample_jrd(model, dataset)
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.no_grad():
+            mean, _ = model.predict(torch.from_numpy(dataset.inputs))
+    finally:
+        model.train(was_training)
+    squared = (mean.double().mean(0).numpy() - dataset.targets) ** 2
+    bins = np.floor(dataset.inputs[:, -5] / bin_width_mps).astype(np.int64)
+    rows = []
+    for k in np.unique(bins):
+        mask = bins == k
+        rmse = np.sqrt(squared[mask].mean(0))
+        rows.append(
+            {
+                "vx_low_mps": float(k * bin_width_mps),
+                "vx_high_mps": float((k + 1) * bin_width_mps),
+                "samples": float(mask.sum()),
+                "mean_jrd": float(jrd[mask].mean()),
+                "median_jrd": float(np.median(jrd[mask])),
+                "p90_jrd": float(np.percentile(jrd[mask], 90)),
+                "rmse1_vx": float(rmse[0]),
+                "rmse1_vy": float(rmse[1]),
+                "rmse1_yaw_rate": float(rmse[2]),
+            }
+        )
+    return rows
+
+
+def write_jrd_by_speed_csv(rows: Sequence[dict[str, float]], path: str | os.PathLike[str]) -> Path:
+    """:func:`jrd_by_speed`'s rows as a CSV, atomically."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(JRD_BY_SPEED_COLUMNS)
+    for row in rows:
+        writer.writerow(
+            [int(row[k]) if k == "samples" else f"{row[k]:.6g}" for k in JRD_BY_SPEED_COLUMNS]
+        )
+    return _write_text(Path(path), buffer.getvalue())
+
+
 @dataclass(frozen=True, kw_only=True)
 class DeploymentResult:
     """One controller setting driven over several seeds; per run (tuples in seed order):
     the termination, the learned model's mean and max one-step JRD on the transitions
-    actually driven (its disagreement along the path), the mean forward speed, the
-    distance driven, and the steps. ``target_speed_mps`` and ``speed_weight``: the Speed
-    cost's target and weight the controller was given (None: the core's defaults)."""
+    actually driven (its disagreement along the path), the mean and peak forward speed
+    (a failed run's mean includes the time it sat stuck: the peak is the speed the
+    penalty has to limit), the distance driven, and the steps. ``target_speed_mps`` and
+    ``speed_weight``: the Speed cost's target and weight the controller was given (None:
+    the core's defaults)."""
 
     label: str
     disagreement_weight: float
@@ -714,6 +811,7 @@ class DeploymentResult:
     mean_speed_mps: tuple[float, ...]
     distance_m: tuple[float, ...]
     steps: tuple[int, ...]
+    max_speed_mps: tuple[float, ...] = ()
 
     @property
     def failures(self) -> int:
@@ -762,13 +860,10 @@ def run_deployment_comparison(
     weight with a reject threshold at that percentile of the per-step JRD along the
     w_D = 0 runs' paths (a threshold the unpenalised car itself rarely exceeds).
     ``log`` gets one line per run."""
-    import torch
-
     from safenav.control import WHEEL_FOOTPRINT_M, Controller, ControllerConfig
     from safenav.control.config import CostWeights
     from safenav.dynamics.checkpoint import load_checkpoint
     from safenav.dynamics.ensemble import EnsembleDynamics
-    from safenav.dynamics.jrd import jensen_renyi_divergence
     from safenav.sim.drive import drive
 
     weights = [float(w) for w in disagreement_weights]
@@ -807,6 +902,7 @@ def run_deployment_comparison(
             reject = float(np.percentile(np.concatenate(baseline_jrd), reject_percentile))
             label = f"+w_D={weights[0]:g} reject>{reject:.3g} (p{reject_percentile:g})"
         terminations, jrds, max_jrds, speeds, distances, steps = [], [], [], [], [], []
+        peak_speeds = []
         for run_seed in seeds:
             config = ControllerConfig(
                 num_samples=num_samples,
@@ -828,6 +924,7 @@ def run_deployment_comparison(
             terminations.append(termination)
             states = rear_axle_states(drive_log.states)
             speeds.append(float(np.mean(states[1:, 3])) if len(states) > 1 else 0.0)
+            peak_speeds.append(float(np.max(states[1:, 3])) if len(states) > 1 else 0.0)
             distances.append(float(np.hypot(*np.diff(states[:, :2], axis=0).T).sum()))
             steps.append(len(drive_log.commands))
             if len(drive_log.commands) >= model.history_steps:
@@ -835,12 +932,7 @@ def run_deployment_comparison(
                     states=states, actions=drive_log.commands.astype(np.float64), dt_secs=0.1
                 )
                 data = build_transitions([episode], history_steps=model.history_steps)
-                # The same JRD as evaluate_one_step's mean_jrd, kept per transition.
-                with torch.no_grad():
-                    mu_net, log_std_net = model(model.normalise(torch.from_numpy(data.inputs)))
-                per_step = jensen_renyi_divergence(
-                    mu_net.numpy(), torch.exp(2.0 * log_std_net).numpy()
-                ).astype(np.float64)
+                per_step = per_sample_jrd(model, data)
                 if weight == 0:
                     baseline_jrd.append(per_step)
                 jrds.append(float(per_step.mean()))
@@ -868,6 +960,7 @@ def run_deployment_comparison(
                 mean_speed_mps=tuple(speeds),
                 distance_m=tuple(distances),
                 steps=tuple(steps),
+                max_speed_mps=tuple(peak_speeds),
             )
         )
     return results
@@ -894,6 +987,7 @@ def write_deployment_csv(results: Sequence[DeploymentResult], path: str | os.Pat
             "mean_speed_mps",
             "distance_m",
             "steps",
+            "max_speed_mps",
             "scenario",
             "target_speed_mps",
             "speed_weight",
@@ -921,6 +1015,7 @@ def write_deployment_csv(results: Sequence[DeploymentResult], path: str | os.Pat
                     f"{r.mean_speed_mps[index]:.4f}",
                     f"{r.distance_m[index]:.2f}",
                     r.steps[index],
+                    f"{r.max_speed_mps[index]:.4f}" if r.max_speed_mps else "",
                     r.scenario,
                     *speed(r),
                 ]
@@ -942,6 +1037,7 @@ def write_deployment_csv(results: Sequence[DeploymentResult], path: str | os.Pat
                 f"{np.mean(r.mean_speed_mps):.4f}",
                 f"{np.mean(r.distance_m):.2f}",
                 f"{np.mean(r.steps):.1f}",
+                f"{np.mean(r.max_speed_mps):.4f}" if r.max_speed_mps else "",
                 r.scenario,
                 *speed(r),
             ]
