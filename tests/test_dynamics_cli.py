@@ -352,3 +352,49 @@ def test_train_bounds_regulariser_tightens_the_log_std_bounds(tmp_path) -> None:
     assert widths["5"] < widths["0.01"], widths
     bad = ["dynamics", "train", "--data", str(data), "--out", str(tmp_path / "x.safetensors")]
     assert main([*bad, "--bounds-regulariser", "-1"]) == 2
+
+
+def test_paired_failure_test_is_the_exact_mcnemar_test() -> None:
+    from safenav.dynamics.experiments import DeploymentResult, paired_failure_test
+
+    def result(terminations: list[str], seeds: tuple[int, ...] | None = None) -> DeploymentResult:
+        n = len(terminations)
+        return DeploymentResult(
+            label="x",
+            disagreement_weight=0.0,
+            disagreement_reject=None,
+            seeds=seeds or tuple(range(n)),
+            terminations=tuple(terminations),
+            mean_jrd=(0.0,) * n,
+            max_jrd=(0.0,) * n,
+            mean_speed_mps=(0.0,) * n,
+            distance_m=(0.0,) * n,
+            steps=(1,) * n,
+        )
+
+    ok, fail = "max_steps", "rollover"
+    # (baseline, other) -> discordant counts and the two-sided exact binomial p-value
+    # (textbook values: 2 * P[Bin(n, 1/2) <= min]).
+    cases = [
+        ([fail] * 6 + [ok] * 4, [ok] * 10, 6, 0, 2 / 64),
+        (
+            [fail] * 5 + [ok] * 3 + [fail] * 2,
+            [ok] * 4 + [fail] + [ok] * 3 + [fail] * 2,
+            4,
+            0,
+            2 / 16,
+        ),
+        ([fail] * 5 + [ok], [ok] * 5 + [fail], 5, 1, 2 * 7 / 64),
+        ([ok] * 4, [ok] * 4, 0, 0, 1.0),
+        ([fail] * 3 + [ok] * 3, [ok] * 3 + ["stuck"] * 3, 3, 3, 1.0),
+    ]
+    for base, other, only_a, only_b, p in cases:
+        test = paired_failure_test(result(base), result(other))
+        assert (test.only_baseline, test.only_other) == (only_a, only_b), (base, other)
+        assert test.p_value == pytest.approx(p)
+        # Symmetric: swapping the settings swaps the counts, not the p-value.
+        swapped = paired_failure_test(result(other), result(base))
+        assert (swapped.only_baseline, swapped.only_other) == (only_b, only_a)
+        assert swapped.p_value == pytest.approx(p)
+    with pytest.raises(ConfigError, match="seeds"):
+        paired_failure_test(result([ok, ok]), result([ok, ok], seeds=(5, 6)))

@@ -353,6 +353,21 @@ def _dynamics_deploy(args: argparse.Namespace) -> int:
             f"{np.mean(r.max_speed_mps):8.2f}  "
             f"{', '.join(r.terminations)}"
         )
+    # Each setting against the w_D = 0 runs of its comparison (the same seeds).
+    from safenav.dynamics.experiments import paired_failure_test
+
+    baseline = None
+    for r in results:
+        if r.disagreement_weight == 0:
+            baseline = r
+            continue
+        if baseline is None or baseline.seeds != r.seeds:
+            continue
+        test = paired_failure_test(baseline, r)
+        print(
+            f"{r.scenario:10s} {r.label:34s} vs w_D=0: failed only there {test.only_baseline}, "
+            f"only here {test.only_other}, exact McNemar p = {test.p_value:.3g}"
+        )
     if args.out is not None:
         from safenav.dynamics.experiments import write_deployment_csv
 

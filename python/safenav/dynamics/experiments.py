@@ -40,11 +40,13 @@ __all__ = [
     "CurvePoint",
     "DeploymentResult",
     "LearningCurves",
+    "PairedFailureTest",
     "aggressive_mask",
     "aggressive_states",
     "evaluate_model",
     "held_out_episodes",
     "jrd_by_speed",
+    "paired_failure_test",
     "per_sample_jrd",
     "plot_learning_curves",
     "read_learning_curves",
@@ -964,6 +966,35 @@ def run_deployment_comparison(
             )
         )
     return results
+
+
+@dataclass(frozen=True, kw_only=True)
+class PairedFailureTest:
+    """Exact McNemar test (a two-sided sign test on the discordant pairs) of two
+    settings driven on the same seeds: ``only_baseline`` seeds failed only with the
+    baseline, ``only_other`` only with the other setting; ``p_value`` the probability,
+    were both settings equally likely to fail, of a split at least this uneven."""
+
+    only_baseline: int
+    only_other: int
+    p_value: float
+
+
+def paired_failure_test(baseline: DeploymentResult, other: DeploymentResult) -> PairedFailureTest:
+    """:class:`PairedFailureTest` of ``other`` against ``baseline`` over their seeds
+    (which must be the same)."""
+    if baseline.seeds != other.seeds:
+        raise ConfigError(
+            f"other: expected the baseline's seeds {baseline.seeds}, got {other.seeds}"
+        )
+    failed_a = [t in FAILURES for t in baseline.terminations]
+    failed_b = [t in FAILURES for t in other.terminations]
+    only_a = sum(a and not b for a, b in zip(failed_a, failed_b, strict=True))
+    only_b = sum(b and not a for a, b in zip(failed_a, failed_b, strict=True))
+    n = only_a + only_b
+    # Binomial(n, 1/2) tail on the smaller count, doubled (exact; 1 when n = 0).
+    tail = sum(math.comb(n, k) for k in range(min(only_a, only_b) + 1)) / 2.0**n
+    return PairedFailureTest(only_baseline=only_a, only_other=only_b, p_value=min(1.0, 2 * tail))
 
 
 def write_deployment_csv(results: Sequence[DeploymentResult], path: str | os.PathLike[str]) -> Path:
