@@ -8,7 +8,7 @@
 //! edge cells inside the map; points outside the map read `outside_value`.
 
 use crate::error::{ensure_finite, ensure_positive, Error, Result};
-use crate::fastmath::{clamp, min_fast};
+use crate::fastmath::{clamp, fma, load_pair, min_fast};
 
 /// The layer names the controller understands.
 pub const LAYER_NAMES: [&str; 3] = ["stable", "stable_std", "track"];
@@ -238,16 +238,75 @@ impl Costmap {
         }
     }
 
+    /// `sum_l coefficients[l] * layer_l` per cell into `plane` (resized to the
+    /// cells plus one padding zero, as `sampler_over` needs); returns the same
+    /// combination of the outside values. Layers with a zero coefficient are
+    /// skipped. An empty map gives an empty plane.
+    pub(crate) fn combine_into(
+        &self,
+        coefficients: [f32; NUM_LAYERS],
+        plane: &mut Vec<f32>,
+    ) -> f32 {
+        plane.clear();
+        if self.is_empty() {
+            return 0.0;
+        }
+        let cells = self.rows * self.cols;
+        plane.resize(cells + 1, 0.0);
+        let mut outside = 0.0;
+        for (l, &c) in coefficients.iter().enumerate() {
+            if c != 0.0 {
+                let layer = &self.planes[l * cells..][..cells];
+                // Plain multiply-adds: this runs outside the multiversioned kernels,
+                // where `fma` would be a libm call per cell.
+                for (out, &value) in plane[..cells].iter_mut().zip(layer) {
+                    *out += c * value;
+                }
+                outside += c * self.outside[l];
+            }
+        }
+        outside
+    }
+
     /// The batch sampler, or None for an empty map.
     pub(crate) fn sampler(&self) -> Option<Sampler<'_>> {
-        if self.planes.is_empty() {
+        if self.is_empty() {
             return None;
         }
         let cells = self.rows * self.cols;
         // Each plane with the one value after it (see `planes`).
         let plane = |l: usize| &self.planes[l * cells..][..cells + 1];
-        Some(Sampler {
-            planes: [plane(0), plane(1), plane(2)],
+        Some(self.grid_sampler([plane(0), plane(1), plane(2)], self.outside))
+    }
+
+    /// A batch sampler on this map's grid that reads `plane` (from
+    /// `combine_into`) as every layer, and `outside` outside the map; None for an
+    /// empty map.
+    pub(crate) fn sampler_over<'a>(
+        &'a self,
+        plane: &'a [f32],
+        outside: f32,
+    ) -> Option<Sampler<'a>> {
+        if self.is_empty() {
+            return None;
+        }
+        assert_eq!(
+            plane.len(),
+            self.rows * self.cols + 1,
+            "plane: a combine_into plane of this map"
+        );
+        Some(self.grid_sampler([plane; NUM_LAYERS], [outside; NUM_LAYERS]))
+    }
+
+    /// The sampler of a non-empty map reading `planes` (`cells + 1` values each).
+    fn grid_sampler<'a>(
+        &'a self,
+        planes: [&'a [f32]; NUM_LAYERS],
+        outside: [f32; NUM_LAYERS],
+    ) -> Sampler<'a> {
+        let cells = self.rows * self.cols;
+        Sampler {
+            planes,
             // cells <= MAX_CELLS = 2^31.
             last: (cells - 1) as u32,
             origin_m: self.origin_m,
@@ -261,8 +320,8 @@ impl Costmap {
             i_max_f: self.rows.saturating_sub(2) as f32,
             di: if self.rows > 1 { self.cols as u32 } else { 0 },
             cols: self.cols as u32,
-            outside: self.outside,
-        })
+            outside,
+        }
     }
 }
 
@@ -306,31 +365,20 @@ struct Corners {
     fv: f32,
 }
 
-/// `(plane[i], plane[i + 1])` in one 64-bit load, which a vectorised loop turns
-/// into one 64-bit gather per pair instead of two 32-bit gathers.
+/// `(plane[i], plane[i + 1])` in one 64-bit load (see `fastmath::load_pair`).
 #[inline(always)]
 fn pair(plane: &[f32], i: usize) -> (f32, f32) {
-    debug_assert!(i + 1 < plane.len());
     // SAFETY: callers pass `i <= last` on planes of `last + 2` values (asserted in
-    // `accumulate_into`), so both values are in bounds; the read is unaligned-safe.
-    let bits = unsafe { plane.as_ptr().add(i).cast::<u64>().read_unaligned() };
-    let (lo, hi) = (
-        f32::from_bits(bits as u32),
-        f32::from_bits((bits >> 32) as u32),
-    );
-    if cfg!(target_endian = "little") {
-        (lo, hi)
-    } else {
-        (hi, lo)
-    }
+    // `accumulate_into`), so both values are in bounds.
+    unsafe { load_pair(plane, i) }
 }
 
 impl Sampler<'_> {
     #[inline(always)]
     fn corners(&self, x: f32, y: f32) -> Corners {
         // Continuous cell coordinates with cell centres at integers.
-        let u = (x - self.origin_m[0]) * self.inv_res - 0.5;
-        let v = (y - self.origin_m[1]) * self.inv_res - 0.5;
+        let u = fma(x - self.origin_m[0], self.inv_res, -0.5);
+        let v = fma(y - self.origin_m[1], self.inv_res, -0.5);
         // False for NaN coordinates too.
         let inside = u >= -0.5 && u < self.cols_f - 0.5 && v >= -0.5 && v < self.rows_f - 0.5;
         // The lower-left centre `(i0, j0) = min(floor(clamped), max)`, in floats:
@@ -363,9 +411,9 @@ impl Sampler<'_> {
     #[inline(always)]
     fn lerp(&self, plane: &[f32], l: usize, c: &Corners) -> f32 {
         let ((c00, c01), (c10, c11)) = (pair(plane, c.c00), pair(plane, c.c10));
-        let bottom = c00 + (c01 - c00) * c.fu;
-        let top = c10 + (c11 - c10) * c.fu;
-        let s = bottom + (top - bottom) * c.fv;
+        let bottom = fma(c01 - c00, c.fu, c00);
+        let top = fma(c11 - c10, c.fu, c10);
+        let s = fma(top - bottom, c.fv, bottom);
         if c.inside {
             s
         } else {

@@ -104,8 +104,7 @@ pub fn uniform_open0(bits: u32) -> f32 {
 #[inline(always)]
 pub fn normal_pair(bits0: u32, bits1: u32) -> (f32, f32) {
     let radius = (-2.0 * fastmath::ln(uniform_open0(bits0))).sqrt();
-    let angle = std::f32::consts::TAU * uniform_open0(bits1);
-    let (s, c) = fastmath::sin_cos(angle);
+    let (s, c) = fastmath::sin_cos_turns(uniform_open0(bits1));
     (radius * c, radius * s)
 }
 
@@ -198,7 +197,7 @@ mod tests {
                 let u0 = ((w[0] >> 8) + 1) as f32 * (1.0 / 16_777_216.0);
                 let u1 = ((w[1] >> 8) + 1) as f32 * (1.0 / 16_777_216.0);
                 let radius = (-2.0 * fastmath::ln(u0)).sqrt();
-                let (s, c) = fastmath::sin_cos(std::f32::consts::TAU * u1);
+                let (s, c) = fastmath::sin_cos_turns(u1);
                 assert_eq!(z0[k].to_bits(), (radius * c).to_bits(), "k {k}");
                 assert_eq!(z1[k].to_bits(), (radius * s).to_bits(), "k {k}");
             }

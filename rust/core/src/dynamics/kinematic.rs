@@ -9,7 +9,7 @@
 use super::VY;
 use super::{Dynamics, RolloutChunk, RolloutStart, ACTION_DIM, SPEED_CMD, STATE_DIM, STEER};
 use crate::error::{ensure_positive, Result};
-use crate::fastmath::{clamp, sin_cos, tan_quarter};
+use crate::fastmath::{clamp, fma, sin_cos, tan_quarter};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KinematicBicycle {
@@ -66,7 +66,7 @@ impl KinematicBicycle {
         let (nvy, nrate) = rest.split_at_mut(n);
         for k in 0..n {
             let delta = clamp(steer[k], -self.max_steer_rad, self.max_steer_rad);
-            let v = vx[k] + (speed_cmd[k] - vx[k]) * blend;
+            let v = fma(speed_cmd[k] - vx[k], blend, vx[k]);
             let tan_delta = if QUARTER {
                 tan_quarter(delta)
             } else {
@@ -74,10 +74,11 @@ impl KinematicBicycle {
                 sd / cd
             };
             let rate = v * tan_delta * inv_wheelbase;
-            let heading = yaw[k] + rate * dt_secs;
+            let heading = fma(rate, dt_secs, yaw[k]);
             let (sh, ch) = sin_cos(heading);
-            nx[k] = x[k] + v * ch * dt_secs;
-            ny[k] = y[k] + v * sh * dt_secs;
+            let distance = v * dt_secs;
+            nx[k] = fma(distance, ch, x[k]);
+            ny[k] = fma(distance, sh, y[k]);
             nyaw[k] = heading;
             nvx[k] = v;
             nvy[k] = 0.0;

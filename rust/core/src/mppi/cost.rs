@@ -18,7 +18,7 @@ use super::{
 };
 use crate::costmap::{self, Costmap, LayerAccumulators, Sampler};
 use crate::dynamics::{STATE_DIM, VX, X, Y, YAW};
-use crate::fastmath::sin_cos;
+use crate::fastmath::{fma, sin_cos};
 use crate::mppi::config::{ControllerConfig, Mode};
 use crate::mppi::path::{ReferencePath, TrackWindow};
 
@@ -35,6 +35,46 @@ pub(super) struct CostContext<'a> {
     pub path: Option<&'a ReferencePath>,
     /// The current state's projection on the path: (segment, arc length).
     pub path_start: (usize, f32),
+    /// The map layers pre-weighted into one plane, when the running cost reads that.
+    pub combined: Option<&'a CombinedMap>,
+}
+
+/// The map layers the running cost reads, pre-weighted into one plane per cell,
+/// `w_stable * (stable + k * stable_std) + w_track * track` (`Costmap::combine_into`):
+/// bilinear sampling is linear, so one sample of it is the sum of those terms (up to
+/// rounding) for half or a third of the gathers, the costliest part of the cost
+/// pass. The per-term breakdown is recovered afterwards from the separate layers,
+/// for the samples with positive weight only (`split_map_terms`). Not used with a
+/// lethal `track` level (that needs `track` alone) or when one layer is read.
+#[derive(Debug, Default)]
+pub(super) struct CombinedMap {
+    plane: Vec<f32>,
+    outside: f32,
+}
+
+impl CombinedMap {
+    /// Rebuilds for `map` under `config`; false (and nothing built) when the running
+    /// cost should read the layers themselves.
+    pub fn rebuild(&mut self, map: &Costmap, config: &ControllerConfig) -> bool {
+        let w = &config.weights;
+        let Some(layers) = map_layers(map, config) else {
+            return false;
+        };
+        let used = [layers.stable, layers.stable_std, layers.track];
+        if w.track_lethal.is_some() || used.iter().filter(|u| **u).count() < 2 {
+            return false;
+        }
+        let mut coefficients = [0.0; costmap::NUM_LAYERS];
+        coefficients[costmap::STABLE] = if layers.stable { w.stable } else { 0.0 };
+        coefficients[costmap::STABLE_STD] = if layers.stable_std {
+            w.stable * w.stable_std
+        } else {
+            0.0
+        };
+        coefficients[costmap::TRACK] = if layers.track { w.track } else { 0.0 };
+        self.outside = map.combine_into(coefficients, &mut self.plane);
+        true
+    }
 }
 
 /// Per-chunk scratch of the cost passes, `n` values each.
@@ -52,10 +92,13 @@ pub(super) struct CostScratch {
     unresolved: Vec<bool>,
     arc: Vec<f32>,
     window: TrackWindow,
+    /// `split_map_terms`' rows, one value per step of one sample.
+    split_rows: [Vec<f32>; 10],
+    split_lethal: Vec<bool>,
 }
 
 impl CostScratch {
-    pub fn new(n: usize) -> Self {
+    pub fn new(n: usize, horizon: usize) -> Self {
         Self {
             sin: vec![0.0; n],
             cos: vec![0.0; n],
@@ -69,6 +112,8 @@ impl CostScratch {
             unresolved: vec![false; n],
             arc: vec![0.0; n],
             window: TrackWindow::new(n),
+            split_rows: std::array::from_fn(|_| vec![0.0; horizon]),
+            split_lethal: vec![false; horizon],
         }
     }
 }
@@ -81,6 +126,17 @@ struct Layers {
     stable: bool,
     stable_std: bool,
     track: bool,
+}
+
+/// The layers the running cost reads from `map`, None when it reads none.
+fn map_layers(map: &Costmap, config: &ControllerConfig) -> Option<Layers> {
+    let w = &config.weights;
+    let use_map = !map.is_empty() && (w.track > 0.0 || w.stable > 0.0 || w.track_lethal.is_some());
+    use_map.then(|| Layers {
+        stable: map.has_layer(costmap::STABLE) && w.stable != 0.0,
+        stable_std: map.has_layer(costmap::STABLE_STD) && w.stable != 0.0 && w.stable_std != 0.0,
+        track: (map.has_layer(costmap::TRACK) && w.track != 0.0) || w.track_lethal.is_some(),
+    })
 }
 
 #[derive(Clone, Copy)]
@@ -102,20 +158,33 @@ pub(super) fn evaluate_chunk(ctx: &CostContext<'_>, chunk: &mut ChunkBuffers) {
         Mode::Deploy => w.disagreement_reject.unwrap_or(f32::INFINITY),
         Mode::Explore => f32::INFINITY,
     };
-    let map = ctx.costmap;
-    let use_map = !map.is_empty() && (w.track > 0.0 || w.stable > 0.0 || w.track_lethal.is_some());
-    let layers = use_map.then(|| Layers {
-        stable: map.has_layer(costmap::STABLE) && w.stable != 0.0,
-        stable_std: map.has_layer(costmap::STABLE_STD) && w.stable != 0.0 && w.stable_std != 0.0,
-        track: (map.has_layer(costmap::TRACK) && w.track != 0.0) || w.track_lethal.is_some(),
-    });
+    let layers = map_layers(ctx.costmap, cfg);
+    let use_map = layers.is_some();
     let inv_points = 1.0 / cfg.footprint_m.len() as f32;
+    let combined = ctx.combined.is_some();
     let settings = Settings {
-        layers,
+        // The combined plane is read as the `stable` layer, already weighted.
+        layers: if combined {
+            Some(Layers {
+                stable: true,
+                stable_std: false,
+                track: false,
+            })
+        } else {
+            layers
+        },
         weights: StepWeights {
-            track: if use_map { w.track * inv_points } else { 0.0 },
-            stable: if use_map { w.stable * inv_points } else { 0.0 },
-            stable_std: w.stable_std,
+            track: if use_map && !combined {
+                w.track * inv_points
+            } else {
+                0.0
+            },
+            stable: match (use_map, combined) {
+                (true, true) => inv_points,
+                (true, false) => w.stable * inv_points,
+                (false, _) => 0.0,
+            },
+            stable_std: if combined { 0.0 } else { w.stable_std },
             speed: w.speed,
             target_speed_mps: w.target_speed_mps,
             disagreement: disagreement_weight,
@@ -158,9 +227,13 @@ fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut Chunk
     let horizon = chunk.horizon_steps;
     let cfg = ctx.config;
     let w = &cfg.weights;
-    let sampler = settings
-        .layers
-        .and_then(|layers| ctx.costmap.sampler().map(|s| (s, layers)));
+    let sampler = settings.layers.and_then(|layers| {
+        let sampler = match ctx.combined {
+            Some(c) => ctx.costmap.sampler_over(&c.plane, c.outside),
+            None => ctx.costmap.sampler(),
+        };
+        sampler.map(|s| (s, layers))
+    });
     let scratch = &mut chunk.cost_scratch;
     if let Some(path) = ctx.path {
         path.fill_window(ctx.path_start.0 as u32, &mut scratch.window);
@@ -264,6 +337,66 @@ fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut Chunk
     }
 }
 
+/// After a cost pass over the combined plane (whose total sits in the `stable`
+/// row): writes the exact `track` and `stable` terms of the samples with weight
+/// above `min_weight` into their rows, from the separate layers, for the per-term
+/// breakdown. A sample below it (the caller passes 2^-40 of the largest weight)
+/// keeps its whole map term under `stable`: the breakdown moves at most that
+/// fraction of its own weight from `track` to `stable`. Few samples pass, so each is
+/// done alone, its steps as the vector lanes; the passes and operations are those
+/// of the layered cost kernel, so each term has the bits that kernel gives.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+pub(super) fn split_map_terms<'a>(
+    ctx: &CostContext<'a>,
+    chunk: &mut ChunkBuffers,
+    weights: &[f32],
+    min_weight: f32,
+) {
+    let (n, horizon) = (chunk.num_samples, chunk.horizon_steps);
+    let cfg = ctx.config;
+    let w = &cfg.weights;
+    let (Some(layers), Some(map)) = (map_layers(ctx.costmap, cfg), ctx.costmap.sampler()) else {
+        return;
+    };
+    let inv_points = 1.0 / cfg.footprint_m.len() as f32;
+    let (track_weight, stable_weight) = (w.track * inv_points, w.stable * inv_points);
+    let rows = &mut chunk.cost_scratch.split_rows;
+    let [xs, ys, yaws, sin, cos, px, py, stable, stable_std, track] =
+        rows.each_mut().map(|row| &mut row[..horizon]);
+    let lethal = &mut chunk.cost_scratch.split_lethal[..horizon];
+    for k in (0..n).filter(|&k| weights[k] > min_weight) {
+        for t in 0..horizon {
+            let state = &chunk.states[(t + 1) * STATE_DIM * n..][..STATE_DIM * n];
+            (xs[t], ys[t], yaws[t]) = (state[X * n + k], state[Y * n + k], state[YAW * n + k]);
+        }
+        sin_cos_pass(yaws, sin, cos);
+        stable.fill(0.0);
+        stable_std.fill(0.0);
+        track.fill(0.0);
+        let mut acc = LayerAccumulators {
+            stable,
+            stable_std,
+            track,
+            lethal,
+        };
+        for p in &cfg.footprint_m {
+            footprint_pass(xs, ys, sin, cos, *p, px, py);
+            accumulate_layers(&map, layers, px, py, &mut acc, f32::INFINITY);
+        }
+        // Summed over the steps in order, as the kernel's rows are.
+        let (mut track_term, mut stable_term) = (0.0f32, 0.0f32);
+        for t in 0..horizon {
+            track_term += track_weight * acc.track[t];
+            stable_term += stable_weight * (acc.stable[t] + w.stable_std * acc.stable_std[t]);
+        }
+        chunk.terms[TRACK * n + k] = track_term;
+        chunk.terms[STABLE * n + k] = stable_term;
+    }
+}
+
 /// The costmap pass of one footprint point, specialised on the layers it reads.
 #[inline(always)]
 fn accumulate_layers(
@@ -307,8 +440,8 @@ fn footprint_pass(
     let (ys, sin, cos) = (&ys[..n], &sin[..n], &cos[..n]);
     let (out_x, out_y) = (&mut out_x[..n], &mut out_y[..n]);
     for k in 0..n {
-        out_x[k] = xs[k] + cos[k] * p[0] - sin[k] * p[1];
-        out_y[k] = ys[k] + sin[k] * p[0] + cos[k] * p[1];
+        out_x[k] = fma(cos[k], p[0], fma(-sin[k], p[1], xs[k]));
+        out_y[k] = fma(sin[k], p[0], fma(cos[k], p[1], ys[k]));
     }
 }
 
@@ -370,7 +503,7 @@ mod tests {
 
     use crate::costmap::{self, Costmap};
     use crate::dynamics::{KinematicBicycle, STATE_DIM, VX, X, Y, YAW};
-    use crate::fastmath::sin_cos;
+    use crate::fastmath::{fma, sin_cos};
     use crate::mppi::config::WHEEL_FOOTPRINT_M;
     use crate::mppi::{Controller, ControllerConfig, ReferencePath, CHUNK_SAMPLES};
 
@@ -403,6 +536,15 @@ mod tests {
     }
 
     fn controller(threads: usize, footprint: &[[f32; 2]]) -> Controller {
+        controller_with(threads, footprint, None)
+    }
+
+    /// `track_lethal`: Some reads the layers themselves, None the combined plane.
+    fn controller_with(
+        threads: usize,
+        footprint: &[[f32; 2]],
+        track_lethal: Option<f32>,
+    ) -> Controller {
         let mut config = ControllerConfig {
             num_samples: 3 * CHUNK_SAMPLES + 37,
             horizon_steps: 40,
@@ -415,6 +557,7 @@ mod tests {
         config.weights.control = [0.1, 0.01];
         config.weights.noise = 0.2;
         config.weights.terminal = 0.3;
+        config.weights.track_lethal = track_lethal;
         let model = Arc::new(KinematicBicycle::new(2.7, 0.6, 0.5).unwrap());
         let mut ctrl = Controller::new(model, config).unwrap();
         ctrl.set_costmap(test_map());
@@ -426,6 +569,38 @@ mod tests {
             .collect();
         ctrl.set_reference_path(Some(ReferencePath::new(&points).unwrap()));
         ctrl
+    }
+
+    /// The combined plane follows the map: after an in-place `assign` the
+    /// controller scores exactly as a fresh one given the new map.
+    #[test]
+    fn combined_plane_is_rebuilt_when_the_map_changes() {
+        let state = [0.0f32, 0.0, 0.1, 4.0, 0.0, 0.0];
+        let map = test_map();
+        let (rows, cols) = (map.rows(), map.cols());
+        let stable: Vec<f32> = map.layer(costmap::STABLE).iter().map(|v| 1.0 - v).collect();
+        let track = map.layer(costmap::TRACK);
+        let layers = [("stable", &stable[..]), ("track", &track[..])];
+        let mut reused = controller(1, &[[1.35, 0.0]]);
+        reused.command(&state).unwrap();
+        reused.reset();
+        let origin = map.origin_m();
+        reused
+            .costmap_mut()
+            .assign(&layers, rows, cols, map.resolution_m(), origin, 1.0)
+            .unwrap();
+        let mut fresh = controller(1, &[[1.35, 0.0]]);
+        fresh.set_costmap(
+            Costmap::new(&layers, rows, cols, map.resolution_m(), origin, 1.0).unwrap(),
+        );
+        // Both start from iteration 0 with no history: same noise, same scores.
+        let (a, b) = (
+            reused.command(&state).unwrap(),
+            fresh.command(&state).unwrap(),
+        );
+        assert_eq!(a.command.map(f32::to_bits), b.command.map(f32::to_bits));
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(reused.costs()), bits(fresh.costs()));
     }
 
     /// Commands, costs and weights are bit-identical for 1 and 2 threads.
@@ -451,11 +626,20 @@ mod tests {
 
     /// The fused cost kernel against a per-sample scalar reference of the terms
     /// documented at the top of this module (per-point `Costmap::sample`, scalar
-    /// `ReferencePath::track`), rebuilt from the sampled rollouts: bit for bit.
+    /// `ReferencePath::track`), rebuilt from the sampled rollouts: bit for bit when
+    /// the kernel reads the layers (a lethal level set, never reached), to rounding
+    /// when it reads the combined plane. Either way the reported `track` and
+    /// `stable` terms are the weighted means of the reference's.
     #[test]
     fn cost_kernel_matches_scalar_reference() {
-        for footprint in [&[[1.35f32, 0.0]][..], &WHEEL_FOOTPRINT_M[..]] {
-            let mut ctrl = controller(1, footprint);
+        let cases = [
+            (&[[1.35f32, 0.0]][..], Some(1e9f32)),
+            (&WHEEL_FOOTPRINT_M[..], Some(1e9)),
+            (&[[1.35f32, 0.0]][..], None),
+            (&WHEEL_FOOTPRINT_M[..], None),
+        ];
+        for (footprint, lethal) in cases {
+            let mut ctrl = controller_with(1, footprint, lethal);
             let state = [0.5f32, -0.2, 0.05, 5.0, 0.0, 0.0];
             let first = ctrl.command(&state).unwrap();
             // The second command samples around the warm-started first result.
@@ -463,7 +647,8 @@ mod tests {
             nominal.rotate_left(1);
             let h = nominal.len();
             nominal[h - 1] = nominal[h - 2];
-            ctrl.command(&state).unwrap();
+            let info = ctrl.command(&state).unwrap();
+            let (mut track_mean, mut stable_mean) = (0.0f64, 0.0f64);
             let cfg = ctrl.config().clone();
             let w = &cfg.weights;
             let horizon = cfg.horizon_steps;
@@ -492,7 +677,10 @@ mod tests {
                     let (sn, cs) = sin_cos(yaw);
                     let (mut stable, mut std, mut track) = (0.0f32, 0.0f32, 0.0f32);
                     for p in footprint {
-                        let at = map.sample(x + cs * p[0] - sn * p[1], y + sn * p[0] + cs * p[1]);
+                        // The footprint point with the kernel's fused multiply-adds.
+                        let px = fma(cs, p[0], fma(-sn, p[1], x));
+                        let py = fma(sn, p[0], fma(cs, p[1], y));
+                        let at = map.sample(px, py);
                         stable += at[costmap::STABLE];
                         std += at[costmap::STABLE_STD];
                         track += at[costmap::TRACK];
@@ -516,15 +704,31 @@ mod tests {
                 } else {
                     f32::INFINITY
                 };
-                assert_eq!(
-                    ctrl.costs()[k].to_bits(),
-                    want.to_bits(),
-                    "sample {k}: {} vs {want}",
-                    ctrl.costs()[k]
-                );
+                let got = ctrl.costs()[k];
+                if lethal.is_some() {
+                    assert_eq!(got.to_bits(), want.to_bits(), "sample {k}: {got} vs {want}");
+                } else {
+                    let scale: f32 = terms.iter().map(|t| t.abs()).sum();
+                    assert!(
+                        (got - want).abs() <= 1e-5 * scale,
+                        "sample {k}: {got} vs {want}"
+                    );
+                }
+                let weight = ctrl.weights()[k] as f64;
+                track_mean += weight * terms[0] as f64;
+                stable_mean += weight * terms[1] as f64;
                 feasible += usize::from(want.is_finite());
             }
             assert!(feasible > m / 2);
+            for (got, want) in [
+                (info.term_costs[0], track_mean),
+                (info.term_costs[1], stable_mean),
+            ] {
+                assert!(
+                    (got as f64 - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                    "{got} vs {want}"
+                );
+            }
         }
     }
 }

@@ -89,7 +89,7 @@ impl ChunkBuffers {
             cost: vec![0.0; n],
             feasible: vec![true; n],
             path_segment: vec![0; n],
-            cost_scratch: cost::CostScratch::new(n),
+            cost_scratch: cost::CostScratch::new(n, horizon_steps),
             phase_secs: [0.0; 3],
         }
     }
@@ -150,6 +150,8 @@ pub struct CommandInfo {
     /// `-lambda log(eta / K) + rho`.
     pub free_energy: f32,
     /// Weighted (by the MPPI weights) mean of each term, in `TERM_NAMES` order.
+    /// When the cost reads the combined map plane (`cost::CombinedMap`), samples
+    /// below 2^-40 of the largest weight count their whole map term as `stable`.
     pub term_costs: [f32; NUM_TERMS],
     pub timings: Timings,
 }
@@ -174,6 +176,10 @@ pub struct Controller {
     /// Past (state, command) pairs, oldest first, for history models and smoothing.
     history: VecDeque<([f32; STATE_DIM], [f32; ACTION_DIM])>,
     chunks: Vec<ChunkBuffers>,
+    /// The running cost's layers as one plane, and whether the cost reads it (None:
+    /// to rebuild, the map having changed).
+    combined_map: cost::CombinedMap,
+    combined_map_used: Option<bool>,
     costs: Vec<f32>,
     weights: Vec<f32>,
     optimal: ChunkBuffers,
@@ -202,6 +208,8 @@ impl Controller {
             last_command: [0.0; ACTION_DIM],
             history: VecDeque::new(),
             chunks,
+            combined_map: cost::CombinedMap::default(),
+            combined_map_used: None,
             costs: vec![0.0; k],
             weights: vec![0.0; k],
             optimal: ChunkBuffers::new(0, 1, horizon),
@@ -230,10 +238,12 @@ impl Controller {
 
     /// Mutable access so a new map can be assigned in place every cycle.
     pub fn costmap_mut(&mut self) -> &mut Costmap {
+        self.combined_map_used = None;
         &mut self.costmap
     }
 
     pub fn set_costmap(&mut self, costmap: Costmap) {
+        self.combined_map_used = None;
         self.costmap = costmap;
     }
 
@@ -320,11 +330,15 @@ impl Controller {
             iteration: self.iteration,
             first_pure_noise: k - pure.min(k.saturating_sub(1)),
         };
+        let combined = *self
+            .combined_map_used
+            .get_or_insert_with(|| self.combined_map.rebuild(&self.costmap, &self.config));
         let scoring = cost::CostContext {
             config: &self.config,
             costmap: &self.costmap,
             path: self.path.as_ref(),
             path_start,
+            combined: combined.then_some(&self.combined_map),
         };
         let dynamics = self.dynamics.as_ref();
         let (dt, seed, iteration) = (self.config.dt_secs, self.config.seed, self.iteration);
@@ -386,11 +400,18 @@ impl Controller {
             ess = (1.0 / sum_sq) as f32;
             // U <- sum_k w_k v_k (= U + sum_k w_k eps_k since the weights sum to 1).
             let weights = &self.weights;
+            let scoring = &scoring;
+            // Samples this far below the best add nothing visible to the breakdown.
+            let split_above = weights.iter().copied().fold(0.0f32, f32::max) * (-40.0f32).exp2();
             let partials: Vec<(Vec<f64>, [f64; NUM_TERMS])> = self.pool.install(|| {
                 self.chunks
-                    .par_iter()
+                    .par_iter_mut()
                     .map(|chunk| {
-                        weighted_sums(chunk, &weights[chunk.first_sample..][..chunk.num_samples])
+                        let weights = &weights[chunk.first_sample..][..chunk.num_samples];
+                        if combined {
+                            cost::split_map_terms(scoring, chunk, weights, split_above);
+                        }
+                        weighted_sums(chunk, weights)
                     })
                     .collect()
             });

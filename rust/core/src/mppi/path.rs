@@ -3,7 +3,7 @@
 //! by a local search from the previous step's, O(1) amortised per step.
 
 use crate::error::{ensure_finite, Error, Result};
-use crate::fastmath::clamp;
+use crate::fastmath::{clamp, fma};
 
 /// The most distinct waypoints a path may have: the batch tracker indexes segments
 /// with `u32`.
@@ -27,7 +27,8 @@ pub struct ReferencePath {
 struct SegmentLanes {
     /// Segment `i` runs from point `i` to point `i + 1` (so its direction is their
     /// difference, as in `Segment`). Padded with the last point to
-    /// `num_segments + 4` entries for the tracker's window.
+    /// `num_segments + 4` entries for the tracker's window. Separate x and y: one
+    /// 64-bit gather per point would halve the loop's vector width.
     point_x: Vec<f32>,
     point_y: Vec<f32>,
     inv_len_sq: Vec<f32>,
@@ -72,9 +73,9 @@ impl TrackWindow {
 fn distance_sq_to(a: (f32, f32), b: (f32, f32), inv_len_sq: f32, x: f32, y: f32) -> f32 {
     let (dx, dy) = (b.0 - a.0, b.1 - a.1);
     let (rx, ry) = (x - a.0, y - a.1);
-    let s = clamp((rx * dx + ry * dy) * inv_len_sq, 0.0, 1.0);
-    let (px, py) = (s * dx - rx, s * dy - ry);
-    px * px + py * py
+    let s = clamp(fma(rx, dx, ry * dy) * inv_len_sq, 0.0, 1.0);
+    let (px, py) = (fma(s, dx, -rx), fma(s, dy, -ry));
+    fma(px, px, py * py)
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -170,12 +171,12 @@ impl ReferencePath {
     fn project_on(&self, i: usize, x: f32, y: f32) -> Projection {
         let seg = &self.segments[i];
         let (rx, ry) = (x - seg.start[0], y - seg.start[1]);
-        let s = ((rx * seg.direction[0] + ry * seg.direction[1]) * seg.inv_len_sq).clamp(0.0, 1.0);
-        let (px, py) = (s * seg.direction[0] - rx, s * seg.direction[1] - ry);
+        let s = (fma(rx, seg.direction[0], ry * seg.direction[1]) * seg.inv_len_sq).clamp(0.0, 1.0);
+        let (px, py) = (fma(s, seg.direction[0], -rx), fma(s, seg.direction[1], -ry));
         Projection {
             segment: i,
-            distance_sq_m2: px * px + py * py,
-            arc_m: self.arc_m[i] + s * seg.len,
+            distance_sq_m2: fma(px, px, py * py),
+            arc_m: fma(s, seg.len, self.arc_m[i]),
         }
     }
 
@@ -525,8 +526,8 @@ impl ReferencePath {
             let i = i as usize;
             let (dx, dy) = (px[j] - px[i], py[j] - py[i]);
             let (rx, ry) = (xs[k] - px[i], ys[k] - py[i]);
-            let s = clamp((rx * dx + ry * dy) * inv[i], 0.0, 1.0);
-            arc_m[k] = arc[i] + s * len[i];
+            let s = clamp(fma(rx, dx, ry * dy) * inv[i], 0.0, 1.0);
+            arc_m[k] = fma(s, len[i], arc[i]);
         }
     }
 }

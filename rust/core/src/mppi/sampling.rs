@@ -8,7 +8,7 @@
 
 use super::{ChunkBuffers, CONTROL, NOISE};
 use crate::dynamics::ACTION_DIM;
-use crate::fastmath::clamp;
+use crate::fastmath::{clamp, fma};
 use crate::mppi::config::ControllerConfig;
 use crate::rng::{key_from_seed, normal_quad_at};
 
@@ -158,7 +158,7 @@ impl StepRecipe {
         // Rate limit, then box limit (`clamp` as `f32::clamp`, vectorisable).
         let v: [f32; 2] = std::array::from_fn(|a| {
             let (lo, hi) = (prev[a] - self.max_step[a], prev[a] + self.max_step[a]);
-            let v = clamp(mean[a] + z[a] * self.noise_std[a], lo, hi);
+            let v = clamp(fma(z[a], self.noise_std[a], mean[a]), lo, hi);
             clamp(v, self.action_min[a], self.action_max[a])
         });
         if COSTS {
@@ -292,7 +292,7 @@ mod tests {
                     let mut v = [0.0f32; 2];
                     for (a, z) in [z0, z1].into_iter().enumerate() {
                         let step = config.action_rate_max[a] * config.dt_secs;
-                        v[a] = (mean[a] + z * config.noise_std[a])
+                        v[a] = fma(z, config.noise_std[a], mean[a])
                             .clamp(prev[a] - step, prev[a] + step)
                             .clamp(config.action_min[a], config.action_max[a]);
                         assert_eq!(
