@@ -469,8 +469,14 @@ impl ReferencePath {
             let ahead = forward && !open;
             let behind = backward && !open;
             let gained = if ahead { h + 4 } else { h.saturating_sub(2) };
-            let (gx, gy) = point(gained);
-            let gi = inv_at(if ahead { h + 3 } else { gained });
+            // Only a moving window reads: masked gathers skip the others' loads.
+            let moves = ahead || behind;
+            let (gx, gy) = if moves { point(gained) } else { (0.0, 0.0) };
+            let gi = if moves {
+                inv_at(if ahead { h + 3 } else { gained })
+            } else {
+                0.0
+            };
             let shifted_p = if ahead {
                 [p[1], p[2], p[3], p[4], (gx, gy)]
             } else if behind {
