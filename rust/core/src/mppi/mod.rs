@@ -184,7 +184,7 @@ pub struct Controller {
     weights: Vec<f32>,
     optimal: ChunkBuffers,
     num_threads: usize,
-    pool: rayon::ThreadPool,
+    pool: Arc<rayon::ThreadPool>,
     /// A forked child inherits no worker threads: rebuild the pool if the pid changed.
     pool_pid: u32,
 }
@@ -214,7 +214,7 @@ impl Controller {
             weights: vec![0.0; k],
             optimal: ChunkBuffers::new(0, 1, horizon),
             num_threads,
-            pool: build_pool(num_threads)?,
+            pool: Arc::new(build_pool(num_threads)?),
             pool_pid: std::process::id(),
             config,
         })
@@ -297,9 +297,18 @@ impl Controller {
         ensure_finite("state", state)?;
         let state: [f32; STATE_DIM] = state.try_into().expect("length checked");
         if std::process::id() != self.pool_pid {
-            self.pool = build_pool(self.num_threads)?;
+            self.pool = Arc::new(build_pool(self.num_threads)?);
             self.pool_pid = std::process::id();
         }
+        // The whole iteration runs on a pool worker, so its parallel sections start
+        // there: each `install` from outside the pool costs two cross-thread
+        // wake-ups (tens of microseconds in a VM), one install per command does.
+        let pool = Arc::clone(&self.pool);
+        pool.install(|| self.iterate(state, begin))
+    }
+
+    /// The body of `command` (on a pool worker) for a validated `state`.
+    fn iterate(&mut self, state: [f32; STATE_DIM], begin: Instant) -> Result<CommandInfo> {
         let horizon = self.config.horizon_steps;
         let mut nominal = match self.nominal.take() {
             // Warm start: shift left, repeat the last control at the tail.
