@@ -247,35 +247,26 @@ fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut Chunk
             &state[VX * n..][..n],
         );
         if let Some((map, layers)) = &sampler {
-            sin_cos_pass(yaws, &mut scratch.sin, &mut scratch.cos);
             let mut acc = LayerAccumulators {
                 stable: &mut scratch.stable,
                 stable_std: &mut scratch.stable_std,
                 track: &mut scratch.track,
                 lethal: &mut scratch.lethal,
             };
-            for (row, used) in [
-                (&mut *acc.stable, layers.stable),
-                (&mut *acc.stable_std, layers.stable_std),
-                (&mut *acc.track, layers.track),
-            ] {
-                if used {
-                    row.fill(0.0);
-                }
-            }
-            for p in &cfg.footprint_m {
-                footprint_pass(
-                    xs,
-                    ys,
-                    &scratch.sin,
-                    &scratch.cos,
-                    *p,
-                    &mut scratch.point_x,
-                    &mut scratch.point_y,
-                );
-                let (px, py) = (&scratch.point_x, &scratch.point_y);
-                accumulate_layers(map, *layers, px, py, &mut acc, settings.lethal_at);
-            }
+            footprint_samples(
+                map,
+                *layers,
+                &cfg.footprint_m,
+                Poses { xs, ys, yaws },
+                Rows {
+                    sin: &mut scratch.sin,
+                    cos: &mut scratch.cos,
+                    x: &mut scratch.point_x,
+                    y: &mut scratch.point_y,
+                },
+                &mut acc,
+                settings.lethal_at,
+            );
         }
         let d_row = &chunk.disagreement[(t - 1) * n..][..n];
         let terms = &mut chunk.terms;
@@ -372,20 +363,26 @@ pub(super) fn split_map_terms<'a>(
             let state = &chunk.states[(t + 1) * STATE_DIM * n..][..STATE_DIM * n];
             (xs[t], ys[t], yaws[t]) = (state[X * n + k], state[Y * n + k], state[YAW * n + k]);
         }
-        sin_cos_pass(yaws, sin, cos);
-        stable.fill(0.0);
-        stable_std.fill(0.0);
-        track.fill(0.0);
         let mut acc = LayerAccumulators {
             stable,
             stable_std,
             track,
             lethal,
         };
-        for p in &cfg.footprint_m {
-            footprint_pass(xs, ys, sin, cos, *p, px, py);
-            accumulate_layers(&map, layers, px, py, &mut acc, f32::INFINITY);
-        }
+        footprint_samples(
+            &map,
+            layers,
+            &cfg.footprint_m,
+            Poses { xs, ys, yaws },
+            Rows {
+                sin,
+                cos,
+                x: px,
+                y: py,
+            },
+            &mut acc,
+            f32::INFINITY,
+        );
         // Summed over the steps in order, as the kernel's rows are.
         let (mut track_term, mut stable_term) = (0.0f32, 0.0f32);
         for t in 0..horizon {
@@ -394,6 +391,53 @@ pub(super) fn split_map_terms<'a>(
         }
         chunk.terms[TRACK * n + k] = track_term;
         chunk.terms[STABLE * n + k] = stable_term;
+    }
+}
+
+/// Poses of a batch at one step: `(xs[k], ys[k])` and heading `yaws[k]`.
+struct Poses<'a> {
+    xs: &'a [f32],
+    ys: &'a [f32],
+    yaws: &'a [f32],
+}
+
+/// Scratch rows of `footprint_samples`, as long as the batch.
+struct Rows<'a> {
+    sin: &'a mut [f32],
+    cos: &'a mut [f32],
+    x: &'a mut [f32],
+    y: &'a mut [f32],
+}
+
+/// The map samples of one step for a batch, shared by the cost kernel and
+/// `split_map_terms` so that both give the same bits: heading trigonometry, then for
+/// each footprint point in order its position and the `layers` read there, summed
+/// into `acc` (whose used rows start from zero; unused rows are left as they are).
+#[inline(always)]
+fn footprint_samples(
+    map: &Sampler<'_>,
+    layers: Layers,
+    footprint: &[[f32; 2]],
+    poses: Poses<'_>,
+    rows: Rows<'_>,
+    acc: &mut LayerAccumulators<'_>,
+    lethal_at: f32,
+) {
+    let Poses { xs, ys, yaws } = poses;
+    let Rows { sin, cos, x, y } = rows;
+    sin_cos_pass(yaws, sin, cos);
+    for (row, used) in [
+        (&mut *acc.stable, layers.stable),
+        (&mut *acc.stable_std, layers.stable_std),
+        (&mut *acc.track, layers.track),
+    ] {
+        if used {
+            row.fill(0.0);
+        }
+    }
+    for p in footprint {
+        footprint_pass(xs, ys, sin, cos, *p, x, y);
+        accumulate_layers(map, layers, x, y, acc, lethal_at);
     }
 }
 
