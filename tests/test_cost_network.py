@@ -89,7 +89,11 @@ def test_fourier_features_are_stored_and_condition_the_output(batch) -> None:  #
     torch.testing.assert_close(f[2], f[3])
 
 
-def test_loss_decreases_when_overfitting_a_tiny_batch(batch) -> None:  # type: ignore[no-untyped-def]
+def test_training_on_a_tiny_batch_beats_the_best_constant_prediction(batch) -> None:  # type: ignore[no-untyped-def]
+    """Overfitting two labelled sweeps: the loss ends well below the NLL of the best
+    constant prediction (the labels' mean and std, the closed-form minimiser over
+    constants), which the untrained network starts far above. The reference is computed
+    from the labels, so the margin does not depend on the CPU's rounding."""
     torch.manual_seed(0)
     net = CostNetwork(CostNetworkConfig(pillar_channels=8, unet_depth=1, num_frequencies=8))
     rng = np.random.default_rng(0)
@@ -98,16 +102,20 @@ def test_loss_decreases_when_overfitting_a_tiny_batch(batch) -> None:  # type: i
     cost[0, rows, cols] = torch.from_numpy(rng.uniform(0, 1, 60)).float()
     cost[1, rows, cols] = 0.2
     speed = torch.tensor([3.0, 7.0])
+    labels = cost[torch.isfinite(cost)].double()
+    best_constant = float(0.5 * (torch.log(labels.var(unbiased=False)) + 1.0))
     optimiser = torch.optim.Adam(net.parameters(), lr=1e-2)
     losses = []
-    for _ in range(60):
+    for _ in range(400):
         optimiser.zero_grad()
         loss = gaussian_nll(*net(batch, speed), cost)
         loss.backward()
         optimiser.step()
         losses.append(float(loss.detach()))
-    assert losses[-1] < losses[0] - 1.0
-    assert np.mean(losses[-5:]) < np.mean(losses[:5])
+        if np.mean(losses[-5:]) < best_constant - 0.5:
+            break
+    assert losses[0] > best_constant + 0.5
+    assert np.mean(losses[-5:]) < best_constant - 0.5, (losses[0], losses[-5:], best_constant)
 
 
 @pytest.mark.parametrize("norm", ["batch", "group"])

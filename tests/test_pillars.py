@@ -133,7 +133,14 @@ def test_ten_million_points() -> None:
 
 
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-special = st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45, 3e38, -3e38, 19.8, 20.0])
+# Each value is rounded to float32 first: hypothesis rejects array elements that the
+# dtype cannot represent exactly (1e-45, 3e38 and 19.8 are not float32 values).
+special = st.sampled_from(
+    [
+        float(np.float32(v))
+        for v in (np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45, 3e38, -3e38, 19.8, 20.0)
+    ]
+)
 sweeps = hnp.arrays(
     np.float32,
     st.tuples(st.integers(0, 300), st.just(4)),

@@ -272,7 +272,9 @@ def test_ten_million_points_run_in_bounded_memory() -> None:
         st.sampled_from([np.float32, np.float64]),
         hnp.array_shapes(min_dims=1, max_dims=3, min_side=0, max_side=40),
         elements=st.one_of(
-            st.floats(-8, 8, width=32), st.sampled_from([np.nan, np.inf, -np.inf, 1e30])
+            st.floats(-8, 8, width=32),
+            # 2**100 (~1.3e30): huge, and exact in float32 and float64 alike.
+            st.sampled_from([np.nan, np.inf, -np.inf, 2.0**100]),
         ),
     ),
     speed=st.one_of(st.floats(-5, 30), st.sampled_from([np.nan, np.inf])),
