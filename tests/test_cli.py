@@ -55,3 +55,45 @@ def test_readme_python_examples_run() -> None:
     for block in blocks:
         namespace: dict[str, object] = {"np": np}
         exec(compile(block, str(README), "exec"), namespace)
+
+
+def test_ground_truth_demo_is_labelled_privileged(tmp_path, capsys) -> None:
+    out = tmp_path / "gt.png"
+    main(["demo", "--method", "ground_truth", "--out", str(out), "--max-steps", "20"])
+    text = capsys.readouterr().out
+    assert "PRIVILEGED" in text
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_rejects_a_bad_step_count_before_driving(tmp_path, capsys) -> None:
+    out = tmp_path / "never.png"
+    assert main(["demo", "--out", str(out), "--max-steps", "0"]) == 2
+    assert "--max-steps" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_table2_command_writes_every_row_and_column(tmp_path, capsys) -> None:
+    import csv
+
+    out = tmp_path / "t2"
+    args = ["experiment", "table2", "--runs", "2", "--max-steps", "15", "--quiet"]
+    assert main([*args, "--out", str(out), "--methods", "ours", "slope"]) == 0
+    with open(out / "table2.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [row["method"] for row in rows] == ["ours", "slope"]
+    for row in rows:
+        assert row["runs"] == "2"
+        for key, value in row.items():
+            if key.endswith(("_mean", "_max", "_ms", "_mps")):
+                assert np.isfinite(float(value)), (key, value)
+    with open(out / "table2_runs.csv") as handle:
+        runs = list(csv.DictReader(handle))
+    assert [(r["method"], r["seed"]) for r in runs] == [
+        ("ours", "0"),
+        ("ours", "1"),
+        ("slope", "0"),
+        ("slope", "1"),
+    ]
+    text = (out / "table2.md").read_text()
+    assert "paper: Slope Based | 6/15" in text and "safenav: ours" in text
+    assert (out / "table2_trajectories.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -19,8 +19,8 @@ from safenav.dynamics.data import Episode
 from safenav.dynamics.ensemble import EnsembleDynamics
 from safenav.dynamics.penn import PENN
 from safenav.errors import ConfigError
-from safenav.sim.drive import REAR_AXLE_TO_CG_M, _rear_axle_state
 from safenav.sim.env import OffroadEnv, SimConfig
+from safenav.vehicle import REAR_AXLE_TO_CG_M
 
 
 @pytest.fixture(scope="module")
@@ -69,13 +69,25 @@ def test_active_policy_is_bounded_and_deterministic(env) -> None:
     np.testing.assert_array_equal(first, run())
 
 
-def test_rear_axle_conversion_matches_the_controllers() -> None:
+def test_rear_axle_conversion_is_the_rigid_body_motion_of_the_rear_axle() -> None:
+    """Independent of the formula: move the body for a short time in the world frame
+    and difference the rear axle's position, then rotate into the body frame."""
     state = np.array([1.0, 2.0, 0.7, 6.0, 0.3, 0.4])
     ours = rear_axle_states(state)[0]
-    np.testing.assert_allclose(ours, _rear_axle_state(state.astype(np.float32)), atol=1e-5)
-    # vx is the same anywhere on the body; vy picks up -L * yaw_rate.
-    assert ours[3] == state[3]
-    assert ours[4] == pytest.approx(0.3 - REAR_AXLE_TO_CG_M * 0.4)
+
+    def rear_axle_xy(t: float) -> np.ndarray:
+        yaw = state[2] + state[5] * t
+        c, s = np.cos(state[2]), np.sin(state[2])
+        com = state[:2] + t * np.array([c * state[3] - s * state[4], s * state[3] + c * state[4]])
+        return com - REAR_AXLE_TO_CG_M * np.array([np.cos(yaw), np.sin(yaw)])
+
+    h = 1e-6
+    world_v = (rear_axle_xy(h) - rear_axle_xy(-h)) / (2 * h)
+    c, s = np.cos(state[2]), np.sin(state[2])
+    body_v = np.array([c * world_v[0] + s * world_v[1], -s * world_v[0] + c * world_v[1]])
+    np.testing.assert_allclose(ours[:2], rear_axle_xy(0.0), atol=1e-12)
+    np.testing.assert_allclose(ours[3:5], body_v, atol=1e-6)
+    assert ours[2] == state[2] and ours[5] == state[5]
 
 
 def test_collect_episodes_gives_valid_rear_axle_episodes(tmp_path) -> None:

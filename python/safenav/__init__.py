@@ -2,6 +2,8 @@
 perception (Seo, Mun, Kim). MPPI over a PENN ensemble with a Jensen-Renyi
 disagreement term, on BEV traversability costmaps, with a Rust core."""
 
+from typing import TYPE_CHECKING, Any
+
 from safenav._core import __version__
 from safenav.control import (
     CENTRE_FOOTPRINT_M,
@@ -40,6 +42,10 @@ __all__ = [
     "EnsembleDynamics",
     "InvalidValueError",
     "KinematicBicycle",
+    "LocalMap",
+    "LocalMapConfig",
+    "Navigator",
+    "NavigatorConfig",
     "RecordingError",
     "SafenavError",
     "ShapeError",
@@ -48,3 +54,18 @@ __all__ = [
     "__version__",
     "jensen_renyi_divergence",
 ]
+
+if TYPE_CHECKING:
+    from safenav.navigation import LocalMap, LocalMapConfig, Navigator, NavigatorConfig
+
+# The navigation layer sits on top of perception and the simulator's geometry helpers
+# (gymnasium); it loads on first use so `import safenav` stays light (PEP 562).
+_NAVIGATION = ("LocalMap", "LocalMapConfig", "Navigator", "NavigatorConfig")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _NAVIGATION:
+        from safenav import navigation
+
+        return getattr(navigation, name)
+    raise AttributeError(f"module 'safenav' has no attribute {name!r}")

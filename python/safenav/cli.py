@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 
 import safenav
-from safenav.errors import SafenavError
+from safenav.errors import ConfigError, SafenavError
+from safenav.navigation.cli import add_demo_arguments, add_experiment_commands
 from safenav.perception.cli import add_costmap_commands
 
 
@@ -21,7 +22,7 @@ def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
     from safenav.sim.drive import DRIVE_WEIGHTS
 
     config = safenav.ControllerConfig(
-        num_samples=args.num_samples,
+        num_samples=1024 if args.num_samples is None else args.num_samples,
         horizon_steps=args.horizon_steps,
         dt_secs=0.1,
         seed=args.seed,
@@ -34,6 +35,12 @@ def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
 
 
 def _demo(args: argparse.Namespace) -> int:
+    if args.max_steps is not None and args.max_steps < 1:
+        raise ConfigError(f"--max-steps: must be >= 1, got {args.max_steps}")
+    if args.scenario != "wall_course" and args.method != "ground_truth":
+        from safenav.navigation.cli import navigator_demo
+
+        return navigator_demo(args)
     if args.scenario != "wall_course":
         return _sim_demo(args)
     from safenav.control.closed_loop import run_closed_loop
@@ -109,7 +116,8 @@ def _sim_demo(args: argparse.Namespace) -> int:
     print(f"scenario        {args.scenario} in the rapier3d simulator (seed {args.seed})")
     print(
         f"controller      MPPI, kinematic bicycle, {config.num_samples} samples x "
-        f"{config.horizon_steps} steps, {controller.num_threads} threads; ground-truth costmap"
+        f"{config.horizon_steps} steps, {controller.num_threads} threads; PRIVILEGED "
+        "ground-truth costmap (the terrain's true heights): a reference, not the paper's method"
     )
     print(
         f"outcome         {log.termination or 'time limit'} after {steps} steps "
@@ -522,7 +530,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"safenav {safenav.__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
     demo = commands.add_parser(
-        "demo", help="drive a built-in scenario with MPPI (simulator or costmap-only) and plot it"
+        "demo",
+        help="drive a built-in scenario with the navigator (LiDAR -> costmap -> MPPI) and plot it",
     )
     demo.add_argument(
         "--scenario",
@@ -534,8 +543,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", default="safenav_demo.png", help="PNG to write (default: %(default)s)"
     )
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--num-samples", type=int, default=1024)
-    demo.add_argument("--horizon-steps", type=int, default=40)
+    demo.add_argument(
+        "--num-samples",
+        type=int,
+        default=None,
+        help="MPPI samples (default: the navigator's 512; 1024 for ground_truth and wall_course)",
+    )
+    demo.add_argument("--horizon-steps", type=int, default=40, help="ground_truth/wall_course")
     demo.add_argument(
         "--max-steps",
         type=int,
@@ -549,9 +563,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=25,
         help="draw sampled rollouts every N steps (default: %(default)s)",
     )
+    add_demo_arguments(demo)
     demo.set_defaults(run=_demo)
     _add_dynamics(commands)
     add_costmap_commands(commands)
+    add_experiment_commands(commands)
     return parser
 
 

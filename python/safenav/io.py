@@ -45,6 +45,15 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
     return target
 
 
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Writes `text` (UTF-8) to `path` atomically (`atomic_write`)."""
+
+    def write(tmp: Path) -> None:
+        tmp.write_text(text, encoding="utf-8")
+
+    return atomic_write(path, write)
+
+
 def save_figure(fig: Any, path: str | os.PathLike[str], *, dpi: float | None = None) -> Path:
     """Writes a matplotlib figure as PNG atomically and closes it (also on failure).
     `dpi=None` keeps matplotlib's `savefig.dpi`."""

@@ -23,6 +23,7 @@ import numpy.typing as npt
 
 from safenav.dynamics.data import Episode
 from safenav.errors import ConfigError, InvalidValueError
+from safenav.vehicle import rear_axle_states
 
 if TYPE_CHECKING:
     from safenav.control import Controller
@@ -48,19 +49,6 @@ Array = npt.NDArray[np.float64]
 #: data outside what the controller can ever command would be wasted budget.
 STEER_LIMIT_RAD = 0.5
 SPEED_RANGE_MPS = (0.0, 12.0)
-
-
-def rear_axle_states(states: Any) -> Array:
-    """Simulator (centre-of-mass) states ``(N, 6)`` -> rear-axle states ``(N, 6)``,
-    float64; the same conversion as ``safenav.sim.drive`` applies for the controller."""
-    from safenav.sim.drive import REAR_AXLE_TO_CG_M
-
-    out = np.array(states, dtype=np.float64, copy=True).reshape(-1, 6)
-    yaw = out[:, 2]
-    out[:, 0] -= REAR_AXLE_TO_CG_M * np.cos(yaw)
-    out[:, 1] -= REAR_AXLE_TO_CG_M * np.sin(yaw)
-    out[:, 4] -= REAR_AXLE_TO_CG_M * out[:, 5]
-    return out
 
 
 def _number(value: Any, *, name: str) -> float:

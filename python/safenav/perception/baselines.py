@@ -7,6 +7,7 @@ Output grid: axis-aligned in the world frame, `2 * half_extent_m` on a side, cen
 on the sensor with its origin snapped to whole cells (maps from successive sweeps
 share cell boundaries). Layers: `stable` (cost in [0, 1]) and `track` (1 where the
 cell is unknown or non-traversable, else 0); unknown cells read `stable` = 1.
+`last_known` is the `(rows, cols)` bool mask of the latest costmap's known cells.
 
 Elevation fusion (Fankhauser et al. 2014; Miki et al. 2022), per cell, in world z:
 
@@ -472,6 +473,7 @@ class ElevationCostmap:
     config: ElevationConfig = field(default_factory=ElevationConfig)
     persistent: bool = False
     last_stats: SweepStats | None = field(default=None, init=False)
+    last_known: npt.NDArray[np.bool_] | None = field(default=None, init=False, repr=False)
     _map: ElevationMap | None = field(default=None, init=False, repr=False)
 
     @property
@@ -488,6 +490,7 @@ class ElevationCostmap:
         if not self.persistent:
             elevation.reset()
         self.last_stats = elevation.update(points, world_from_sensor=world_from_sensor)
+        self.last_known = np.isfinite(elevation.heights_m)
         return elevation.costmap()
 
 
@@ -503,6 +506,7 @@ class SlopeCostmap:
     config: ElevationConfig = field(default_factory=ElevationConfig)
     critical_slope_rad: float = math.radians(30.0)
     last_stats: SweepStats | None = field(default=None, init=False)
+    last_known: npt.NDArray[np.bool_] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.critical_slope_rad) and self.critical_slope_rad > 0):
@@ -519,4 +523,7 @@ class SlopeCostmap:
         known = np.isfinite(cost)
         stable = np.where(known, cost, UNKNOWN_COST)
         track = np.where(known & (cost < 1.0), 0.0, 1.0)
+        # Cells with heights but no slope (too few neighbours) are not "observed":
+        # their track = 1 says unknown, not blocked.
+        self.last_known = known
         return _costmap({"stable": stable, "track": track}, elevation.grid)

@@ -66,7 +66,7 @@ from safenav.perception.baselines import SweepStats, as_world_from_sensor, plana
 from safenav.perception.network import CostNetwork, CostNetworkConfig, InferenceCostNetwork
 from safenav.perception.pillars import PillarConfig, pillarize
 
-__all__ = ["CostmapPredictor", "SensorPrediction", "resample_to_world"]
+__all__ = ["CostmapPredictor", "SensorPrediction", "resample_to_world", "world_cells"]
 
 KIND = "safenav.costmap_predictor"
 FORMAT_VERSION = "1"
@@ -104,6 +104,23 @@ def resample_to_world(
         if array.shape != (rows, cols):
             raise ConfigError(f"layers[{name!r}]: expected shape {(rows, cols)}, got {array.shape}")
     fill = UNKNOWN_LAYERS if fill is None else fill
+    origin, inside, flat = world_cells(sensor_grid, world_from_sensor)
+    out = {
+        name: np.where(inside, array.reshape(-1)[flat], np.float32(fill.get(name, 1.0))).astype(
+            np.float32
+        )
+        for name, array in arrays.items()
+    }
+    return Costmap(out, resolution_m=float(sensor_grid.resolution_m), origin_m=origin)
+
+
+def world_cells(
+    sensor_grid: PillarConfig, world_from_sensor: Any
+) -> tuple[tuple[float, float], npt.NDArray[np.bool_], npt.NDArray[np.int64]]:
+    """The world grid `resample_to_world` fills: its `origin_m`, which of its cells
+    lie inside the sensor window (`(rows, cols)` bool) and, for those, the flat index
+    of the sensor cell holding their centre (`(rows, cols)`, 0 outside)."""
+    rows, cols = sensor_grid.grid_shape
     x, y, yaw = planar_pose(world_from_sensor)
     (x0, x1), (y0, y1) = sensor_grid.x_range_m, sensor_grid.y_range_m
     res = float(sensor_grid.resolution_m)
@@ -124,13 +141,7 @@ def resample_to_world(
     row = np.floor((sy - y0) / res).astype(np.int64)
     inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
     flat = np.where(inside, row * cols + col, 0)
-    out = {
-        name: np.where(inside, array.reshape(-1)[flat], np.float32(fill.get(name, 1.0))).astype(
-            np.float32
-        )
-        for name, array in arrays.items()
-    }
-    return Costmap(out, resolution_m=res, origin_m=origin)
+    return origin, inside, flat
 
 
 @contextmanager
@@ -162,7 +173,9 @@ class CostmapPredictor:
     `last_stats` holds the `SweepStats` of the latest `predict`, `last_timings_ms` the
     milliseconds of its stages: `pillarise`, `pointnet_scatter`, `unet`, `head`,
     `track` (the anomaly layer) and, for `predict`, `costmap` (world resampling and
-    `Costmap` construction) and `total`.
+    `Costmap` construction) and `total`. `last_known` is the `(rows, cols)` bool mask
+    of the latest `predict`'s world cells that lie inside the sensor window (what a
+    `safenav.navigation.LocalMap` fuses).
 
     The fast evaluation copy of the network (`CostNetwork.for_inference`) is rebuilt
     when the network's weights change in place (an optimiser step), so a predictor
@@ -191,6 +204,7 @@ class CostmapPredictor:
         self.anomaly = anomaly
         self.num_threads = num_threads
         self.last_stats: SweepStats | None = None
+        self.last_known: npt.NDArray[np.bool_] | None = None
         self.last_timings_ms: dict[str, float] = {}
         self._inference: InferenceCostNetwork | None = None
         self._inference_key: tuple[int, ...] = ()
@@ -269,6 +283,7 @@ class CostmapPredictor:
             sensor_grid=self.pillar_config,
             world_from_sensor=world_from_sensor,
         )
+        self.last_known = world_cells(self.pillar_config, world_from_sensor)[1]
         end = time.perf_counter()
         self.last_timings_ms["costmap"] = (end - before_costmap) * 1e3
         self.last_timings_ms["total"] = (end - start) * 1e3

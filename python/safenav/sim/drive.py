@@ -28,8 +28,16 @@ from safenav.costmap import Costmap
 from safenav.dynamics import KinematicBicycle
 from safenav.sim.env import OffroadEnv, SimConfig
 from safenav.sim.scenarios import SimScenario
+from safenav.vehicle import REAR_AXLE_TO_CG_M, WHEELBASE_M, rear_axle_states
 
-__all__ = ["DRIVE_WEIGHTS", "SimDriveLog", "drive", "geometry_costmap"]
+__all__ = [
+    "DRIVE_WEIGHTS",
+    "REAR_AXLE_TO_CG_M",
+    "WHEELBASE_M",
+    "SimDriveLog",
+    "drive",
+    "geometry_costmap",
+]
 
 # The demo drives' cost weights: the core's defaults with a 2.5x stronger path term.
 # At the default 0.2 a 3 m lateral error costs 1.8 per step, less than the stable
@@ -39,10 +47,6 @@ __all__ = ["DRIVE_WEIGHTS", "SimDriveLog", "drive", "geometry_costmap"]
 # seeds 0-7 and the wall course (whose path crosses a wall) still detours at speed;
 # at 1.0 the wall course (seed 0) ran out of steps at 4.3 m/s behind its wall.
 DRIVE_WEIGHTS = CostWeights(path=0.5)
-
-CG_BEHIND_FRONT_AXLE_M = 1.3
-WHEELBASE_M = 2.7
-REAR_AXLE_TO_CG_M = WHEELBASE_M - CG_BEHIND_FRONT_AXLE_M
 
 
 @dataclass
@@ -153,15 +157,6 @@ def _window(
     )
 
 
-def _rear_axle_state(state: FloatArray) -> FloatArray:
-    out = state.astype(np.float32).copy()
-    c, s = np.cos(state[2]), np.sin(state[2])
-    out[0] -= REAR_AXLE_TO_CG_M * c
-    out[1] -= REAR_AXLE_TO_CG_M * s
-    out[4] -= REAR_AXLE_TO_CG_M * state[5]
-    return out
-
-
 def drive(
     scenario: str | SimScenario = "q2",
     controller: Controller | None = None,
@@ -208,7 +203,7 @@ def drive(
         last = int(np.searchsorted(arc, here + path_ahead_m, side="left")) + 1
         controller.set_reference_path(path[first : max(last, first + 2)])
         begin = time.perf_counter()
-        command = controller.command(_rear_axle_state(obs["state"]))
+        command = controller.command(rear_axle_states(obs["state"])[0])
         secs.append(time.perf_counter() - begin)
         obs, _, terminated, truncated, info = env.step(command)
         states.append(obs["state"])

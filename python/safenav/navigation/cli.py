@@ -1,0 +1,199 @@
+"""`safenav demo` on the navigator, and `safenav experiment table2`."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["add_experiment_commands", "navigator_demo", "plot_navigation"]
+
+
+def _navigator(method: str, *, seed: int, num_samples: int | None, num_threads: int | None) -> Any:
+    from safenav.navigation import Navigator, NavigatorConfig
+
+    base = NavigatorConfig()
+    controller = base.controller.replace(seed=seed, num_threads=num_threads)
+    if num_samples is not None:
+        controller = controller.replace(num_samples=num_samples)
+    config = NavigatorConfig(controller=controller, local_map=base.local_map)
+    return Navigator.pretrained(method, config=config)  # type: ignore[arg-type]
+
+
+def navigator_demo(args: argparse.Namespace) -> int:
+    """Drives a simulator scenario with `Navigator.pretrained(args.method)` from its
+    LiDAR alone, prints the outcome and writes a figure."""
+    from safenav import pretrained
+    from safenav.navigation.episode import motion_summary, run_episode
+    from safenav.sim.env import OffroadEnv, SimConfig
+
+    out = Path(args.out)
+    if out.is_dir():
+        from safenav.errors import ConfigError
+
+        raise ConfigError(f"--out: {out} is a directory; expected a PNG file path")
+    navigator = _navigator(
+        args.method, seed=args.seed, num_samples=args.num_samples, num_threads=args.num_threads
+    )
+    env = OffroadEnv(args.scenario, config=SimConfig(lidar_columns=args.lidar_columns))
+    log = run_episode(env, navigator, seed=args.seed, max_steps=args.max_steps)
+    manifest = pretrained.manifest()
+    config = navigator.config.controller
+    steps = len(log.commands)
+    total = log.timings_ms["total"]
+    print(f"scenario        {args.scenario} in the rapier3d simulator (seed {args.seed})")
+    print(
+        f"method          {args.method}: {type(navigator.perception).__name__} from the LiDAR "
+        f"alone, no prior map; weights safenav.pretrained ({manifest.get('created', '?')})"
+    )
+    print(
+        f"controller      MPPI on the PENN ({navigator.controller.dynamics.num_members} members), "
+        f"{config.num_samples} samples x {config.horizon_steps} steps, "
+        f"{navigator.controller.num_threads} threads"
+    )
+    print(
+        f"outcome         {log.outcome} after {steps} steps ({steps * config.dt_secs:.1f} s), "
+        f"wall {log.wall_secs:.1f} s"
+    )
+    speeds = np.hypot(log.states[1:, 3], log.states[1:, 4]) if steps else np.zeros(1)
+    print(f"mean speed      {speeds.mean():.2f} m/s (target {config.weights.target_speed_mps} m/s)")
+    for name, (mean, peak) in motion_summary(log.truth).items():
+        print(f"{name:22s} mean {mean:7.3f}  max {peak:8.3f}")
+    if steps:
+        parts = ", ".join(
+            f"{k} {np.median(v):.1f}" for k, v in log.timings_ms.items() if k != "total"
+        )
+        print(
+            f"cycle time      p50 {np.percentile(total, 50):.1f} ms, "
+            f"p95 {np.percentile(total, 95):.1f} ms ({parts} ms median)"
+        )
+    figure = plot_navigation(log, navigator.costmap, out)
+    print(f"figure          {figure}")
+    return 0 if log.reached_goal else 1
+
+
+def plot_navigation(log: Any, costmap: Any, path: str | Path) -> Path:
+    """The drive's path over the final fused local map (`stable`), coloured by
+    |vertical accel|, and the vertical acceleration over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from safenav.io import save_figure
+    from safenav.sim.env import TRUTH_COLUMNS
+
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(10, 7), height_ratios=(2, 1))
+    top.imshow(
+        costmap.layer("stable"),
+        origin="lower",
+        extent=costmap.extent,
+        cmap="Greens",
+        vmin=0.0,
+        vmax=1.0,
+        alpha=0.8,
+    )
+    track = np.ma.masked_less(costmap.layer("track"), 0.5)
+    top.imshow(track, origin="lower", extent=costmap.extent, cmap="autumn", alpha=0.6)
+    col = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
+    truth = log.truth
+    if len(truth):
+        scatter = top.scatter(
+            truth[:, col["x_m"]],
+            truth[:, col["y_m"]],
+            c=np.abs(truth[:, col["vertical_accel_mps2"]]),
+            s=1.5,
+            cmap="inferno",
+            vmin=0,
+            vmax=10,
+        )
+        fig.colorbar(scatter, ax=top, label="|vertical acc.| [m/s^2]")
+        bottom.plot(truth[:, col["time_secs"]], truth[:, col["vertical_accel_mps2"]], lw=0.6)
+    top.set_title(
+        f"{log.method} on {log.scenario} (seed {log.seed}): {log.outcome}; "
+        "final local map's stable layer",
+        fontsize=9,
+    )
+    top.set_xlabel("x [m]")
+    top.set_ylabel("y [m]")
+    bottom.set_xlabel("time [s]")
+    bottom.set_ylabel("vertical acc. [m/s^2]")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def _table2(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from safenav.navigation.table2 import plot_table2, run_table2, write_table2
+
+    out = Path(args.out)
+    bar = tqdm(total=args.runs * len(args.methods), unit="run", disable=args.quiet)
+
+    def on_run(log: Any) -> None:
+        bar.set_postfix_str(f"{log.method} seed {log.seed}: {log.outcome}")
+        bar.update(1)
+
+    rows, logs = run_table2(
+        methods=args.methods,
+        runs=args.runs,
+        seed=args.seed,
+        scenario=args.scenario,
+        lidar_columns=args.lidar_columns,
+        num_threads=args.num_threads,
+        max_steps=args.max_steps,
+        on_run=on_run,
+    )
+    bar.close()
+    command = "safenav " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    paths = write_table2(rows, logs, out, command=command)
+    paths.append(plot_table2(logs, out / "table2_trajectories.png"))
+    print(paths[2].read_text())
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
+def add_demo_arguments(demo: argparse.ArgumentParser) -> None:
+    demo.add_argument(
+        "--method",
+        default="ours",
+        choices=["ours", "elevation", "slope", "ground_truth"],
+        help=(
+            "costmap source: ours (the learned cost network and anomaly model), the "
+            "elevation or slope baseline, all from the LiDAR; ground_truth is PRIVILEGED "
+            "(the terrain's true heights, kinematic model; a reference, not a result) "
+            "(default: %(default)s)"
+        ),
+    )
+    demo.add_argument("--lidar-columns", type=int, default=1024, help="the shipped cost model is trained on 1024")
+
+
+def add_experiment_commands(commands: Any) -> None:
+    """`safenav experiment table2`."""
+    experiment = commands.add_parser("experiment", help="the paper's experiments")
+    sub = experiment.add_subparsers(dest="experiment", required=True)
+    table2 = sub.add_parser(
+        "table2", help="Table II: navigation on Q2 with each method's costmaps, paired seeds"
+    )
+    table2.add_argument("--runs", type=int, default=15)
+    table2.add_argument(
+        "--methods",
+        nargs="+",
+        default=["elevation", "slope", "ours"],
+        choices=["ours", "elevation", "slope"],
+    )
+    table2.add_argument("--out", default="table2", help="folder (default: %(default)s)")
+    table2.add_argument("--seed", type=int, default=0, help="first seed (default: %(default)s)")
+    table2.add_argument("--scenario", default="q2")
+    table2.add_argument("--lidar-columns", type=int, default=1024)
+    table2.add_argument("--num-threads", type=int, default=None)
+    table2.add_argument(
+        "--max-steps", type=int, default=None, help="cut every run short (smoke tests)"
+    )
+    table2.add_argument("--quiet", action="store_true", help="no progress bar")
+    table2.set_defaults(run=_table2)

@@ -1,0 +1,132 @@
+"""One closed-loop drive of a `Navigator` in `OffroadEnv`, and Table II's motion
+figures of it. The navigator sees only the observation; the episode records the
+simulator's ground truth beside it, for evaluation only."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from safenav.errors import ConfigError
+from safenav.navigation.navigator import Navigator
+from safenav.sim.env import TRUTH_COLUMNS, OffroadEnv
+
+__all__ = ["MOTION_COLUMNS", "NavigationLog", "motion_summary", "run_episode"]
+
+MOTION_COLUMNS: tuple[str, ...] = (
+    "vertical_velocity_mps",
+    "vertical_accel_mps2",
+    "roll_accel_radps2",
+    "pitch_accel_radps2",
+)
+"""Table II's quantities, columns of the ground truth."""
+
+_F32 = npt.NDArray[np.float32]
+_F64 = npt.NDArray[np.float64]
+
+
+@dataclass
+class NavigationLog:
+    """A drive: `states` `(steps + 1, 6)` (CoM, the simulator's), `commands`
+    `(steps, 2)`, `truth` `(physics_steps, len(TRUTH_COLUMNS))`, the navigator's
+    per-cycle `timings_ms` (`perception`, `map`, `control`, `total`, each `(steps,)`),
+    the faults it reported, how the episode ended and the env's steps per second."""
+
+    method: str
+    scenario: str
+    seed: int
+    states: _F32
+    commands: _F32
+    truth: _F32
+    timings_ms: dict[str, _F64]
+    faults: list[str | None]
+    termination: str | None
+    truncated: bool
+    wall_secs: float
+
+    @property
+    def reached_goal(self) -> bool:
+        return self.termination == "goal_reached"
+
+    @property
+    def outcome(self) -> str:
+        """`goal_reached`, a failure's termination, or `time_limit`."""
+        return self.termination or ("time_limit" if self.truncated else "max_steps")
+
+    @property
+    def duration_secs(self) -> float:
+        column = TRUTH_COLUMNS.index("time_secs")
+        return float(self.truth[-1, column]) if len(self.truth) else 0.0
+
+
+def motion_summary(truth: Any) -> dict[str, tuple[float, float]]:
+    """Mean and max of the absolute value of each of `MOTION_COLUMNS` over the ground
+    truth rows `(physics_steps, len(TRUTH_COLUMNS))`."""
+    rows = np.asarray(truth, np.float64)
+    if rows.ndim != 2 or rows.shape[1] != len(TRUTH_COLUMNS):
+        raise ConfigError(f"truth: expected (N, {len(TRUTH_COLUMNS)}), got {rows.shape}")
+    out = {}
+    for name in MOTION_COLUMNS:
+        values = np.abs(rows[:, TRUTH_COLUMNS.index(name)])
+        out[name] = (float(values.mean()), float(values.max())) if len(values) else (0.0, 0.0)
+    return out
+
+
+def run_episode(
+    env: OffroadEnv,
+    navigator: Navigator,
+    *,
+    seed: int,
+    max_steps: int | None = None,
+    on_step: Callable[[int, dict[str, Any]], None] | None = None,
+) -> NavigationLog:
+    """Resets `env` (`seed`) and `navigator` (the env's reference path) and drives
+    until the episode ends or `max_steps`. `on_step(step, info)` is called after each
+    env step (progress bars)."""
+    import time
+
+    if max_steps is not None and max_steps < 1:
+        raise ConfigError(f"max_steps: must be >= 1 or None, got {max_steps}")
+    start = time.perf_counter()
+    obs, info = env.reset(seed=seed)
+    navigator.reset(reference_path=env.reference_path)
+    states = [np.asarray(obs["state"], np.float32)]
+    commands: list[_F32] = []
+    truth: list[_F32] = []
+    timings: dict[str, list[float]] = {"perception": [], "map": [], "control": [], "total": []}
+    faults: list[str | None] = []
+    termination: str | None = None
+    truncated = False
+    step = 0
+    while max_steps is None or step < max_steps:
+        action = navigator.act(obs)
+        for name in timings:
+            timings[name].append(navigator.last_timings_ms[name])
+        faults.append(None if navigator.last_info is None else navigator.last_info.fault)
+        obs, _, terminated, truncated, info = env.step(action)
+        step += 1
+        states.append(np.asarray(obs["state"], np.float32))
+        commands.append(np.asarray(info["applied_action"], np.float32))
+        truth.append(np.asarray(info["ground_truth"], np.float32))
+        if on_step is not None:
+            on_step(step, info)
+        if terminated or truncated:
+            termination = info["termination"]
+            break
+    return NavigationLog(
+        method=navigator.method,
+        scenario=env.scenario.name,
+        seed=seed,
+        states=np.asarray(states, np.float32),
+        commands=np.asarray(commands, np.float32).reshape(-1, 2),
+        truth=(np.concatenate(truth) if truth else np.zeros((0, len(TRUTH_COLUMNS)), np.float32)),
+        timings_ms={name: np.asarray(values) for name, values in timings.items()},
+        faults=faults,
+        termination=termination,
+        truncated=bool(truncated),
+        wall_secs=time.perf_counter() - start,
+    )

@@ -1,0 +1,262 @@
+"""The navigator: LiDAR -> local map -> MPPI, in the simulator and outside it."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import safenav
+from safenav.errors import ConfigError, InvalidValueError, ShapeError
+from safenav.navigation import Navigator, NavigatorConfig
+from safenav.navigation.episode import motion_summary, run_episode
+from safenav.sim.env import TRUTH_COLUMNS, OffroadEnv, SimConfig
+
+SHORT_COURSE = """
+name = "short_bumpy_straight"
+description = "A 45 m straight between banks with rough patches and two bumps (tests only)."
+terrain_seed = 11
+max_episode_secs = 25.0
+
+[terrain]
+size_xy_m = [80.0, 30.0]
+origin_xy_m = [-15.0, -15.0]
+undulation_amplitude_m = 0.05
+undulation_wavelength_m = 20.0
+
+[terrain.rough_patches]
+count = 6
+amplitude_range_m = [0.02, 0.05]
+wavelength_range_m = [0.5, 1.5]
+radius_range_m = [1.5, 3.0]
+
+[[terrain.bumps]]
+shape = "speed_bump"
+center_xy_m = [18.0, 1.5]
+yaw_rad = 0.0
+height_m = 0.1
+length_m = 0.8
+width_m = 3.0
+
+[course]
+centreline_xy_m = [[-5.0, 0.0], [55.0, 0.0]]
+half_width_m = 6.0
+goal_xy_m = [45.0, 0.0]
+goal_radius_m = 3.0
+bank_width_m = 2.0
+bank_height_m = 2.0
+
+[start]
+xy_m = [0.0, 0.0]
+yaw_rad = 0.0
+speed_mps = 0.0
+"""
+
+FAST = SimConfig(lidar_columns=1024)  # the columns the shipped cost model trained on
+
+
+@pytest.fixture(scope="module")
+def short_course(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("course") / "short.toml"
+    path.write_text(SHORT_COURSE)
+    return path
+
+
+def small(method: str = "ours", *, seed: int = 0) -> Navigator:
+    base = NavigatorConfig()
+    config = NavigatorConfig(
+        controller=base.controller.replace(num_samples=256, seed=seed, num_threads=2),
+        local_map=base.local_map,
+    )
+    return Navigator.pretrained(method, config=config)  # type: ignore[arg-type]
+
+
+def test_the_navigator_reaches_the_goal_from_its_lidar_alone(
+    short_course: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The shipped weights drive a course no training data contains, and nothing in
+    the loop reads the simulator's terrain: every terrain accessor raises."""
+    env = OffroadEnv(str(short_course), config=FAST)
+    env.reset(seed=0)
+
+    def forbidden(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the navigator read the simulator's terrain")
+
+    monkeypatch.setattr(OffroadEnv, "terrain", property(forbidden))
+    import safenav.sim.drive
+
+    monkeypatch.setattr(safenav.sim.drive, "geometry_costmap", forbidden)
+    for name in ("heights_m", "height_at", "heights_at", "class_at", "normal_at"):
+        if hasattr(safenav._core.Terrain, name):
+            monkeypatch.setattr(safenav._core.Terrain, name, forbidden, raising=False)
+    navigator = small()
+    log = run_episode(env, navigator, seed=0)
+    assert log.reached_goal, log.outcome
+    assert all(fault is None for fault in log.faults)
+    assert set(navigator.last_timings_ms) == {"perception", "map", "control", "total"}
+    # The local map holds what earlier sweeps saw: the start, now behind the car and
+    # outside the latest sweep's window, is known.
+    assert navigator.local_map.known.sum() > 10_000
+    motion = motion_summary(log.truth)
+    assert all(math.isfinite(m) and math.isfinite(x) for m, x in motion.values())
+
+
+def test_act_replays_recorded_observations_outside_the_simulator(short_course: Path) -> None:
+    """The observation contract is all `act` needs: a log of observation dicts,
+    replayed into a fresh navigator, gives the live run's commands bit for bit."""
+    env = OffroadEnv(str(short_course), config=FAST)
+    live = small(seed=3)
+    obs, _ = env.reset(seed=3)
+    live.reset(reference_path=env.reference_path)
+    recorded, commands = [], []
+    for _ in range(12):
+        keep = {
+            "state": obs["state"].copy(),
+            "lidar_points": obs["lidar_points"][: obs["lidar_count"]].copy(),
+            "lidar_new": int(obs["lidar_new"]),
+            "lidar_pose": obs["lidar_pose"].copy(),
+        }
+        recorded.append(keep)
+        commands.append(live.act(obs))
+        obs, *_ = env.step(commands[-1])
+    replay = small(seed=3)
+    replay.reset(reference_path=env.reference_path)
+    for keep, want in zip(recorded, commands, strict=True):
+        np.testing.assert_array_equal(replay.act(keep), want)
+
+
+def test_a_stale_map_stops_the_car_and_says_so(short_course: Path) -> None:
+    env = OffroadEnv(str(short_course), config=FAST)
+    navigator = small()
+    obs, _ = env.reset(seed=0)
+    navigator.reset(reference_path=env.reference_path)
+    navigator.act(obs)
+    assert navigator.last_info is not None and navigator.last_info.fault is None
+    state_only = {"state": obs["state"]}
+    for _ in range(int(navigator.config.max_map_age_secs / 0.1) + 1):
+        command = navigator.act(state_only)
+    assert navigator.last_info.fault == "stale_map"
+    assert command[1] == 0.0
+    # An empty sweep fuses nothing and does not refresh the map either.
+    empty = {
+        **state_only,
+        "lidar_points": np.zeros((0, 4), np.float32),
+        "lidar_pose": obs["lidar_pose"],
+    }
+    navigator.act(empty)
+    assert navigator.last_info.fault == "stale_map"
+    navigator.act(obs)
+    assert navigator.last_info.fault is None
+
+
+def test_bad_observations_raise_named_errors(short_course: Path) -> None:
+    env = OffroadEnv(str(short_course), config=FAST)
+    navigator = small()
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ConfigError, match="reset"):
+        navigator.act(obs)
+    navigator.reset(reference_path=env.reference_path)
+    with pytest.raises(InvalidValueError, match="state"):
+        navigator.act({**obs, "state": np.full(6, np.nan, np.float32)})
+    with pytest.raises(ShapeError, match="state"):
+        navigator.act({**obs, "state": np.zeros(5, np.float32)})
+    with pytest.raises(ConfigError, match="lidar_pose"):
+        navigator.act({"state": obs["state"], "lidar_points": obs["lidar_points"]})
+    with pytest.raises(InvalidValueError, match="lidar_count"):
+        navigator.act({**obs, "lidar_count": 10**9})
+    with pytest.raises(InvalidValueError, match="reference_path"):
+        navigator.reset(reference_path=[[0.0, 0.0]])
+    with pytest.raises(ConfigError, match="method"):
+        Navigator.pretrained("nope")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="perception"):
+        Navigator(object(), safenav.KinematicBicycle(wheelbase_m=2.7))  # type: ignore[arg-type]
+
+
+def test_every_pretrained_method_builds_with_the_same_controller() -> None:
+    navigators = [Navigator.pretrained(m) for m in ("ours", "elevation", "slope")]
+    configs = {repr(n.config.controller) for n in navigators}
+    assert len(configs) == 1, "only the costmap source may differ between methods"
+    assert [type(n.perception).__name__ for n in navigators] == [
+        "CostmapPredictor",
+        "ElevationCostmap",
+        "SlopeCostmap",
+    ]
+    assert TRUTH_COLUMNS  # the episode records the ground truth for evaluation only
+
+
+def test_table2_rows_pool_every_physics_step_of_every_run() -> None:
+    """The row's mean / max are over all rows of all runs (not a mean of run means),
+    failures are counted by outcome, and successes are goal arrivals."""
+    from safenav.navigation.episode import NavigationLog
+    from safenav.navigation.table2 import summarise
+
+    col = TRUTH_COLUMNS.index("vertical_accel_mps2")
+
+    def log(values: list[float], termination: str | None) -> NavigationLog:
+        truth = np.zeros((len(values), len(TRUTH_COLUMNS)), np.float32)
+        truth[:, col] = values
+        return NavigationLog(
+            method="m",
+            scenario="s",
+            seed=0,
+            states=np.zeros((3, 6), np.float32),
+            commands=np.zeros((2, 2), np.float32),
+            truth=truth,
+            timings_ms={
+                k: np.array([10.0, 30.0]) for k in ("perception", "map", "control", "total")
+            },
+            faults=[None, None],
+            termination=termination,
+            truncated=termination is None,
+            wall_secs=1.0,
+        )
+
+    row = summarise(
+        "m", [log([1.0, -3.0], "goal_reached"), log([2.0], "rollover"), log([0.0], None)]
+    )
+    assert row.successes == 1 and row.runs == 3
+    assert row.failures == {"rollover": 1, "time_limit": 1}
+    assert row.motion["vertical_accel_mps2"] == pytest.approx(((1 + 3 + 2 + 0) / 4, 3.0))
+    assert row.cycle_p50_ms == pytest.approx(20.0)
+
+
+def test_concurrent_perception_is_the_sequential_loop_one_sweep_late(short_course: Path) -> None:
+    """With `concurrent_perception` each sweep is fused one cycle later; replaying the
+    same observations into the sequential loop with every sweep (after the first)
+    delayed by one cycle gives the same commands bit for bit (the slope baseline
+    ignores the speed, which the two loops read a cycle apart)."""
+    import dataclasses
+
+    env = OffroadEnv(str(short_course), config=FAST)
+    base = small("slope", seed=5).config
+    concurrent = Navigator.pretrained(
+        "slope", config=dataclasses.replace(base, concurrent_perception=True)
+    )
+    obs, _ = env.reset(seed=5)
+    concurrent.reset(reference_path=env.reference_path)
+    recorded, commands = [], []
+    for _ in range(15):
+        recorded.append(
+            {
+                "state": obs["state"].copy(),
+                "lidar_points": obs["lidar_points"][: obs["lidar_count"]].copy(),
+                "lidar_pose": obs["lidar_pose"].copy(),
+            }
+        )
+        commands.append(concurrent.act(obs))
+        obs, *_ = env.step(commands[-1])
+    concurrent.close()
+    sequential = Navigator.pretrained("slope", config=base)
+    sequential.reset(reference_path=env.reference_path)
+    for k, want in enumerate(commands):
+        observation: dict[str, object] = {"state": recorded[k]["state"]}
+        if k == 0:
+            observation.update(recorded[0])
+        elif k >= 2:
+            observation.update(
+                lidar_points=recorded[k - 1]["lidar_points"],
+                lidar_pose=recorded[k - 1]["lidar_pose"],
+            )
+        np.testing.assert_array_equal(sequential.act(observation), want, err_msg=f"cycle {k}")
