@@ -260,3 +260,18 @@ def test_concurrent_perception_is_the_sequential_loop_one_sweep_late(short_cours
                 lidar_pose=recorded[k - 1]["lidar_pose"],
             )
         np.testing.assert_array_equal(sequential.act(observation), want, err_msg=f"cycle {k}")
+
+
+def test_table2_runs_are_the_same_in_worker_processes(short_course: Path) -> None:
+    """Runs are seeded and independent: two worker processes give the same drives
+    (states, commands, motion) as one process, run for run."""
+    from safenav.navigation.table2 import run_table2
+
+    kwargs = {"methods": ["slope"], "runs": 2, "scenario": str(short_course), "max_steps": 12}
+    rows_1, logs_1 = run_table2(**kwargs, num_threads=1)  # type: ignore[arg-type]
+    rows_2, logs_2 = run_table2(**kwargs, num_threads=1, workers=2)  # type: ignore[arg-type]
+    assert [(log.method, log.seed) for log in logs_1] == [(log.method, log.seed) for log in logs_2]
+    for one, two in zip(logs_1, logs_2, strict=True):
+        np.testing.assert_array_equal(one.states, two.states)
+        np.testing.assert_array_equal(one.commands, two.commands)
+    assert rows_1[0].motion == rows_2[0].motion

@@ -146,6 +146,7 @@ def _table2(args: argparse.Namespace) -> int:
         lidar_columns=args.lidar_columns,
         num_threads=args.num_threads,
         max_steps=args.max_steps,
+        workers=args.workers,
         on_run=on_run,
     )
     bar.close()
@@ -170,7 +171,9 @@ def add_demo_arguments(demo: argparse.ArgumentParser) -> None:
             "(default: %(default)s)"
         ),
     )
-    demo.add_argument("--lidar-columns", type=int, default=1024, help="the shipped cost model is trained on 1024")
+    demo.add_argument(
+        "--lidar-columns", type=int, default=1024, help="the shipped cost model is trained on 1024"
+    )
 
 
 def add_experiment_commands(commands: Any) -> None:
@@ -191,7 +194,10 @@ def add_experiment_commands(commands: Any) -> None:
     table2.add_argument("--seed", type=int, default=0, help="first seed (default: %(default)s)")
     table2.add_argument("--scenario", default="q2")
     table2.add_argument("--lidar-columns", type=int, default=1024)
-    table2.add_argument("--num-threads", type=int, default=None)
+    table2.add_argument("--num-threads", type=int, default=None, help="MPPI threads per run")
+    table2.add_argument(
+        "--workers", type=int, default=1, help="processes driving runs in parallel (same results)"
+    )
     table2.add_argument(
         "--max-steps", type=int, default=None, help="cut every run short (smoke tests)"
     )

@@ -106,13 +106,14 @@ def run_table2(
     lidar_columns: int = 1024,
     num_threads: int | None = None,
     max_steps: int | None = None,
+    workers: int = 1,
     make_navigator: Callable[[str], Navigator] | None = None,
     on_run: Callable[[NavigationLog], None] | None = None,
 ) -> tuple[list[Table2Row], list[NavigationLog]]:
     """Drives `runs` paired seeds per method; returns the rows and every run's log.
     `make_navigator(method)` defaults to `Navigator.pretrained(method)`; `max_steps`
-    cuts every run short (tests; a cut run counts as a failure, `max_steps`)."""
-    from safenav.sim.env import OffroadEnv, SimConfig
+    cuts every run short (tests; a cut run counts as a failure, `max_steps`);
+    `workers` > 1 drives runs in that many processes (same results)."""
 
     unknown = [m for m in methods if m not in METHODS]
     if make_navigator is None and unknown:
@@ -121,28 +122,70 @@ def run_table2(
         raise ConfigError("methods: expected at least one method")
     if runs < 1:
         raise ConfigError(f"runs: must be >= 1, got {runs}")
-    env = OffroadEnv(scenario, config=SimConfig(lidar_columns=lidar_columns))
-    rows, logs = [], []
-    for method in methods:
-        navigator = (
-            Navigator.pretrained(method, num_threads=num_threads)  # type: ignore[arg-type]
-            if make_navigator is None
-            else make_navigator(method)
-        )
-        method_logs = []
-        for run in range(runs):
-            run_seed = seed + run
-            navigator.controller.reset()
-            _reseed(navigator, run_seed)
-            log = run_episode(env, navigator, seed=run_seed, max_steps=max_steps)
-            log.method = method
-            method_logs.append(log)
+    if workers < 1:
+        raise ConfigError(f"workers: must be >= 1, got {workers}")
+    tasks = [(method, seed + run) for method in methods for run in range(runs)]
+    settings = _RunSettings(scenario, lidar_columns, num_threads, max_steps)
+    logs: list[NavigationLog] = []
+    if workers <= 1 or make_navigator is not None:
+        for method, run_seed in tasks:
+            logs.append(_run_one(settings, method, run_seed, make_navigator))
             if on_run is not None:
-                on_run(log)
-        rows.append(summarise(method, method_logs))
-        logs.extend(method_logs)
-    env.close()
+                on_run(logs[-1])
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        # Runs are independent and seeded: the same logs whichever worker drives them.
+        # spawn, not fork: a forked child would inherit torch's and rayon's threads.
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            futures = [pool.submit(_run_one, settings, m, s, None) for m, s in tasks]
+            for future in futures:
+                logs.append(future.result())
+                if on_run is not None:
+                    on_run(logs[-1])
+    rows = [summarise(m, [log for log in logs if log.method == m]) for m in methods]
     return rows, logs
+
+
+@dataclass(frozen=True)
+class _RunSettings:
+    scenario: str
+    lidar_columns: int
+    num_threads: int | None
+    max_steps: int | None
+
+
+_NAVIGATORS: dict[str, Navigator] = {}
+"""A worker's navigators, one per method, kept across its runs (weights load once)."""
+
+
+def _run_one(
+    settings: _RunSettings,
+    method: str,
+    run_seed: int,
+    make_navigator: Callable[[str], Navigator] | None,
+) -> NavigationLog:
+    from safenav.sim.env import OffroadEnv, SimConfig
+
+    if make_navigator is not None:
+        navigator = make_navigator(method)
+    else:
+        if method not in _NAVIGATORS:
+            _NAVIGATORS[method] = Navigator.pretrained(
+                method,  # type: ignore[arg-type]
+                num_threads=settings.num_threads,
+            )
+        navigator = _NAVIGATORS[method]
+    _reseed(navigator, run_seed)
+    env = OffroadEnv(settings.scenario, config=SimConfig(lidar_columns=settings.lidar_columns))
+    try:
+        log = run_episode(env, navigator, seed=run_seed, max_steps=settings.max_steps)
+    finally:
+        env.close()
+    log.method = method
+    return log
 
 
 def _reseed(navigator: Navigator, seed: int) -> None:
