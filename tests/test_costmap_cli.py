@@ -35,15 +35,18 @@ def test_quick_pipeline_writes_dataset_checkpoint_metrics_and_figures(
     pipeline: dict[str, Path],
 ) -> None:
     samples, config = load_cost_dataset(pipeline["data"])
-    assert {s.env_family for s in samples} == {"synthetic", "rough"}
+    # The default data are generated training courses (never q2 or q3): one rough and
+    # one grassland course in quick mode.
+    assert {s.env_family for s in samples} == {"rough", "grassland"}
+    assert {s.scenario for s in samples} == {"rough-0000000", "grassland-0000000"}
     assert all(s.num_labelled > 0 for s in samples)
-    # q2 has banks in view: the never-driven mask is there and not empty, flat has
-    # none, and the wheels never touch it (it is ground truth the driver avoids).
-    masks = {s.scenario: [] for s in samples}
+    # The rough course has banks in view: the never-driven mask is there and not
+    # empty, and the wheels never touch it (it is ground truth the driver avoids).
+    masks: dict[str, list[np.ndarray]] = {s.scenario: [] for s in samples}
     for s in samples:
         assert s.never_driven is not None and s.never_driven.shape == s.label_cost.shape
         masks[s.scenario].append(s.never_driven)
-    assert np.any(masks["q2"]) and not np.any(masks["flat"])
+    assert np.any(masks["rough-0000000"])
     driven = np.stack([np.isfinite(s.label_cost) for s in samples])
     steep = np.stack([s.never_driven for s in samples if s.never_driven is not None])
     assert (driven & steep).sum() <= 0.01 * driven.sum()
@@ -56,10 +59,10 @@ def test_quick_pipeline_writes_dataset_checkpoint_metrics_and_figures(
     assert {"stable", "stable_std", "track"} <= set(costmap.layer_names)
     report = pipeline["report"]
     rows = json.loads((report / "metrics.json").read_text())["rows"]
-    assert [r["family"] for r in rows] == ["rough", "synthetic", "all"]
+    assert [r["family"] for r in rows] == ["grassland", "rough", "all"]
     csv_lines = (report / "metrics.csv").read_text().strip().splitlines()
     assert len(csv_lines) == 4 and csv_lines[0].startswith("family,")
-    for name in ("flat", "q2"):
+    for name in ("rough-0000000", "grassland-0000000"):
         png = report / "figures" / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from safenav.dynamics.ensemble import EnsembleDynamics
     from safenav.dynamics.kinematic import KinematicBicycle
     from safenav.sim.env import OffroadEnv
+    from safenav.sim.scenarios import SimScenario
 
 __all__ = [
     "ActiveExplorationPolicy",
@@ -232,8 +233,12 @@ class ActiveExplorationPolicy(CollectionPolicy):
     """MPPI on the current ensemble in ``mode="explore"`` (running cost ``- w_D * JRD``)
     plus a task: reach random waypoints, each at its own target speed.
 
-    Waypoints are drawn ``waypoint_distance_m`` from the car (uniform), kept within
-    ``arena_half_m`` of the map centre (and 10 m off its edges); a waypoint counts as reached within
+    With ``waypoints="arena"`` (open ground) waypoints are drawn ``waypoint_distance_m``
+    from the car (uniform), kept within ``arena_half_m`` of the map centre (and 10 m off
+    its edges); with ``waypoints="course"`` (a course between banks or inside a
+    corridor, e.g. a generated training course) they lie ``waypoint_distance_m`` further
+    along the env's reference path than the car, up to 60 % of the corridor's half
+    width to either side, so exploration stays on the course. A waypoint counts as reached within
     ``reach_radius_m``; a new one (and a new target speed from ``speed_range_mps``)
     follows. The costmap is the ground-truth geometry map (``sim.drive.geometry_costmap``)
     so the car keeps off the banks. A fresh controller per waypoint carries the new
@@ -263,6 +268,7 @@ class ActiveExplorationPolicy(CollectionPolicy):
         horizon_steps: int = 20,
         use_costmap: bool = True,
         num_threads: int | None = None,
+        waypoints: str = "arena",
     ) -> None:
         from safenav.dynamics.ensemble import EnsembleDynamics
         from safenav.dynamics.kinematic import KinematicBicycle
@@ -284,7 +290,14 @@ class ActiveExplorationPolicy(CollectionPolicy):
         if not isinstance(use_costmap, bool):
             raise ConfigError(f"use_costmap: expected a bool, got {use_costmap!r}")
         self.use_costmap = use_costmap
+        if waypoints not in ("arena", "course"):
+            raise ConfigError(f"waypoints: expected 'arena' or 'course', got {waypoints!r}")
+        self.waypoints = waypoints
         self.num_threads = num_threads
+        self._path = np.zeros((0, 2))
+        self._path_arc = np.zeros(0)
+        self._path_normal = np.zeros((0, 2))
+        self._half_width_m = 0.0
         self._rng = np.random.default_rng(0)
         self._seed = 0
         self._dt_secs = 0.1
@@ -313,8 +326,26 @@ class ActiveExplorationPolicy(CollectionPolicy):
         self._controller = None
         self._waypoint = None
         self._segment = 0
+        if self.waypoints == "course":
+            coarse = np.asarray(env.reference_path, np.float64)
+            arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(coarse, axis=0).T))])
+            fine = np.append(np.arange(0.0, arc[-1], 0.5), arc[-1])
+            self._path = np.stack([np.interp(fine, arc, coarse[:, i]) for i in (0, 1)], axis=1)
+            self._path_arc = fine
+            tangent = np.gradient(self._path, axis=0)
+            tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+            self._path_normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+            self._half_width_m = float(env.scenario.course.half_width_m)
 
     def _new_waypoint(self, xy: Array) -> _Waypoint:
+        if self.waypoints == "course":
+            # Nearest path point; a loop's laps are not told apart (the goal ends it).
+            nearest = int(np.argmin(np.hypot(*(self._path - xy).T)))
+            ahead = self._path_arc[nearest] + self._rng.uniform(*self.waypoint_distance_m)
+            k = min(int(np.searchsorted(self._path_arc, ahead)), len(self._path) - 1)
+            lateral = self._rng.uniform(-0.6, 0.6) * self._half_width_m
+            speed = float(self._rng.uniform(*self.speed_range_mps))
+            return _Waypoint(xy_m=self._path[k] + lateral * self._path_normal[k], speed_mps=speed)
         for _ in range(100):
             distance = self._rng.uniform(*self.waypoint_distance_m)
             angle = self._rng.uniform(-math.pi, math.pi)
@@ -376,7 +407,7 @@ def _random_start(rng: np.random.Generator, *, spread_m: float) -> dict[str, Any
 def collect_episodes(
     policy: CollectionPolicy,
     *,
-    scenario: str = "open_ground",
+    scenario: str | SimScenario = "open_ground",
     num_episodes: int,
     steps_per_episode: int,
     seed: int,

@@ -1,11 +1,14 @@
 """`safenav costmap build-dataset | train | evaluate | plot-drive`: the self-supervised
 traversability pipeline from the command line (registered by `safenav.cli`).
 
-Defaults fit a 2-core machine in minutes: four scenarios (four terrain families) x
-two 30 s drives (around 3 and 7 m/s, swinging +-1.5 m/s), a 25.6 m x 19.2 m window
-(from 6.4 m behind the sensor to 19.2 m ahead) at 0.2 m, 512-column sweeps, every 5th
-sweep, labels from the next 2 s, a network narrower than `CostNetworkConfig()`'s.
-`--quick` shrinks everything to seconds (tests).
+`build-dataset` drives generated training courses by default (`safenav.sim.courses`:
+24 per family x five families, each once at a speed drawn from 2-10 m/s with a swing,
+1024-column sweeps, every 10th sweep kept, labels from every IMU sample of the next
+2 s); the evaluation courses `q2` and `q3` and the held-out seeds are never in it.
+`--scenarios q2,flat` drives named built-ins instead (not for training data meant to
+be evaluated on them). The window is 25.6 m x 19.2 m (6.4 m behind the sensor to
+19.2 m ahead) at 0.2 m unless `--window` says otherwise; the network is narrower than
+`CostNetworkConfig()`'s. `--quick` shrinks everything to seconds (tests).
 
 Labels default to `CwtCost()` (the library's CWT recipe, every band weighted
 equally; see `safenav.perception.labels`); `--frequency-exponent` / `--power-scale`
@@ -23,10 +26,10 @@ from pathlib import Path
 from typing import Any
 
 from safenav.errors import ConfigError, InvalidValueError
+from safenav.sim.courses import FAMILIES
 
 __all__ = ["add_costmap_commands"]
 
-DEFAULT_SCENARIOS = ("q2", "q3", "open_ground", "flat")
 DEFAULT_WINDOW_M = (-6.4, 19.2, -9.6, 9.6)
 
 
@@ -64,74 +67,116 @@ def _sha256(path: Path) -> str:
 
 
 def _build_dataset(args: argparse.Namespace) -> int:
-    from safenav.perception.dataset import (
-        CostDatasetSample,
-        episode_samples,
-        record_drive,
-        save_cost_dataset,
+    from tqdm.auto import tqdm
+
+    from safenav.perception.collection import (
+        DriveJob,
+        run_drive_jobs,
+        summarise,
+        total_hours,
+        training_drive_jobs,
     )
+    from safenav.perception.dataset import CostDatasetSample, episode_samples, save_cost_dataset
     from safenav.perception.pillars import PillarConfig
     from safenav.sim.recorder import read_episode
     from safenav.sim.scenarios import get_scenario
 
     if args.quick:
-        args.scenarios, args.episodes, args.steps = "flat,q2", 1, 100
-        args.sweep_stride, args.horizon_secs, args.speed_range_mps = 2, 2.0, (6.0, 6.0)
+        args.scenarios, args.families, args.courses_per_family = None, "rough,grassland", 1
+        args.steps, args.sweep_stride, args.horizon_secs = 100, 2, 2.0
+        args.speed_range_mps, args.lidar_columns, args.workers = (6.0, 6.0), 512, 1
     x0, x1, y0, y1 = args.window
     config = PillarConfig(x_range_m=(x0, x1), y_range_m=(y0, y1))
     config.grid_shape  # noqa: B018 - validates the window before any driving
     method = _cost_method(args)
     start = time.perf_counter()
     samples: list[CostDatasetSample] = []
-    counts: dict[str, list[int]] = {}
-
-    def add(episode: Any) -> None:
-        found = episode_samples(
-            episode,
-            pillar_config=config,
-            horizon_secs=args.horizon_secs,
-            cost_method=method,
-            sweep_stride=args.sweep_stride,
-            crop_to_window=True,
-        )
-        samples.extend(found)
-        row = counts.setdefault(episode.scenario_name, [0, 0, 0])
-        row[0] += 1
-        row[1] += len(found)
-        row[2] += sum(s.num_labelled for s in found)
-
+    table: dict[str, dict[str, float]]
+    low, high = args.speed_range_mps
+    if not 0 < low <= high:
+        raise ConfigError(f"--speed-range-mps: need 0 < low <= high, got {low} {high}")
     if args.recordings is not None:
         files = sorted(Path(args.recordings).glob("*.npz"))
         if not files:
             raise FileNotFoundError(2, "no recorded episodes (*.npz) in", str(args.recordings))
+        table = {}
         for file in files:
-            add(read_episode(file))
+            episode = read_episode(file)
+            found = episode_samples(
+                episode,
+                pillar_config=config,
+                horizon_secs=args.horizon_secs,
+                cost_method=method,
+                sweep_stride=args.sweep_stride,
+                crop_to_window=True,
+            )
+            samples.extend(found)
+            family = found[0].env_family if found else "?"
+            row = table.setdefault(
+                family, {"episodes": 0, "hours": 0.0, "sweeps": 0, "samples": 0, "cells": 0}
+            )
+            row["episodes"] += 1
+            row["hours"] += episode.num_steps * episode.dt_secs / 3600.0
+            row["sweeps"] += episode.num_sweeps
+            row["samples"] += len(found)
+            row["cells"] += sum(s.num_labelled for s in found)
+        hours = sum(row["hours"] for row in table.values())
     else:
-        names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
-        if not names or args.episodes < 1 or args.steps < 1:
-            raise ConfigError("--scenarios, --episodes and --steps: need at least one each")
-        low, high = args.speed_range_mps
-        if not 0 < low <= high:
-            raise ConfigError(f"--speed-range-mps: need 0 < low <= high, got {low} {high}")
-        for k, name in enumerate(names):
-            scenario = get_scenario(name)
-            # Weave across a third of the corridor so the wheels cover more ground.
-            amplitude = min(6.0, scenario.course.half_width_m / 3.0)
-            for e in range(args.episodes):
-                speed = low + (high - low) * (e / max(1, args.episodes - 1))
-                seed = args.seed + 100 * k + e
-                episode = record_drive(
-                    scenario,
-                    seed=seed,
-                    num_steps=args.steps,
-                    target_speed_mps=speed,
-                    speed_swing_mps=min(args.speed_swing_mps, 0.5 * speed),
-                    lateral_amplitude_m=amplitude,
-                    lidar_columns=args.lidar_columns,
-                )
-                if args.record_dir is not None:
-                    episode.save(Path(args.record_dir) / f"{name}-seed{seed}.npz")
-                add(episode)
+        if args.episodes < 1 or args.steps < 1:
+            raise ConfigError("--episodes and --steps: need at least one each")
+        jobs: list[DriveJob] = []
+        if args.scenarios:
+            # Named built-ins (q2, q3 are evaluation courses: never the default).
+            names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
+            for k, name in enumerate(names):
+                scenario = get_scenario(name)
+                # Weave across a third of the corridor so the wheels cover more ground.
+                amplitude = min(6.0, scenario.course.half_width_m / 3.0)
+                for e in range(args.episodes):
+                    speed = low + (high - low) * (e / max(1, args.episodes - 1))
+                    jobs.append(
+                        DriveJob(
+                            scenario=scenario,
+                            seed=args.seed + 100 * k + e,
+                            num_steps=args.steps,
+                            target_speed_mps=speed,
+                            speed_swing_mps=min(args.speed_swing_mps, 0.5 * speed),
+                            lateral_amplitude_m=amplitude,
+                            lidar_columns=args.lidar_columns,
+                        )
+                    )
+        else:
+            families = [f.strip() for f in args.families.split(",") if f.strip()]
+            unknown = sorted(set(families) - set(FAMILIES))
+            if unknown or not families:
+                raise ConfigError(f"--families: unknown {unknown}; expected some of {FAMILIES}")
+            jobs = training_drive_jobs(
+                args.courses_per_family,
+                first_index=args.first_course,
+                families=families,
+                speed_range_mps=(low, high),
+                max_steps=args.steps,
+                seed=args.seed,
+                lidar_columns=args.lidar_columns,
+            )
+        if not jobs:
+            raise ConfigError("--courses-per-family: need at least one course")
+
+        def bar(results: Any, total: int) -> Any:
+            return tqdm(results, total=total, desc="drive", unit="course", disable=args.quiet)
+
+        results = run_drive_jobs(
+            jobs,
+            pillar_config=config,
+            horizon_secs=args.horizon_secs,
+            cost_method=method,
+            sweep_stride=args.sweep_stride,
+            workers=args.workers,
+            progress=bar,
+        )
+        for result in results:
+            samples.extend(result.samples)
+        table, hours = summarise(results), total_hours(results)
     if not samples:
         raise InvalidValueError("the drives gave no labelled sweep; drive longer (--steps)")
     path = save_cost_dataset(
@@ -140,12 +185,14 @@ def _build_dataset(args: argparse.Namespace) -> int:
     secs = time.perf_counter() - start
     rows, cols = config.grid_shape
     print(f"grid            {rows} x {cols} cells at {config.resolution_m} m, window {args.window}")
-    for name, (episodes, count, cells) in counts.items():
-        family = next((s.env_family for s in samples if s.scenario == name), "?")
+    for family, row in sorted(table.items()):
         print(
-            f"{name:15s} {family:14s} {episodes} episodes, {count} sweeps, {cells} labelled cells"
+            f"{family:15s} {int(row['episodes'])} episodes, {row['hours'] * 60:.1f} min, "
+            f"{int(row['sweeps'])} sweeps, {int(row['samples'])} kept, "
+            f"{int(row['cells'])} labelled cells"
         )
     size_mb = path.stat().st_size / 1e6
+    print(f"driving         {hours:.3f} h ({hours * 60:.1f} min) simulated")
     print(f"dataset         {path} ({len(samples)} sweeps, {size_mb:.1f} MB) in {secs:.1f} s")
     return 0
 
@@ -284,13 +331,27 @@ def _evaluate(args: argparse.Namespace) -> int:
         )
     split = _split(samples, settings)
     held_out = [int(i) for i in split.held_out]
+    train = [samples[i] for i in split.train]
+    if args.held_out_data is not None:
+        # A dataset of other courses (held-out seeds): every sweep of it is evaluated,
+        # the baselines are still fitted on the training block of the checkpoint's data.
+        evaluated, other_config = load_cost_dataset(args.held_out_data)
+        if other_config != config:
+            raise ConfigError(
+                f"--held-out-data: its grid {other_config} is not the checkpoint's {config}"
+            )
+        shared = sorted({s.scenario for s in evaluated} & {s.scenario for s in samples})
+        if shared:
+            raise ConfigError(
+                f"--held-out-data: courses {shared[:5]} are in the training dataset too"
+            )
+        samples, held_out = evaluated, list(range(len(evaluated)))
     if args.quick:
         args.max_samples, args.baseline_fit_samples = 6, 8
     if args.max_samples is not None:
         held_out = held_out[:: max(1, math.ceil(len(held_out) / args.max_samples))]
     if not held_out:
         raise InvalidValueError(f"--data: {data} has no held-out samples under the split")
-    train = [samples[i] for i in split.train]
 
     # The figure per scenario: its held-out sweep with the most label mass (the sum of
     # the labelled costs: long drives over rough ground, not just long drives).
@@ -391,18 +452,32 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
         "build-dataset", help="drive built-in scenarios (or read recordings) into a cost dataset"
     )
     build.add_argument("--out", required=True, help="dataset file (.npz) to write")
-    build.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS))
-    build.add_argument("--episodes", type=int, default=2, help="episodes per scenario")
-    build.add_argument("--steps", type=int, default=300, help="control steps (0.1 s) per episode")
     build.add_argument(
-        "--speed-range-mps", type=float, nargs=2, default=(3.0, 7.0), metavar=("LOW", "HIGH")
+        "--scenarios",
+        default=None,
+        help="built-in scenario names instead of generated training courses (comma-separated)",
     )
     build.add_argument(
-        "--speed-swing-mps", type=float, default=1.5, help="sinusoidal speed swing (15 s)"
+        "--families", default=",".join(FAMILIES), help="training-course families to drive"
     )
-    build.add_argument("--sweep-stride", type=int, default=5, help="keep every Nth sweep")
+    build.add_argument("--courses-per-family", type=int, default=24)
+    build.add_argument(
+        "--first-course", type=int, default=0, help="index of the first training seed"
+    )
+    build.add_argument("--episodes", type=int, default=2, help="episodes per --scenarios name")
+    build.add_argument(
+        "--steps", type=int, default=900, help="most control steps (0.1 s) per episode"
+    )
+    build.add_argument(
+        "--speed-range-mps", type=float, nargs=2, default=(2.0, 10.0), metavar=("LOW", "HIGH")
+    )
+    build.add_argument(
+        "--speed-swing-mps", type=float, default=1.5, help="sinusoidal swing (--scenarios only)"
+    )
+    build.add_argument("--workers", type=int, default=1, help="driving processes")
+    build.add_argument("--sweep-stride", type=int, default=10, help="keep every Nth sweep")
     build.add_argument("--horizon-secs", type=float, default=2.0)
-    build.add_argument("--lidar-columns", type=int, default=512)
+    build.add_argument("--lidar-columns", type=int, default=1024)
     build.add_argument(
         "--window",
         type=float,
@@ -414,6 +489,7 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     build.add_argument("--recordings", default=None, help="read *.npz episodes from here instead")
     build.add_argument("--record-dir", default=None, help="also save the recorded episodes here")
     build.add_argument("--seed", type=int, default=0)
+    build.add_argument("--quiet", action="store_true", help="no progress bar")
     build.add_argument("--quick", action="store_true", help="a tiny dataset in seconds (tests)")
     _label_options(build)
     build.set_defaults(run=_build_dataset)
@@ -450,6 +526,11 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     evaluate.add_argument("--checkpoint", required=True)
     evaluate.add_argument("--data", default=None, help="default: the dataset it was trained on")
     evaluate.add_argument("--out", required=True, help="folder for metrics.csv/json and figures")
+    evaluate.add_argument(
+        "--held-out-data",
+        default=None,
+        help="a dataset of held-out courses: evaluate all of it (baselines fitted on --data)",
+    )
     evaluate.add_argument("--max-samples", type=int, default=None, help="evenly thin held-out")
     evaluate.add_argument(
         "--baseline-fit-samples", type=int, default=120, help="training sweeps for the map fit"

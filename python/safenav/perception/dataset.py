@@ -291,6 +291,7 @@ def record_drive(
     lateral_wavelength_m: float = 40.0,
     lookahead_m: float = 6.0,
     lidar_columns: int | None = 512,
+    lidar_rate_hz: float = 10.0,
 ) -> RecordedEpisode:
     """Records `num_steps` control steps of `scenario` driven by pure pursuit of its
     reference path shifted sideways by `lateral_amplitude_m * sin(2 pi s /
@@ -300,7 +301,9 @@ def record_drive(
     early where the simulator ends it (goal, corridor left, rollover) and where the
     reference path ends (no drive runs off the end of the terrain). The path point is
     searched only a short way ahead of the last one, so a loop driven over laps never
-    skips a lap."""
+    skips a lap. `lidar_rate_hz` below the 10 Hz default casts only the sweeps a
+    strided dataset keeps (each sweep is instantaneous, so a sweep at 0.4 Hz is the
+    one a 10 Hz LiDAR takes at that moment); the IMU keeps its rate."""
     if num_steps < 1:
         raise ConfigError(f"num_steps: must be >= 1, got {num_steps}")
     if not (math.isfinite(target_speed_mps) and target_speed_mps > 0):
@@ -310,7 +313,9 @@ def record_drive(
             "speed_swing_mps/speed_period_secs: need 0 <= swing < target_speed_mps and "
             f"period > 0, got {speed_swing_mps}/{speed_period_secs}"
         )
-    env = OffroadEnv(scenario, config=SimConfig(lidar_columns=lidar_columns))
+    env = OffroadEnv(
+        scenario, config=SimConfig(lidar_columns=lidar_columns, lidar_rate_hz=lidar_rate_hz)
+    )
     try:
         recorder = EpisodeRecorder(env)
         obs, _ = recorder.reset(seed=seed)
