@@ -13,6 +13,7 @@ import numpy as np
 import safenav
 from safenav.errors import SafenavError
 from safenav.perception.cli import add_costmap_commands
+from safenav.pretrain import add_pretrain_command
 
 
 def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
@@ -552,6 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(run=_demo)
     _add_dynamics(commands)
     add_costmap_commands(commands)
+    add_pretrain_command(commands)
     return parser
 
 

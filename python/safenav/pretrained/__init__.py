@@ -1,0 +1,64 @@
+"""The weights shipped in the package, produced by `safenav pretrain` (see
+`safenav.pretrain`): the cost network with its anomaly model (`"costmodel"`, a
+`CostmapPredictor` checkpoint) and the PENN (`"penn"`, an `EnsembleDynamics`
+checkpoint), with a manifest of how they were made.
+
+    >>> from safenav.perception import CostmapPredictor
+    >>> predictor = CostmapPredictor.from_checkpoint(safenav.pretrained.path("costmodel"))
+    >>> dynamics = safenav.EnsembleDynamics.from_checkpoint(safenav.pretrained.path("penn"))
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from safenav.errors import CheckpointError, ConfigError
+
+__all__ = ["MANIFEST_FILE", "NAMES", "directory", "manifest", "path"]
+
+NAMES: dict[str, str] = {"costmodel": "costmodel.safetensors", "penn": "penn.safetensors"}
+"""Shipped weight names and their files."""
+MANIFEST_FILE = "manifest.json"
+
+
+def directory() -> Path:
+    """The folder holding the shipped files (inside the installed package)."""
+    return Path(__file__).resolve().parent
+
+
+def path(name: str) -> Path:
+    """The file of the shipped weights `name` (`"costmodel"` or `"penn"`).
+
+    Raises:
+        ConfigError: an unknown name (the message lists the known ones).
+        FileNotFoundError: the package was installed without its weights.
+    """
+    if name not in NAMES:
+        raise ConfigError(
+            f"unknown pretrained weights {name!r}; shipped: {', '.join(sorted(NAMES))}"
+        )
+    file = directory() / NAMES[name]
+    if not file.is_file():
+        raise FileNotFoundError(2, "shipped weights missing from the package", str(file))
+    return file
+
+
+def manifest() -> dict[str, Any]:
+    """The provenance of the shipped weights (command, data hours, seeds, training wall
+    time, package version, file sizes and SHA-256), as written by `safenav pretrain`.
+
+    Raises:
+        FileNotFoundError: no manifest in the package; CheckpointError: not valid JSON.
+    """
+    file = directory() / MANIFEST_FILE
+    if not file.is_file():
+        raise FileNotFoundError(2, "pretrained manifest missing from the package", str(file))
+    try:
+        data = json.loads(file.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise CheckpointError(f"{file}: not a valid manifest ({error})") from error
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{file}: the manifest is not a JSON object")
+    return data
