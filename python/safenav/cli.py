@@ -14,6 +14,7 @@ import safenav
 from safenav.errors import ConfigError, SafenavError
 from safenav.navigation.cli import add_demo_arguments, add_experiment_commands
 from safenav.perception.cli import add_costmap_commands
+from safenav.pretrain import add_pretrain_command
 
 
 def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
@@ -568,6 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_dynamics(commands)
     add_costmap_commands(commands)
     add_experiment_commands(commands)
+    add_pretrain_command(commands)
     return parser
 
 
