@@ -4,6 +4,7 @@
 //! - [`dynamics`]: the models it rolls out (kinematic bicycle, PENN ensemble).
 //! - [`jrd`]: closed-form Jensen-Renyi divergence of an ensemble.
 //! - [`costmap`]: named BEV cost layers on one regular grid.
+//! - [`pool`]: the fork-safe thread pools every parallel section runs on.
 
 pub mod costmap;
 pub mod dynamics;
@@ -12,6 +13,7 @@ pub mod fastmath;
 pub mod jrd;
 pub mod mppi;
 pub mod pillars;
+pub mod pool;
 pub mod rng;
 
 pub use error::{Error, Result};

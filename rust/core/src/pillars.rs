@@ -31,7 +31,6 @@
 
 use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicU32, Ordering};
-use std::sync::{Arc, Mutex};
 
 use rayon::prelude::*;
 
@@ -205,19 +204,23 @@ pub fn pillarize(points: &[f32], config: &PillarConfig) -> Result<Pillars> {
     if parts <= 1 {
         return Ok(run(points, config, grid, 1, false));
     }
-    match pool() {
-        Some(pool) => Ok(pool.install(|| run(points, config, grid, parts, true))),
-        None => Ok(run(points, config, grid, 1, false)),
+    // The shared pool is fork-safe (`crate::pool`); where it cannot start, one part.
+    match crate::pool::shared().get() {
+        Ok(pool) => Ok(pool.install(|| run(points, config, grid, parts, true))),
+        Err(_) => Ok(run(points, config, grid, 1, false)),
     }
 }
 
 /// Like `pillarize` with an explicit number of worker parts, run on the current
-/// rayon pool (`parts = 1`: single-threaded). The result does not depend on `parts`.
+/// rayon pool, or the shared fork-safe one outside any (`parts = 1`:
+/// single-threaded). The result does not depend on `parts`.
 pub fn pillarize_in_parts(points: &[f32], config: &PillarConfig, parts: usize) -> Result<Pillars> {
     check_points(points)?;
     let grid = config.grid_shape()?;
     let parts = parts.clamp(1, points.len() / POINT_DIM + 1);
-    Ok(run(points, config, grid, parts, parts > 1))
+    Ok(crate::pool::run(|| {
+        run(points, config, grid, parts, parts > 1)
+    }))
 }
 
 fn check_points(points: &[f32]) -> Result<usize> {
@@ -240,39 +243,13 @@ fn check_points(points: &[f32]) -> Result<usize> {
 }
 
 fn rayon_threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+    crate::pool::shared().num_threads()
 }
 
 fn num_parts(num_points: usize, grid: GridShape, threads: usize) -> usize {
     let by_points = num_points / MIN_POINTS_PER_PART;
     let by_memory = HISTOGRAM_BUDGET_BYTES / (4 * grid.rows * grid.cols).max(1);
     threads.min(by_points).min(by_memory).max(1)
-}
-
-/// The module's worker pool, rebuilt in a forked child: a child inherits the pool's
-/// bookkeeping but none of its threads, and would wait on them forever.
-fn pool() -> Option<Arc<rayon::ThreadPool>> {
-    static POOL: Mutex<Option<(u32, Arc<rayon::ThreadPool>)>> = Mutex::new(None);
-    let pid = std::process::id();
-    let mut guard = POOL.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some((owner, pool)) = guard.as_ref() {
-        if *owner == pid {
-            return Some(pool.clone());
-        }
-    }
-    // The parent's pool must not be dropped here (its drop talks to threads that do
-    // not exist in this process): leak it.
-    if let Some(old) = guard.take() {
-        std::mem::forget(old);
-    }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(rayon_threads())
-        .thread_name(|i| format!("safenav-pillars-{i}"))
-        .build()
-        .ok()
-        .map(Arc::new)?;
-    *guard = Some((pid, pool.clone()));
-    Some(pool)
 }
 
 /// Runs `f` over the items, in parallel on the current pool when asked.

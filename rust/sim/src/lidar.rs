@@ -239,44 +239,48 @@ impl Lidar {
         let origin = world_from_sensor.translation;
         let rot = world_from_sensor.rotation;
         // One task per column: (range, intensity) for each channel.
-        let columns: Vec<Vec<(f32, f32)>> = (0..cfg.columns)
-            .into_par_iter()
-            .map(|col| {
-                let dirs_w: Vec<Vector> = self.directions[col * channels..(col + 1) * channels]
-                    .iter()
-                    .map(|&d| rot * d)
-                    .collect();
-                let mut hits = vec![None; channels];
-                cast_column(origin, &dirs_w, cfg.max_range_m, &mut hits);
-                hits.iter()
-                    .zip(&dirs_w)
-                    .enumerate()
-                    .map(|(ch, (hit, &dir_w))| match *hit {
-                        Some((toi, normal)) if toi >= cfg.min_range_m => {
-                            let ray_id = (col * channels + ch) as u64;
-                            let key = sweep_index.wrapping_mul(0x1_0000_0000).wrapping_add(ray_id);
-                            let b = rng::bits(self.seed, STREAM_LIDAR, key);
-                            if rng::unit_f32(b) < cfg.dropout_probability {
-                                return (0.0, 0.0);
+        // On the fork-safe pool (rayon's global one hangs a forked child).
+        let columns: Vec<Vec<(f32, f32)>> = safenav_core::pool::run(|| {
+            (0..cfg.columns)
+                .into_par_iter()
+                .map(|col| {
+                    let dirs_w: Vec<Vector> = self.directions[col * channels..(col + 1) * channels]
+                        .iter()
+                        .map(|&d| rot * d)
+                        .collect();
+                    let mut hits = vec![None; channels];
+                    cast_column(origin, &dirs_w, cfg.max_range_m, &mut hits);
+                    hits.iter()
+                        .zip(&dirs_w)
+                        .enumerate()
+                        .map(|(ch, (hit, &dir_w))| match *hit {
+                            Some((toi, normal)) if toi >= cfg.min_range_m => {
+                                let ray_id = (col * channels + ch) as u64;
+                                let key =
+                                    sweep_index.wrapping_mul(0x1_0000_0000).wrapping_add(ray_id);
+                                let b = rng::bits(self.seed, STREAM_LIDAR, key);
+                                if rng::unit_f32(b) < cfg.dropout_probability {
+                                    return (0.0, 0.0);
+                                }
+                                let noise = if cfg.range_noise_std_m > 0.0 {
+                                    cfg.range_noise_std_m
+                                        * rng::normal(self.seed, STREAM_LIDAR + 1, key)
+                                } else {
+                                    0.0
+                                };
+                                let range = (toi + noise).max(cfg.min_range_m);
+                                let hit = origin + dir_w * toi;
+                                let reflectivity =
+                                    terrain.class_properties_at(hit.x, hit.y).reflectivity;
+                                let cos_incidence = normal.dot(dir_w).abs().min(1.0);
+                                (range, reflectivity * cos_incidence)
                             }
-                            let noise = if cfg.range_noise_std_m > 0.0 {
-                                cfg.range_noise_std_m
-                                    * rng::normal(self.seed, STREAM_LIDAR + 1, key)
-                            } else {
-                                0.0
-                            };
-                            let range = (toi + noise).max(cfg.min_range_m);
-                            let hit = origin + dir_w * toi;
-                            let reflectivity =
-                                terrain.class_properties_at(hit.x, hit.y).reflectivity;
-                            let cos_incidence = normal.dot(dir_w).abs().min(1.0);
-                            (range, reflectivity * cos_incidence)
-                        }
-                        _ => (0.0, 0.0),
-                    })
-                    .collect()
-            })
-            .collect();
+                            _ => (0.0, 0.0),
+                        })
+                        .collect()
+                })
+                .collect()
+        });
 
         let mut range_image_m = vec![0.0f32; channels * cfg.columns];
         let mut points_in_sensor = Vec::with_capacity(channels * cfg.columns / 2);
