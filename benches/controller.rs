@@ -2,7 +2,10 @@
 //!
 //! - `controller/kinematic_2048x100`: kinematic bicycle, 2048 samples x 100 steps
 //!   (Nav2's reference load), over a 200 x 200 costmap at 0.2 m with three layers,
-//!   the default one-point footprint and a reference path.
+//!   the default footprint (the body outline, 16 points), the default lethal `track`
+//!   level and a reference path.
+//! - `controller/kinematic_2048x100_centre`: the same with the defaults before 0.2
+//!   (one point mid-wheelbase, no lethal level): the price of the safe defaults.
 //! - `controller/kinematic_2048x100_4wheels`: the same, sampling under the four wheels.
 //! - `controller/kinematic_2048x100_dense_path`: the same as the first with the
 //!   reference path resampled at 0.1 m (a planner-resolution path), so rollouts
@@ -22,8 +25,8 @@ use std::sync::Arc;
 use criterion::{criterion_group, criterion_main, Criterion};
 use safenav_core::costmap::Costmap;
 use safenav_core::dynamics::{Dynamics, KinematicBicycle, Propagation};
-use safenav_core::mppi::config::WHEEL_FOOTPRINT_M;
-use safenav_core::mppi::{Controller, ControllerConfig, ReferencePath};
+use safenav_core::mppi::config::{CENTRE_FOOTPRINT_M, WHEEL_FOOTPRINT_M};
+use safenav_core::mppi::{Controller, ControllerConfig, CostWeights, ReferencePath};
 
 fn costmap() -> Costmap {
     let (rows, cols) = (200, 200);
@@ -63,12 +66,17 @@ fn controller(
     threads: Option<usize>,
     footprint_m: &[[f32; 2]],
     path_spacing_m: f32,
+    track_lethal: Option<f32>,
 ) -> Controller {
     let config = ControllerConfig {
         num_samples: samples,
         horizon_steps: horizon,
         num_threads: threads,
         footprint_m: footprint_m.to_vec(),
+        weights: CostWeights {
+            track_lethal,
+            ..CostWeights::default()
+        },
         ..ControllerConfig::default()
     };
     let mut ctrl = Controller::new(dynamics, config).expect("valid config");
@@ -92,15 +100,29 @@ fn bench(c: &mut Criterion) {
     let kinematic: Arc<dyn Dynamics> =
         Arc::new(KinematicBicycle::new(2.7, 0.6, 0.5).expect("valid"));
     let penn: Arc<dyn Dynamics> = Arc::new(common::kim_penn(7, Propagation::Mean));
-    let centre = ControllerConfig::default().footprint_m;
+    let defaults = ControllerConfig::default();
+    let (body, lethal) = (
+        defaults.footprint_m.as_slice(),
+        defaults.weights.track_lethal,
+    );
     let cases = [
         (
             "kinematic_2048x100",
             kinematic.clone(),
             2048,
             100,
-            centre.as_slice(),
+            body,
             1.0,
+            lethal,
+        ),
+        (
+            "kinematic_2048x100_centre",
+            kinematic.clone(),
+            2048,
+            100,
+            CENTRE_FOOTPRINT_M.as_slice(),
+            1.0,
+            None,
         ),
         (
             "kinematic_2048x100_4wheels",
@@ -109,18 +131,20 @@ fn bench(c: &mut Criterion) {
             100,
             WHEEL_FOOTPRINT_M.as_slice(),
             1.0,
+            lethal,
         ),
         (
             "kinematic_2048x100_dense_path",
             kinematic,
             2048,
             100,
-            centre.as_slice(),
+            body,
             0.1,
+            lethal,
         ),
-        ("penn_1024x30_e5", penn, 1024, 30, centre.as_slice(), 1.0),
+        ("penn_1024x30_e5", penn, 1024, 30, body, 1.0, lethal),
     ];
-    for (name, dynamics, samples, horizon, footprint, spacing) in cases {
+    for (name, dynamics, samples, horizon, footprint, spacing, lethal) in cases {
         for (suffix, threads) in [("", None), ("/1_thread", Some(1))] {
             let mut ctrl = controller(
                 dynamics.clone(),
@@ -129,6 +153,7 @@ fn bench(c: &mut Criterion) {
                 threads,
                 footprint,
                 spacing,
+                lethal,
             );
             group.bench_function(format!("{name}{suffix}"), |b| {
                 b.iter(|| black_box(ctrl.command(black_box(&state)).expect("valid state")))

@@ -4,6 +4,7 @@ disagreement term, on BEV traversability costmaps, with a Rust core."""
 
 from safenav._core import __version__
 from safenav.control import (
+    BODY_FOOTPRINT_M,
     CENTRE_FOOTPRINT_M,
     TERM_NAMES,
     WHEEL_FOOTPRINT_M,
@@ -26,6 +27,7 @@ from safenav.errors import (
 )
 
 __all__ = [
+    "BODY_FOOTPRINT_M",
     "CENTRE_FOOTPRINT_M",
     "LAYER_NAMES",
     "TERM_NAMES",

@@ -20,7 +20,10 @@ class CostWeights:
     separately in `CommandInfo.term_costs`:
 
     - `track`: per step, the `track` layer (unknown terrain); `track_lethal`: a
-      rollout touching a value >= it is infeasible (None: never).
+      rollout touching a value >= it at any footprint point is infeasible (None:
+      never). Default 0.5, the bilinear value on a wall's edge: walls (`track` = 1)
+      cannot be crossed, and when no rollout is feasible the command brakes to a stop
+      with the steering held (`CommandInfo.feasible` False).
     - `stable`: per step, `stable + stable_std * stable_std_layer`.
     - `speed`: per step, `(vx - target_speed_mps)^2`.
     - `control`: diagonal of R in `0.5 v^T R v`; `noise`: gamma of the MPPI noise
@@ -55,8 +58,18 @@ WHEEL_FOOTPRINT_M: tuple[tuple[float, float], ...] = (
 )
 """The four wheels of a 2.7 m wheelbase, 1.6 m track car about its rear axle."""
 
-CENTRE_FOOTPRINT_M: tuple[tuple[float, float], ...] = tuple(map(tuple, _DEFAULTS["footprint_m"]))
-"""The middle of a 2.7 m wheelbase: the default, one costmap lookup per step."""
+CENTRE_FOOTPRINT_M: tuple[tuple[float, float], ...] = ((1.35, 0.0),)
+"""The middle of a 2.7 m wheelbase: one costmap lookup per step, blind to the body's
+width (a wall 0.8 m to the side goes unseen). The default before 0.2."""
+
+BODY_FOOTPRINT_M: tuple[tuple[float, float], ...] = tuple(map(tuple, _DEFAULTS["footprint_m"]))
+"""The default: 16 points on the outline of the 2.7 m x 1.6 m body about the rear
+axle (x in [0, 2.7] m, y in [-0.8, 0.8] m), its four corners (the wheels) and points
+between them, at most 0.54 m apart: on the issue-13 wall course no point of the body
+entered the wall over 20 seeds (at 1.35 m spacing a wall's corner poked between two
+points on one). The map is sampled at these points rather than inflated: it stays as
+given, and each point is exact; the price is one costmap pass per point (the README's
+benchmarks). An obstacle narrower than the spacing can pass between points."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -73,8 +86,15 @@ class ControllerConfig:
     - `smoothing`: Savitzky-Golay filter of the updated sequence.
     - `num_threads`: None reads `SAFENAV_NUM_THREADS`, else all cores.
     - `footprint_m`: body-frame points (from the rear axle, the state's reference)
-      where the costmap is sampled and averaged; `WHEEL_FOOTPRINT_M` samples under
-      the four wheels at about 3x the cost-pass time.
+      where the costmap is sampled: the running cost averages them, and a rollout
+      whose any point reads `track >= weights.track_lethal` is infeasible. Default
+      `BODY_FOOTPRINT_M` (the body's outline, 16 points); `WHEEL_FOOTPRINT_M` samples
+      under the four wheels, `CENTRE_FOOTPRINT_M` at one point (cheapest, blind to the
+      body's width).
+    - `max_costmap_age_secs`: a costmap older than this, in controller time
+      (commands x `dt_secs` since `set_costmap`), makes every command brake with
+      `CommandInfo.fallback == "stale_costmap"` until a new map is set. None (the
+      default): maps never age, as for a fixed global map.
     """
 
     num_samples: int = _DEFAULTS["num_samples"]
@@ -90,8 +110,9 @@ class ControllerConfig:
     smoothing: bool = _DEFAULTS["smoothing"]
     num_threads: int | None = _DEFAULTS["num_threads"]
     mode: Mode = _DEFAULTS["mode"]
-    footprint_m: tuple[tuple[float, float], ...] = CENTRE_FOOTPRINT_M
+    footprint_m: tuple[tuple[float, float], ...] = BODY_FOOTPRINT_M
     weights: CostWeights = field(default_factory=CostWeights)
+    max_costmap_age_secs: float | None = _DEFAULTS["max_costmap_age_secs"]
 
     def replace(self, **changes: Any) -> ControllerConfig:
         """A copy with some fields changed."""

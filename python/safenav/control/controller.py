@@ -37,6 +37,14 @@ class CommandInfo:
     - `command`: `(2,)` `[steer_rad, speed_cmd_mps]` sent.
     - `feasible`: False when no rollout was feasible; `command` is then the safe
       fallback (steering held, speed command 0).
+    - `fallback`: None when `command` is the MPPI update, else why it is not:
+      `"stale_costmap"` (the map is older than `max_costmap_age_secs`),
+      `"no_feasible_rollout"`, `"path_end"` (the state projects onto the reference
+      path's end, reached or passed beside it; a one-point path is its own end): each
+      of these brakes, steering held, speed command 0; `"best_sample"`: the weighted
+      mean crossed a lethal cell, so the best feasible sample's sequence is used.
+    - `path_remaining_m`: arc length left along the path from the state's
+      projection (None without a path).
     - `optimal_controls` `(horizon, 2)`, `optimal_trajectory` `(horizon + 1, 6)`,
       `optimal_disagreement` `(horizon,)`: the updated sequence and its prediction.
     - `effective_sample_size`: `1 / sum w^2`; `min_cost`, `mean_cost` (feasible
@@ -47,6 +55,8 @@ class CommandInfo:
     iteration: int
     command: FloatArray
     feasible: bool
+    fallback: str | None
+    path_remaining_m: float | None
     num_feasible: int
     optimal_controls: FloatArray
     optimal_trajectory: FloatArray
@@ -71,7 +81,12 @@ class Controller:
     >>> ctrl.command([0, 0, 0, 5, 0, 0]).shape
     (2,)
 
-    The GIL is released while `command` runs.
+    The GIL is released while `command` runs. Calls from several threads on one
+    controller serialise: a call made while another thread is inside `command`
+    (a setter, `last_info`, a second `command`) waits until that command returns,
+    then runs; none raises or sees a half-updated controller. A command never
+    returns NaN: a non-finite state, or a yaw beyond +-1e4 rad, raises
+    `InvalidValueError`.
     """
 
     __slots__ = ("_config", "_dynamics", "_inner")
@@ -104,6 +119,11 @@ class Controller:
     @property
     def iteration(self) -> int:
         return self._inner.iteration
+
+    @property
+    def costmap_age_secs(self) -> float:
+        """Controller time since the costmap was set: commands x `dt_secs`."""
+        return self._inner.costmap_age_secs
 
     def set_costmap(self, costmap: Costmap | None) -> None:
         """Uses `costmap` from the next command on (copied into the controller's

@@ -36,6 +36,33 @@ use multiversion::multiversion;
 
 use crate::error::{ensure_finite, Error, Result};
 
+/// The most ensemble members `jensen_renyi_divergence` takes: its pairwise terms
+/// need `E^2` f64 of scratch (128 MiB at 4096), and ensembles have 5 to 10 members.
+pub const MAX_MEMBERS: usize = 4096;
+
+/// Checks the dimensions before anything is allocated for them (a caller sizes its
+/// `(N,)` output by `num_points`, which a zero-width `(E, N, 0)` array leaves
+/// unbounded by the data: `(1, 2^40, 0)` asked for 4 TB).
+pub fn check_dims(num_members: usize, dim: usize) -> Result<()> {
+    if num_members == 0 {
+        return Err(Error::value("num_members", "must be >= 1, got 0"));
+    }
+    if num_members > MAX_MEMBERS {
+        let bytes = (num_members as u128).pow(2) * 8;
+        return Err(Error::value(
+            "num_members",
+            format!(
+                "at most {MAX_MEMBERS}, got {num_members} (its E^2 pairwise terms would need {})",
+                crate::mppi::config::human_bytes(bytes)
+            ),
+        ));
+    }
+    if dim == 0 {
+        return Err(Error::value("dim", "must be >= 1, got 0"));
+    }
+    Ok(())
+}
+
 /// JRD of `num_members` diagonal Gaussians at each of `num_points` points.
 /// `means`, `variances`: `(num_members, num_points, dim)` row-major; `out`: `(num_points,)`.
 ///
@@ -49,12 +76,7 @@ pub fn jensen_renyi_divergence(
     dim: usize,
     out: &mut [f32],
 ) -> Result<()> {
-    if num_members == 0 {
-        return Err(Error::value("num_members", "must be >= 1, got 0"));
-    }
-    if dim == 0 {
-        return Err(Error::value("dim", "must be >= 1, got 0"));
-    }
+    check_dims(num_members, dim)?;
     let expected = num_members
         .checked_mul(num_points)
         .and_then(|v| v.checked_mul(dim))

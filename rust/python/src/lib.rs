@@ -6,7 +6,7 @@ mod errors;
 mod perception;
 mod sim;
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use numpy::{PyArray1, PyArrayMethods, ToPyArray};
 use pyo3::prelude::*;
@@ -460,6 +460,9 @@ impl PyCostmap {
         points_xy: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let (points, shape) = f32_shaped(points_xy, "points_xy", &[None, Some(2)], "(N, 2)")?;
+        // A NaN point has no cell; the core reads it as outside the map, which is
+        // right for a rollout but hides a caller's bug.
+        conv::ensure_finite(&points, "points_xy")?;
         let present: Vec<usize> = (0..costmap::NUM_LAYERS)
             .filter(|i| self.map.has_layer(*i))
             .collect();
@@ -519,6 +522,7 @@ fn parse_config(dict: &Bound<'_, PyDict>) -> PyResult<ControllerConfig> {
         num_threads: get!(dict, "num_threads", Option<usize>),
         mode,
         footprint_m: footprint.into_iter().map(|(x, y)| [x, y]).collect(),
+        max_costmap_age_secs: get!(dict, "max_costmap_age_secs", Option<f32>),
         weights: CostWeights {
             track: get!(&weights, "track", f32),
             track_lethal: get!(&weights, "track_lethal", Option<f32>),
@@ -537,10 +541,32 @@ fn parse_config(dict: &Bound<'_, PyDict>) -> PyResult<ControllerConfig> {
     })
 }
 
-#[pyclass(name = "Controller", module = "safenav._core")]
-struct PyController {
+/// What a `Controller` guards: the core controller and its last result.
+struct ControllerState {
     inner: Controller,
     last: Option<mppi::CommandInfo>,
+}
+
+/// Frozen, with its state behind a mutex, so calls from several Python threads
+/// serialise: `command` holds the lock with the GIL released, and every other
+/// method takes the lock with the GIL released too, so a thread waiting for a
+/// running command never holds the GIL the command needs to return (a `RefCell`
+/// borrow here raised "Already mutably borrowed" instead).
+#[pyclass(name = "Controller", module = "safenav._core", frozen)]
+struct PyController {
+    state: Mutex<ControllerState>,
+}
+
+impl PyController {
+    /// Runs `f` on the state under the lock, the GIL released while waiting and
+    /// working. A panic inside the core is a bug, not a state to refuse forever, so a
+    /// poisoned lock is taken as it is.
+    fn with<R: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut ControllerState) -> R + Send) -> R {
+        py.detach(|| {
+            let mut guard = self.state.lock().unwrap_or_else(|e| e.into_inner());
+            f(&mut guard)
+        })
+    }
 }
 
 #[pymethods]
@@ -559,30 +585,43 @@ impl PyController {
             )));
         };
         let inner = Controller::new(model, config).into_py_result()?;
-        Ok(Self { inner, last: None })
+        Ok(Self {
+            state: Mutex::new(ControllerState { inner, last: None }),
+        })
     }
 
     #[getter]
-    fn num_threads(&self) -> usize {
-        self.inner.num_threads()
+    fn num_threads(&self, py: Python<'_>) -> usize {
+        self.with(py, |s| s.inner.num_threads())
     }
 
     #[getter]
-    fn iteration(&self) -> u64 {
-        self.inner.iteration()
+    fn iteration(&self, py: Python<'_>) -> u64 {
+        self.with(py, |s| s.inner.iteration())
+    }
+
+    /// Seconds of controller time since the costmap was set.
+    #[getter]
+    fn costmap_age_secs(&self, py: Python<'_>) -> f32 {
+        self.with(py, |s| s.inner.costmap_age_secs())
     }
 
     /// Replaces the costmap, reusing the controller's buffer.
-    fn set_costmap(&mut self, costmap: &Bound<'_, PyCostmap>) {
-        self.inner.costmap_mut().clone_from(&costmap.get().map);
+    fn set_costmap(&self, py: Python<'_>, costmap: &Bound<'_, PyCostmap>) {
+        let map = &costmap.get().map;
+        self.with(py, |s| s.inner.costmap_mut().clone_from(map));
     }
 
-    fn clear_costmap(&mut self) {
-        self.inner.set_costmap(Costmap::default());
+    fn clear_costmap(&self, py: Python<'_>) {
+        self.with(py, |s| s.inner.set_costmap(Costmap::default()));
     }
 
     #[pyo3(signature = (waypoints_xy))]
-    fn set_reference_path(&mut self, waypoints_xy: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+    fn set_reference_path(
+        &self,
+        py: Python<'_>,
+        waypoints_xy: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<()> {
         let path = match waypoints_xy {
             None => None,
             Some(w) => {
@@ -591,18 +630,20 @@ impl PyController {
                 Some(ReferencePath::new(&points).into_py_result()?)
             }
         };
-        self.inner.set_reference_path(path);
+        self.with(py, |s| s.inner.set_reference_path(path));
         Ok(())
     }
 
-    fn reset(&mut self) {
-        self.inner.reset();
-        self.last = None;
+    fn reset(&self, py: Python<'_>) {
+        self.with(py, |s| {
+            s.inner.reset();
+            s.last = None;
+        });
     }
 
     /// One MPPI iteration; returns `[steer_rad, speed_cmd_mps]` as a `(2,)` array.
     fn command<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         state: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f32>>> {
@@ -612,16 +653,20 @@ impl PyController {
             &[Some(STATE_DIM)],
             "(6,) [x_m, y_m, yaw_rad, vx_mps, vy_mps, yaw_rate_radps]",
         )?;
-        let inner = &mut self.inner;
-        let info = py.detach(|| inner.command(&state)).into_py_result()?;
-        let command = info.command.to_pyarray(py);
-        self.last = Some(info);
-        Ok(command)
+        let command = self
+            .with(py, |s| {
+                let info = s.inner.command(&state)?;
+                let command = info.command;
+                s.last = Some(info);
+                Ok(command)
+            })
+            .into_py_result()?;
+        Ok(command.to_pyarray(py))
     }
 
     /// The last command's result as a dict (None before the first command).
     fn last_info<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
-        let Some(info) = &self.last else {
+        let Some(info) = self.with(py, |s| s.last.clone()) else {
             return Ok(None);
         };
         let d = PyDict::new(py);
@@ -629,6 +674,8 @@ impl PyController {
         d.set_item("iteration", info.iteration)?;
         d.set_item("command", info.command.to_pyarray(py))?;
         d.set_item("feasible", info.feasible)?;
+        d.set_item("fallback", info.fallback.map(mppi::Fallback::name))?;
+        d.set_item("path_remaining_m", info.path_remaining_m)?;
         d.set_item("num_feasible", info.num_feasible)?;
         d.set_item(
             "optimal_controls",
@@ -667,9 +714,12 @@ impl PyController {
         &self,
         py: Python<'py>,
     ) -> (Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>) {
+        let (weights, costs) = self.with(py, |s| {
+            (s.inner.weights().to_vec(), s.inner.costs().to_vec())
+        });
         (
-            self.inner.weights().to_pyarray(py),
-            self.inner.costs().to_pyarray(py),
+            PyArray1::from_vec(py, weights),
+            PyArray1::from_vec(py, costs),
         )
     }
 
@@ -680,8 +730,12 @@ impl PyController {
         py: Python<'py>,
         max_samples: usize,
     ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-        let horizon = self.inner.config().horizon_steps;
-        let (m, states, controls) = self.inner.sampled_rollouts(max_samples);
+        let (horizon, (m, states, controls)) = self.with(py, |s| {
+            (
+                s.inner.config().horizon_steps,
+                s.inner.sampled_rollouts(max_samples),
+            )
+        });
         Ok((
             array3(py, states, [m, horizon + 1, STATE_DIM])?,
             array3(py, controls, [m, horizon, ACTION_DIM])?,
@@ -732,6 +786,7 @@ fn default_config(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     d.set_item("mode", mode)?;
     let footprint: Vec<(f64, f64)> = c.footprint_m.iter().map(|p| pair(*p)).collect();
     d.set_item("footprint_m", footprint)?;
+    d.set_item("max_costmap_age_secs", c.max_costmap_age_secs.map(f))?;
     d.set_item("weights", weights)?;
     Ok(d)
 }
@@ -761,6 +816,7 @@ fn jensen_renyi_divergence<'py>(
         )));
     }
     let (e, n, d) = (m_shape[0], m_shape[1], m_shape[2]);
+    safenav_core::jrd::check_dims(e, d).into_py_result()?;
     let mut out = vec![0.0; n];
     py.detach(|| safenav_core::jrd::jensen_renyi_divergence(&m, &v, e, n, d, &mut out))
         .into_py_result()?;

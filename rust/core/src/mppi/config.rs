@@ -46,7 +46,12 @@ impl Default for CostWeights {
     fn default() -> Self {
         Self {
             track: 1000.0,
-            track_lethal: None,
+            // Walls (`track` = 1) are infeasible, not merely costly: the soft term
+            // alone let rollouts trade a wheel on a wall for progress. 0.5 is the
+            // bilinear value on a wall's straight edge, so a footprint point is
+            // caught on the cell boundary; a map with no feasible rollout brakes to
+            // a stop (`CommandInfo::feasible`).
+            track_lethal: Some(0.5),
             stable: 5.0,
             stable_std: 0.0,
             speed: 1.0,
@@ -64,6 +69,38 @@ impl Default for CostWeights {
 
 /// The four wheels of a 2.7 m wheelbase, 1.6 m track car about its rear axle.
 pub const WHEEL_FOOTPRINT_M: [[f32; 2]; 4] = [[0.0, 0.8], [0.0, -0.8], [2.7, 0.8], [2.7, -0.8]];
+
+/// The middle of a 2.7 m wheelbase: one costmap lookup per step, blind to the body's
+/// width (the default before 0.2; a wall 0.8 m beside it goes unseen).
+pub const CENTRE_FOOTPRINT_M: [[f32; 2]; 1] = [[1.35, 0.0]];
+
+/// The default: the outline of the 2.7 m x 1.6 m body (x in [0, 2.7] m from the rear
+/// axle, y in [-0.8, 0.8] m), its corners (the wheels) and points between them, no two
+/// neighbours more than 0.54 m apart. Sampled rather than inflated: the map stays as
+/// given (its layers and the per-term breakdown keep their meaning, and a map
+/// replaced every cycle needs no extra pass), and the price is one costmap pass per
+/// point. The spacing is what the wall course needed: at 1.35 m (8 points) a wall's
+/// corner poked between two points on 1 seed of 20, at 0.675-0.8 m (12) on 3, at
+/// 0.54 m on none. An obstacle narrower than the spacing (a post) can still pass
+/// between points; such maps want more points or inflating by the caller.
+pub const BODY_FOOTPRINT_M: [[f32; 2]; 16] = [
+    [0.0, 0.8],
+    [0.54, 0.8],
+    [1.08, 0.8],
+    [1.62, 0.8],
+    [2.16, 0.8],
+    [2.7, 0.8],
+    [2.7, 0.27],
+    [2.7, -0.27],
+    [2.7, -0.8],
+    [2.16, -0.8],
+    [1.62, -0.8],
+    [1.08, -0.8],
+    [0.54, -0.8],
+    [0.0, -0.8],
+    [0.0, -0.27],
+    [0.0, 0.27],
+];
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControllerConfig {
@@ -89,6 +126,10 @@ pub struct ControllerConfig {
     /// Body-frame points `[x_m, y_m]` at which the costmap is sampled (averaged).
     pub footprint_m: Vec<[f32; 2]>,
     pub weights: CostWeights,
+    /// A costmap older than this (controller time: commands x `dt_secs` since it was
+    /// set) makes the controller brake (`Fallback::StaleCostmap`). None: a map
+    /// never ages (a fixed global map).
+    pub max_costmap_age_secs: Option<f32>,
 }
 
 impl Default for ControllerConfig {
@@ -107,11 +148,37 @@ impl Default for ControllerConfig {
             smoothing: false,
             num_threads: None,
             mode: Mode::Deploy,
-            // The middle of a 2.7 m wheelbase (the state is the rear axle). One point
-            // keeps the cost pass cheap; `WHEEL_FOOTPRINT_M` samples under each wheel.
-            footprint_m: vec![[1.35, 0.0]],
+            // The whole body, so a default car does not scrape walls with its sides;
+            // `CENTRE_FOOTPRINT_M` is the cheap one-point choice.
+            footprint_m: BODY_FOOTPRINT_M.to_vec(),
             weights: CostWeights::default(),
+            max_costmap_age_secs: None,
         }
+    }
+}
+
+/// Bytes of controller buffers per sample and horizon step: 6 states (with the
+/// rollout's extra row), 2 controls, a disagreement, and the reused scratch, in f32.
+const BYTES_PER_SAMPLE_STEP: usize = 4 * (6 + 2 + 1 + 1);
+/// The most buffer memory one controller may ask for: 4 GiB, about 10^8
+/// sample-steps (65536 samples x 1600 steps), 500x the 2048 x 100 of Nav2's
+/// reference load. A cap rather than a fallible allocation: Linux overcommits, so
+/// an oversized buffer is not refused but killed (OOM) when first touched.
+pub const MAX_BUFFER_BYTES: usize = 4 << 30;
+
+/// `1536 -> "1.5 KiB"`, for messages that name a size.
+pub fn human_bytes(bytes: u128) -> String {
+    let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
+    let mut value = bytes as f64;
+    let mut unit = 0;
+    while value >= 1024.0 && unit + 1 < units.len() {
+        value /= 1024.0;
+        unit += 1;
+    }
+    if unit == 0 {
+        format!("{bytes} B")
+    } else {
+        format!("{value:.1} {}", units[unit])
     }
 }
 
@@ -192,6 +259,33 @@ impl ControllerConfig {
         }
         if let Some(v) = w.disagreement_reject {
             ensure_positive("weights.disagreement_reject", v)?;
+        }
+        if let Some(v) = self.max_costmap_age_secs {
+            ensure_positive("max_costmap_age_secs", v)?;
+        }
+        self.check_buffer_sizes()
+    }
+
+    /// The controller's buffers grow with `num_samples x horizon_steps` (states,
+    /// controls and scratch, about 80 bytes per sample-step); a request that would
+    /// not fit is refused with its size before anything is allocated, where it
+    /// would otherwise abort the process ("memory allocation failed").
+    fn check_buffer_sizes(&self) -> Result<()> {
+        let bytes = (self.num_samples as u128)
+            * (self.horizon_steps as u128 + 1)
+            * BYTES_PER_SAMPLE_STEP as u128;
+        if bytes > MAX_BUFFER_BYTES as u128 {
+            return Err(Error::value(
+                "num_samples",
+                format!(
+                    "num_samples x horizon_steps = {} x {} needs about {} of buffers, \
+                     over the {} limit",
+                    self.num_samples,
+                    self.horizon_steps,
+                    human_bytes(bytes),
+                    human_bytes(MAX_BUFFER_BYTES as u128),
+                ),
+            ));
         }
         Ok(())
     }

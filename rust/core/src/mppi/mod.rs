@@ -22,8 +22,11 @@ pub use config::{ControllerConfig, CostWeights, Mode};
 pub use path::ReferencePath;
 
 use crate::costmap::Costmap;
-use crate::dynamics::{Dynamics, RolloutChunk, RolloutStart, ACTION_DIM, STATE_DIM, STEER, VX};
+use crate::dynamics::{
+    Dynamics, RolloutChunk, RolloutStart, ACTION_DIM, STATE_DIM, STEER, VX, YAW,
+};
 use crate::error::{ensure_finite, Error, Result};
+use crate::pool::ForkSafePool;
 
 /// Samples per parallel work item. Fixed (not derived from the thread count) so
 /// that results do not depend on the thread count.
@@ -148,6 +151,46 @@ pub struct Timings {
     pub total_secs: f64,
 }
 
+/// Why a command is not the MPPI update itself. Every fallback but `BestSample`
+/// brakes: speed command 0, steering held (a speed command is a set-point, so the
+/// vehicle slows at its own rate).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fallback {
+    /// The costmap is older than `ControllerConfig::max_costmap_age_secs`.
+    StaleCostmap,
+    /// No rollout was feasible (every one touched a lethal cell, was rejected for
+    /// disagreement or had a non-finite cost); the nominal sequence is not updated.
+    NoFeasibleRollout,
+    /// The state projects onto the reference path's end (reached, or passed beside
+    /// its last point): nothing is left to follow, so the car stops there instead of
+    /// circling back. A one-point path is its own end.
+    PathEnd,
+    /// The weighted mean of feasible rollouts was itself infeasible (the mean of a
+    /// detour left and one right can cross the wall between them): the best
+    /// feasible sample's sequence is used instead.
+    BestSample,
+}
+
+impl Fallback {
+    /// The name `CommandInfo.fallback` shows in Python.
+    pub fn name(self) -> &'static str {
+        match self {
+            Fallback::StaleCostmap => "stale_costmap",
+            Fallback::NoFeasibleRollout => "no_feasible_rollout",
+            Fallback::PathEnd => "path_end",
+            Fallback::BestSample => "best_sample",
+        }
+    }
+}
+
+/// A state whose projection lies within this of the path's end has reached it.
+const PATH_END_TOLERANCE_M: f32 = 0.05;
+
+/// The largest |yaw| a state may have: beyond it an f32 angle keeps under 3 decimal
+/// digits of a turn, and the heading's range reduction loses all precision well
+/// before 2^22 pi/2 (a yaw of 1e12 gave a "feasible" trajectory reaching 7e35 m).
+pub const MAX_ABS_YAW_RAD: f32 = 1.0e4;
+
 /// Everything one `command` call produced.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CommandInfo {
@@ -157,6 +200,11 @@ pub struct CommandInfo {
     /// False when no rollout was feasible; `command` is then the safe fallback
     /// (hold steering, speed command 0) and the nominal sequence is not updated.
     pub feasible: bool,
+    /// Set when `command` is a fallback rather than the MPPI update.
+    pub fallback: Option<Fallback>,
+    /// Arc length left along the reference path from the state's projection (None
+    /// without a path).
+    pub path_remaining_m: Option<f32>,
     pub num_feasible: usize,
     /// `(horizon, 2)`: the updated (smoothed, clamped) control sequence.
     pub optimal_controls: Vec<[f32; ACTION_DIM]>,
@@ -175,14 +223,6 @@ pub struct CommandInfo {
     /// below 2^-40 of the largest weight count their whole map term as `stable`.
     pub term_costs: [f32; NUM_TERMS],
     pub timings: Timings,
-}
-
-fn build_pool(num_threads: usize) -> Result<rayon::ThreadPool> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(num_threads)
-        .thread_name(|i| format!("safenav-mppi-{i}"))
-        .build()
-        .map_err(|e| Error::config("num_threads", format!("cannot start worker threads: {e}")))
 }
 
 pub struct Controller {
@@ -204,10 +244,10 @@ pub struct Controller {
     costs: Vec<f32>,
     weights: Vec<f32>,
     optimal: ChunkBuffers,
-    num_threads: usize,
-    pool: Arc<rayon::ThreadPool>,
-    /// A forked child inherits no worker threads: rebuild the pool if the pid changed.
-    pool_pid: u32,
+    /// Rebuilt in a forked child, which inherits no worker threads (`crate::pool`).
+    pool: ForkSafePool,
+    /// `iteration` when the costmap was last set: its age is counted in commands.
+    costmap_iteration: u64,
 }
 
 impl Controller {
@@ -234,9 +274,8 @@ impl Controller {
             costs: vec![0.0; k],
             weights: vec![0.0; k],
             optimal: ChunkBuffers::new(0, 1, horizon),
-            num_threads,
-            pool: Arc::new(build_pool(num_threads)?),
-            pool_pid: std::process::id(),
+            pool: ForkSafePool::new("safenav-mppi", num_threads)?,
+            costmap_iteration: 0,
             config,
         })
     }
@@ -246,7 +285,7 @@ impl Controller {
     }
 
     pub fn num_threads(&self) -> usize {
-        self.num_threads
+        self.pool.num_threads()
     }
 
     pub fn iteration(&self) -> u64 {
@@ -257,15 +296,25 @@ impl Controller {
         &self.costmap
     }
 
-    /// Mutable access so a new map can be assigned in place every cycle.
+    /// Mutable access so a new map can be assigned in place every cycle (it counts
+    /// as a new map for `max_costmap_age_secs`).
     pub fn costmap_mut(&mut self) -> &mut Costmap {
         self.combined_map.invalidate();
+        self.costmap_iteration = self.iteration;
         &mut self.costmap
     }
 
     pub fn set_costmap(&mut self, costmap: Costmap) {
         self.combined_map.invalidate();
+        self.costmap_iteration = self.iteration;
         self.costmap = costmap;
+    }
+
+    /// Seconds of controller time (commands x `dt_secs`) since the costmap was set.
+    /// Controller time rather than wall time, so a simulation run faster or slower
+    /// than real time ages its maps the same way.
+    pub fn costmap_age_secs(&self) -> f32 {
+        (self.iteration - self.costmap_iteration.min(self.iteration)) as f32 * self.config.dt_secs
     }
 
     pub fn set_reference_path(&mut self, path: Option<ReferencePath>) {
@@ -281,6 +330,7 @@ impl Controller {
         self.nominal = None;
         self.history.clear();
         self.iteration = 0;
+        self.costmap_iteration = 0;
         self.last_command = [0.0; ACTION_DIM];
     }
 
@@ -316,15 +366,20 @@ impl Controller {
             ));
         }
         ensure_finite("state", state)?;
-        let state: [f32; STATE_DIM] = state.try_into().expect("length checked");
-        if std::process::id() != self.pool_pid {
-            self.pool = Arc::new(build_pool(self.num_threads)?);
-            self.pool_pid = std::process::id();
+        if state[YAW].abs() > MAX_ABS_YAW_RAD {
+            return Err(Error::value(
+                "state",
+                format!(
+                    "yaw_rad must be within +-{MAX_ABS_YAW_RAD} rad (wrap it into [-pi, pi)), got {}",
+                    state[YAW]
+                ),
+            ));
         }
+        let state: [f32; STATE_DIM] = state.try_into().expect("length checked");
         // The whole iteration runs on a pool worker, so its parallel sections start
         // there: each `install` from outside the pool costs two cross-thread
         // wake-ups (tens of microseconds in a VM), one install per command does.
-        let pool = Arc::clone(&self.pool);
+        let pool = self.pool.get()?;
         pool.install(|| self.iterate(state, begin))
     }
 
@@ -351,6 +406,10 @@ impl Controller {
             let projection = p.project(state[0], state[1]);
             (projection.segment, projection.arc_m)
         });
+        let path_remaining_m = self
+            .path
+            .as_ref()
+            .map(|p| (p.length_m() - path_start.1).max(0.0));
         let k = self.config.num_samples;
         let pure = (self.config.pure_noise_fraction * k as f32).floor() as usize;
         let sampling = sampling::SamplingContext {
@@ -460,18 +519,55 @@ impl Controller {
                 let past: Vec<[f32; ACTION_DIM]> = self.history.iter().map(|(_, a)| *a).collect();
                 smoothing::savitzky_golay(&mut nominal, &past);
             }
-            self.enforce_limits(&mut nominal);
+            enforce_limits(&self.config, self.last_command, &mut nominal);
         }
-        let command = if feasible {
-            nominal[0]
-        } else {
-            // Safe fallback: hold the steering, command standstill.
-            self.clamp_action([self.last_command[STEER], 0.0])
-        };
         // Predicted trajectory of the optimal sequence.
         write_controls(&mut self.optimal, &nominal);
         self.optimal
             .rollout(self.dynamics.as_ref(), &start, dt, seed, iteration, true);
+        let mut best_sample = false;
+        if feasible && self.config.weights.track_lethal.is_some() {
+            // The mean of feasible rollouts need not be feasible: check the plan
+            // that is executed, and fall back to the best sample that is.
+            cost::evaluate_chunk(&scoring, &mut self.optimal);
+            if !self.optimal.feasible[0] {
+                let best = (0..k)
+                    .filter(|&s| self.costs[s].is_finite())
+                    .min_by(|&a, &b| self.costs[a].total_cmp(&self.costs[b]))
+                    .expect("feasible: some sample has a finite cost");
+                let chunk = &self.chunks[best / CHUNK_SAMPLES];
+                let (n, j) = (chunk.num_samples, best % CHUNK_SAMPLES);
+                for (t, u) in nominal.iter_mut().enumerate() {
+                    for (a, value) in u.iter_mut().enumerate() {
+                        *value = chunk.controls[(t * ACTION_DIM + a) * n + j];
+                    }
+                }
+                write_controls(&mut self.optimal, &nominal);
+                self.optimal
+                    .rollout(self.dynamics.as_ref(), &start, dt, seed, iteration, true);
+                best_sample = true;
+            }
+        }
+        let stale = self
+            .config
+            .max_costmap_age_secs
+            .is_some_and(|max| !self.costmap.is_empty() && self.costmap_age_secs() > max);
+        let fallback = if stale {
+            Some(Fallback::StaleCostmap)
+        } else if !feasible {
+            Some(Fallback::NoFeasibleRollout)
+        } else if path_remaining_m.is_some_and(|r| r <= PATH_END_TOLERANCE_M) {
+            Some(Fallback::PathEnd)
+        } else if best_sample {
+            Some(Fallback::BestSample)
+        } else {
+            None
+        };
+        let command = match fallback {
+            None | Some(Fallback::BestSample) => nominal[0],
+            // Safe fallback: hold the steering, command standstill.
+            Some(_) => self.clamp_action([self.last_command[STEER], 0.0]),
+        };
         let optimal_trajectory = (0..=horizon)
             .map(|t| std::array::from_fn(|s| self.optimal.states[t * STATE_DIM + s]))
             .collect();
@@ -496,6 +592,8 @@ impl Controller {
             iteration: self.iteration,
             command,
             feasible,
+            fallback,
+            path_remaining_m,
             num_feasible,
             optimal_controls: nominal.clone(),
             optimal_trajectory,
@@ -514,21 +612,6 @@ impl Controller {
         self.last_start = Some(start);
         self.iteration += 1;
         Ok(info)
-    }
-
-    /// Box limits, then the rate limits forward from the last command. The weighted
-    /// mean of limit-respecting samples already respects them; smoothing may not.
-    fn enforce_limits(&self, sequence: &mut [[f32; ACTION_DIM]]) {
-        let mut prev = self.last_command;
-        for u in sequence.iter_mut() {
-            for a in 0..ACTION_DIM {
-                let step = self.config.action_rate_max[a] * self.config.dt_secs;
-                u[a] = u[a]
-                    .clamp(prev[a] - step, prev[a] + step)
-                    .clamp(self.config.action_min[a], self.config.action_max[a]);
-            }
-            prev = *u;
-        }
     }
 
     /// MPPI weights of the last command, `(num_samples,)`, summing to 1 (zeros when
@@ -624,6 +707,25 @@ fn for_each_parallel<T: Send>(items: &mut [T], work: impl Fn(&mut T) + Sync) {
             std::hint::spin_loop();
         }
     });
+}
+
+/// Box limits, then the rate limits forward from the last command. The weighted
+/// mean of limit-respecting samples already respects them; smoothing may not.
+fn enforce_limits(
+    config: &ControllerConfig,
+    last_command: [f32; ACTION_DIM],
+    sequence: &mut [[f32; ACTION_DIM]],
+) {
+    let mut prev = last_command;
+    for u in sequence.iter_mut() {
+        for a in 0..ACTION_DIM {
+            let step = config.action_rate_max[a] * config.dt_secs;
+            u[a] = u[a]
+                .clamp(prev[a] - step, prev[a] + step)
+                .clamp(config.action_min[a], config.action_max[a]);
+        }
+        prev = *u;
+    }
 }
 
 fn write_controls(chunk: &mut ChunkBuffers, sequence: &[[f32; ACTION_DIM]]) {
