@@ -5,14 +5,32 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 import safenav
 from safenav.errors import SafenavError
+from safenav.io import check_output_file, check_output_folder
 from safenav.perception.cli import add_costmap_commands
+
+
+def _count(minimum: int) -> Callable[[str], int]:
+    """An argparse type: a whole number >= `minimum` (argparse then names the flag
+    and exits 2, before any work)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected a number >= {minimum}, got {value}")
+        return value
+
+    parse.__name__ = f"count>={minimum}"
+    return parse
 
 
 def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
@@ -34,6 +52,7 @@ def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
 
 
 def _demo(args: argparse.Namespace) -> int:
+    check_output_file(args.out, option="--out")
     if args.scenario != "wall_course":
         return _sim_demo(args)
     from safenav.control.closed_loop import run_closed_loop
@@ -146,6 +165,7 @@ def _dynamics_collect(args: argparse.Namespace) -> int:
     )
     from safenav.errors import ConfigError
 
+    check_output_folder(args.out, option="--out")
     # The command box: a restricted one leaves part of the controller's box out of the
     # data on purpose (the deployment experiment's out-of-data model).
     box: dict[str, Any] = {}
@@ -196,6 +216,7 @@ def _dynamics_train(args: argparse.Namespace) -> int:
     from safenav.dynamics.penn import PENN
     from safenav.dynamics.training import TrainingConfig, train_penn
 
+    check_output_file(args.out, option="--out")
     _torch_one_thread(args)
     episodes = read_episodes(args.data)
     train, held_out = split_episodes(
@@ -290,6 +311,7 @@ def _dynamics_evaluate(args: argparse.Namespace) -> int:
 def _dynamics_experiment(args: argparse.Namespace) -> int:
     from safenav.dynamics.experiments import run_learning_curves
 
+    check_output_folder(args.out, option="--out")
     _torch_one_thread(args)
     result = run_learning_curves(
         budget_steps=args.budget_steps,
@@ -319,6 +341,8 @@ def _dynamics_experiment(args: argparse.Namespace) -> int:
 def _dynamics_deploy(args: argparse.Namespace) -> int:
     from safenav.dynamics.experiments import run_deployment_comparison
 
+    if args.out is not None:
+        check_output_file(args.out, option="--out")
     _torch_one_thread(args)
     results = []
     # One comparison per (scenario, target speed), all in one table and one CSV.
@@ -507,10 +531,10 @@ def _add_dynamics(commands: argparse._SubParsersAction[argparse.ArgumentParser])
         help="also the first w_D with a reject threshold at this percentile of the "
         "per-step JRD along the w_D = 0 paths",
     )
-    deploy.add_argument("--runs", type=int, default=2)
-    deploy.add_argument("--max-steps", type=int, default=400)
-    deploy.add_argument("--num-samples", type=int, default=512)
-    deploy.add_argument("--num-threads", type=int, default=None)
+    deploy.add_argument("--runs", type=_count(1), default=2)
+    deploy.add_argument("--max-steps", type=_count(1), default=400)
+    deploy.add_argument("--num-samples", type=_count(1), default=512)
+    deploy.add_argument("--num-threads", type=_count(1), default=None)
     deploy.add_argument("--out", default=None, help="CSV of every run to write")
     deploy.add_argument("--quiet", action="store_true", help="no line per run")
     common(deploy)
@@ -534,18 +558,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", default="safenav_demo.png", help="PNG to write (default: %(default)s)"
     )
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--num-samples", type=int, default=1024)
-    demo.add_argument("--horizon-steps", type=int, default=40)
+    demo.add_argument("--num-samples", type=_count(1), default=1024)
+    demo.add_argument("--horizon-steps", type=_count(1), default=40)
     demo.add_argument(
         "--max-steps",
-        type=int,
+        type=_count(1),
         default=None,
         help="control steps (default: until the episode ends in the simulator, 600 on wall_course)",
     )
-    demo.add_argument("--num-threads", type=int, default=None)
+    demo.add_argument("--num-threads", type=_count(1), default=None)
     demo.add_argument(
         "--snapshot-every",
-        type=int,
+        type=_count(1),
         default=25,
         help="draw sampled rollouts every N steps (default: %(default)s)",
     )

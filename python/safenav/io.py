@@ -8,9 +8,12 @@ import errno
 import hashlib
 import json
 import os
+import signal
 import struct
 import tempfile
-from collections.abc import Callable, Mapping
+import threading
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +22,7 @@ import numpy.typing as npt
 import safetensors
 import safetensors.numpy
 
-from safenav.errors import CheckpointError
+from safenav.errors import CheckpointError, ConfigError
 
 
 def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) -> Path:
@@ -31,18 +34,78 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     os.close(fd)
     tmp = Path(tmp_name)
-    try:
-        # mkstemp creates the file 0600; give the result the mode a plain open()
-        # would (0666 less the umask), so figures and checkpoints stay shareable.
-        os.chmod(tmp, 0o666 & ~_current_umask())
-        write(tmp)
-        with open(tmp, "rb+") as handle:
-            os.fsync(handle.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with _sigterm_unwinds():
+        try:
+            # mkstemp creates the file 0600; give the result the mode a plain open()
+            # would (0666 less the umask), so figures and checkpoints stay shareable.
+            os.chmod(tmp, 0o666 & ~_current_umask())
+            write(tmp)
+            with open(tmp, "rb+") as handle:
+                os.fsync(handle.fileno())
+            os.replace(tmp, target)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
     return target
+
+
+@contextmanager
+def _sigterm_unwinds() -> Iterator[None]:
+    """SIGTERM's default action ends the process on the spot, so no `except` or
+    `finally` runs and a temporary file stays behind. While this is active (main
+    thread, no handler of the caller's own), SIGTERM raises `SystemExit(143)`
+    instead: the cleanup runs and the process still exits with the status a
+    terminated one reports to a shell (128 + 15)."""
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
+    ):
+        yield
+        return
+
+    def terminate(signum: int, _frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def check_output_file(path: str | os.PathLike[str], *, option: str) -> Path:
+    """Raises `ConfigError` naming `option` if a file cannot be written at `path`
+    (a folder is there, or the folder it would go in cannot be created or written),
+    so a command fails before its work rather than after it."""
+    target = Path(path)
+    if target.is_dir():
+        raise ConfigError(f"{option}: {target} is a folder, expected a file path")
+    _check_writable_folder(target.parent, option=option, what=str(target))
+    return target
+
+
+def check_output_folder(path: str | os.PathLike[str], *, option: str) -> Path:
+    """Raises `ConfigError` naming `option` if `path` is a file or a folder that
+    cannot be created or written."""
+    target = Path(path)
+    if target.exists() and not target.is_dir():
+        raise ConfigError(f"{option}: {target} is a file, expected a folder")
+    _check_writable_folder(target, option=option, what=str(target))
+    return target
+
+
+def _check_writable_folder(folder: Path, *, option: str, what: str) -> None:
+    # The nearest folder that exists decides: the missing ones below it are created
+    # by the write, which needs write access there.
+    existing = folder if str(folder) else Path(".")
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ConfigError(f"{option}: cannot write {what}: {existing} is not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option}: cannot write {what}: {existing} is not writable")
 
 
 def save_figure(fig: Any, path: str | os.PathLike[str], *, dpi: float | None = None) -> Path:
@@ -83,22 +146,30 @@ def tensors_digest(tensors: Mapping[str, npt.NDArray[Any]]) -> str:
 
 
 def check_safetensors_container(path: Path) -> None:
-    """Length prefix and JSON header, for messages clearer than safetensors' own."""
-    size = path.stat().st_size
-    with open(path, "rb") as handle:
-        prefix = handle.read(8)
-        if len(prefix) < 8:
-            raise CheckpointError(
-                f"{path}: not a safetensors file ({size} bytes, shorter than the 8-byte "
-                "header length)"
-            )
-        (header_bytes,) = struct.unpack("<Q", prefix)
-        if header_bytes > min(size - 8, MAX_SAFETENSORS_HEADER_BYTES):
-            raise CheckpointError(
-                f"{path}: not a safetensors file, or truncated: the header length says "
-                f"{header_bytes} bytes, the file has {size - 8} after it"
-            )
-        header = handle.read(header_bytes)
+    """Length prefix and JSON header, for messages clearer than safetensors' own.
+    Every checkpoint is opened here first, so a file that exists but cannot be read
+    (permissions, an I/O error) becomes a `CheckpointError` here, not a bare
+    `OSError`; a missing one stays `FileNotFoundError`."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as handle:
+            prefix = handle.read(8)
+            if len(prefix) < 8:
+                raise CheckpointError(
+                    f"{path}: not a safetensors file ({size} bytes, shorter than the 8-byte "
+                    "header length)"
+                )
+            (header_bytes,) = struct.unpack("<Q", prefix)
+            if header_bytes > min(size - 8, MAX_SAFETENSORS_HEADER_BYTES):
+                raise CheckpointError(
+                    f"{path}: not a safetensors file, or truncated: the header length says "
+                    f"{header_bytes} bytes, the file has {size - 8} after it"
+                )
+            header = handle.read(header_bytes)
+    except FileNotFoundError:
+        raise
+    except OSError as error:
+        raise CheckpointError(f"{path}: cannot be read ({error.strerror or error})") from None
     try:
         decoded = json.loads(header.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as error:

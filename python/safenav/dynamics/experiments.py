@@ -871,6 +871,11 @@ def run_deployment_comparison(
     weights = [float(w) for w in disagreement_weights]
     if not weights or any(not math.isfinite(w) or w <= 0 for w in weights):
         raise ConfigError(f"disagreement_weights: expected numbers > 0, got {weights}")
+    # No runs would give a table of NaN means and an exit status of success.
+    if num_runs < 1:
+        raise ConfigError(f"num_runs: must be >= 1, got {num_runs}")
+    if max_steps < 1:
+        raise ConfigError(f"max_steps: must be >= 1, got {max_steps}")
     if target_speed_mps is not None and not (
         math.isfinite(target_speed_mps) and target_speed_mps > 0
     ):

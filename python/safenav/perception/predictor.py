@@ -1,7 +1,9 @@
 """`CostmapPredictor`: one LiDAR sweep to a world-frame `safenav.Costmap` with the
 layers `stable` (predicted mean traverse cost, clipped to [0, 1]), `stable_std` (its
-predicted std) and `track` (the anomaly model's unfamiliar-terrain probability, or 0
-without one), from a trained `CostNetwork` and its grid.
+predicted std, clipped to [0, 1]: a cost in [0, 1] has a std of at most 0.5, and an
+unclipped one let a few points of intensity 1e30 write 1e27 into the map) and
+`track` (the anomaly model's unfamiliar-terrain probability, or 0 without one), from
+a trained `CostNetwork` and its grid.
 
 Frames. The network's BEV grid is the `PillarConfig` window in the sensor frame (x
 forward, y left). `predict` places it in the world at the sensor's planar pose
@@ -263,7 +265,7 @@ class CostmapPredictor:
         costmap = resample_to_world(
             {
                 "stable": np.clip(prediction.mu, 0.0, 1.0),
-                "stable_std": prediction.sigma,
+                "stable_std": np.clip(np.nan_to_num(prediction.sigma, nan=1.0), 0.0, 1.0),
                 "track": prediction.track,
             },
             sensor_grid=self.pillar_config,

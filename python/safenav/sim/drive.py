@@ -26,6 +26,7 @@ from safenav._conv import FloatArray
 from safenav.control import WHEEL_FOOTPRINT_M, Controller, ControllerConfig, CostWeights
 from safenav.costmap import Costmap
 from safenav.dynamics import KinematicBicycle
+from safenav.errors import ConfigError
 from safenav.sim.env import OffroadEnv, SimConfig
 from safenav.sim.scenarios import SimScenario
 
@@ -176,6 +177,9 @@ def drive(
     bicycle, 1024 samples x 40 steps, wheel footprint, `DRIVE_WEIGHTS`) from its start
     until the episode ends (goal, rollover, off course, stuck, time limit) or
     `max_steps`."""
+    if max_steps is not None and max_steps < 1:
+        # Zero steps would log no command, and every summary of the drive would fail.
+        raise ConfigError(f"max_steps: must be >= 1 or None, got {max_steps}")
     env = OffroadEnv(scenario, config=config or SimConfig(lidar_columns=None))
     if controller is None:
         controller = Controller(

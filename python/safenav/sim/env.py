@@ -49,7 +49,7 @@ from gymnasium import spaces
 
 from safenav import _core
 from safenav._conv import FloatArray, as_f32
-from safenav.errors import ConfigError
+from safenav.errors import ConfigError, InvalidValueError
 from safenav.sim.scenarios import SimScenario, StartPose, get_scenario, load_scenario
 
 __all__ = [
@@ -192,7 +192,17 @@ class OffroadEnv(gym.Env[dict[str, Any], FloatArray]):
         self.render_mode = render_mode
         self.config = config or SimConfig()
         self.reward_config = reward or RewardConfig()
-        self.max_episode_secs = float(max_episode_secs or self.scenario.max_episode_secs)
+        # `or` would turn an explicit 0 into the scenario's limit, and NaN compares
+        # false with every time (never truncating): each is refused by name instead.
+        limit = self.scenario.max_episode_secs if max_episode_secs is None else max_episode_secs
+        name = "max_episode_secs" if max_episode_secs is not None else "scenario.max_episode_secs"
+        try:
+            limit = float(limit)
+        except (TypeError, ValueError):
+            raise InvalidValueError(f"{name}: expected a number, got {limit!r}") from None
+        if not (math.isfinite(limit) and limit > 0):
+            raise InvalidValueError(f"{name}: must be finite and > 0, got {limit}")
+        self.max_episode_secs = limit
         self._config_dict = self.config.to_dict(self.scenario.vehicle)
         self._terrains: dict[int, _core.Terrain] = {}
         self._terrain_seed = self._pick_terrain_seed(None)
@@ -237,6 +247,14 @@ class OffroadEnv(gym.Env[dict[str, Any], FloatArray]):
         if self.scenario.terrain_seed is not None:
             return int(self.scenario.terrain_seed)
         if requested is not None:
+            if isinstance(requested, bool) or not isinstance(requested, int | np.integer):
+                raise InvalidValueError(
+                    f"options['terrain_seed']: expected an integer, got {requested!r}"
+                )
+            if not 0 <= requested < 2**64:
+                raise InvalidValueError(
+                    f"options['terrain_seed']: must be in [0, 2**64), got {requested}"
+                )
             return int(requested)
         return 0
 
@@ -261,8 +279,18 @@ class OffroadEnv(gym.Env[dict[str, Any], FloatArray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Any], dict[str, Any]]:
-        super().reset(seed=seed)
+        # Checked here so a bad seed or options gives a SafenavError naming it, not
+        # gymnasium's or dict()'s own TypeError.
+        if seed is not None and (
+            isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0
+        ):
+            raise InvalidValueError(f"seed: expected None or an integer >= 0, got {seed!r}")
+        if options is not None and not isinstance(options, Mapping):
+            raise ConfigError(f"options: expected a dict or None, got {type(options).__name__}")
+        super().reset(seed=None if seed is None else int(seed))
         options = dict(options or {})
+        if "start" in options and not isinstance(options["start"], Mapping):
+            raise ConfigError(f"options['start']: expected a dict, got {options['start']!r}")
         unknown = sorted(set(options) - {"start", "terrain_seed"})
         if unknown:
             raise ConfigError(

@@ -83,7 +83,7 @@ import numpy as np
 
 from safenav import _core
 from safenav._conv import FloatArray
-from safenav.errors import ConfigError
+from safenav.errors import ConfigError, InvalidValueError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -129,6 +129,22 @@ def _points(name: str, value: Any) -> tuple[tuple[float, float], ...]:
     return tuple(_pair(f"{name}[{i}]", p) for i, p in enumerate(items))
 
 
+def _tables(name: str, value: Any) -> list[Mapping[str, Any]]:
+    """A TOML array of tables (`[[name]]`), each checked to be a table."""
+    if not isinstance(value, list | tuple):
+        raise ConfigError(f"{name}: expected an array of tables, got {value!r}")
+    for i, item in enumerate(value):
+        if not isinstance(item, Mapping):
+            raise ConfigError(f"{name}[{i}]: expected a table, got {item!r}")
+    return list(value)
+
+
+def _table(name: str, value: Any) -> dict[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{name}: expected a table, got {value!r}")
+    return dict(value)
+
+
 def _number(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"{name}: expected a number, got {value!r}")
@@ -161,6 +177,7 @@ class Bump:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, name: str = "bump") -> Bump:
+        data = _table(name, data)
         if "shape" not in data or "center_xy_m" not in data:
             raise ConfigError(f"{name}: needs 'shape' and 'center_xy_m'")
         params = {
@@ -223,11 +240,14 @@ class TerrainSpec:
             if key in ("size_xy_m", "slope_xy") or (key == "origin_xy_m" and value is not None):
                 kw[key] = _pair(name, value)
             elif key == "bumps":
-                kw[key] = tuple(Bump.from_dict(b, name=f"{name}[{i}]") for i, b in enumerate(value))
+                kw[key] = tuple(
+                    Bump.from_dict(b, name=f"{name}[{i}]")
+                    for i, b in enumerate(_tables(name, value))
+                )
             elif key == "classes" and value is not None:
-                kw[key] = tuple(dict(c) for c in value)
+                kw[key] = tuple(dict(c) for c in _tables(name, value))
             elif key in ("rough_patches", "bank") and value is not None:
-                kw[key] = dict(value)
+                kw[key] = _table(name, value)
             elif key == "family":
                 kw[key] = str(value)
             elif key == "num_classes":
@@ -286,6 +306,9 @@ class Course:
             name = f"course.{key}"
             if key == "centreline_xy_m":
                 kw[key] = _points(name, value)
+                if len(kw[key]) < 2:
+                    # The goal defaults to the last point and the path needs a segment.
+                    raise ConfigError(f"{name}: needs at least 2 points, got {len(kw[key])}")
             elif key == "goal_xy_m" and value is not None:
                 kw[key] = _pair(name, value)
             elif value is None:
@@ -396,9 +419,9 @@ class SimScenario:
         return cls(
             name=str(data["name"]),
             description=str(data.get("description", "")),
-            terrain=TerrainSpec.from_dict(data.get("terrain", {})),
-            course=Course.from_dict(data["course"]),
-            start=StartPose.from_dict(data.get("start", {})),
+            terrain=TerrainSpec.from_dict(_table("terrain", data.get("terrain", {}))),
+            course=Course.from_dict(_table("course", data["course"])),
+            start=StartPose.from_dict(_table("start", data.get("start", {}))),
             terrain_seed=None if seed is None or seed < 0 else seed,
             max_episode_secs=_number("max_episode_secs", data.get("max_episode_secs", 60.0)),
             laps=laps,
@@ -420,7 +443,7 @@ def load_scenario(path: str | os.PathLike[str]) -> SimScenario:
         raise ConfigError(f"{p}: not valid TOML: {error}") from error
     try:
         return SimScenario.from_dict(data)
-    except ConfigError as error:
+    except (ConfigError, InvalidValueError) as error:
         raise type(error)(f"{p}: {error}") from error
 
 

@@ -12,6 +12,12 @@ use crate::rng::{self, Stream};
 
 /// Largest grid the generator accepts (nodes), so a typo cannot exhaust memory.
 pub const MAX_NODES: usize = 32_000_000;
+/// The most bumps, or rough patches, a terrain may have.
+pub const MAX_FEATURES: usize = 10_000;
+/// The most (bump or patch) x node pairs: generation may visit each pair, so this
+/// bounds its time, where a 200-byte TOML with `count = 1000000` ran for minutes,
+/// deaf to Ctrl-C (the generator runs without the GIL and never checks signals).
+pub const MAX_FEATURE_NODE_PAIRS: u128 = 1 << 30;
 
 /// Environment families: each draws class properties from its own distributions.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -610,10 +616,17 @@ impl TerrainSpec {
         }
     }
 
-    /// Number of grid nodes along x and y.
+    /// Number of grid nodes along x and y (of a validated spec).
     pub fn grid_shape(&self) -> (usize, usize) {
         let n = |size: f32| (size / self.resolution_m).round() as usize + 1;
         (n(self.size_xy_m[0]), n(self.size_xy_m[1]))
+    }
+
+    /// Nodes along x and y in f64, before any integer conversion: `1e30 m / 1e-10 m`
+    /// is infinite in f32, saturates to `usize::MAX` and wraps to 0 nodes on `+ 1`.
+    fn node_counts(&self) -> [f64; 2] {
+        let n = |size: f32| (f64::from(size) / f64::from(self.resolution_m)).round() + 1.0;
+        [n(self.size_xy_m[0]), n(self.size_xy_m[1])]
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -625,6 +638,19 @@ impl TerrainSpec {
         ensure_non_negative("undulation_amplitude_m", self.undulation_amplitude_m)?;
         ensure_positive("undulation_wavelength_m", self.undulation_wavelength_m)?;
         ensure_positive("class_region_size_m", self.class_region_size_m)?;
+        let [fx, fy] = self.node_counts();
+        if fx * fy > MAX_NODES as f64 {
+            return Err(Error::config(
+                "resolution_m",
+                format!(
+                    "a {:?} m map at {:?} m is a grid of {fx:.3e} x {fy:.3e} nodes, over the \
+                     limit of {MAX_NODES} ({} MB of heights)",
+                    self.size_xy_m,
+                    self.resolution_m,
+                    MAX_NODES * 4 / 1_000_000
+                ),
+            ));
+        }
         let (nx, ny) = self.grid_shape();
         if nx < 2 || ny < 2 {
             return Err(Error::config(
@@ -664,7 +690,30 @@ impl TerrainSpec {
             ensure_finite(&format!("bumps[{i}].yaw_rad"), &[bump.yaw_rad])?;
             bump.shape.validate()?;
         }
+        let nodes = nx * ny;
+        let work = |count: usize| count as u128 * nodes as u128;
+        if self.bumps.len() > MAX_FEATURES || work(self.bumps.len()) > MAX_FEATURE_NODE_PAIRS {
+            return Err(Error::config(
+                "bumps",
+                format!(
+                    "{} bumps on {nodes} nodes is too many (at most {MAX_FEATURES}, and \
+                     bumps x nodes at most {MAX_FEATURE_NODE_PAIRS})",
+                    self.bumps.len()
+                ),
+            ));
+        }
         if let Some(p) = &self.rough_patches {
+            let count = p.count as usize;
+            if count > MAX_FEATURES || work(count) > MAX_FEATURE_NODE_PAIRS {
+                return Err(Error::config(
+                    "rough_patches.count",
+                    format!(
+                        "{count} patches on {nodes} nodes is too many (at most {MAX_FEATURES}, \
+                         and count x nodes at most {MAX_FEATURE_NODE_PAIRS}): generation \
+                         time grows with their product"
+                    ),
+                ));
+            }
             for (name, [lo, hi]) in [
                 ("rough_patches.amplitude_range_m", p.amplitude_range_m),
                 ("rough_patches.wavelength_range_m", p.wavelength_range_m),
@@ -792,62 +841,66 @@ impl Terrain {
         };
 
         let mut heights_m = vec![0.0f32; nx * ny];
-        heights_m
-            .par_chunks_mut(nx)
-            .enumerate()
-            .for_each(|(iy, row)| {
-                let y = oy + iy as f32 * res;
-                let y_local = iy as f32 * res;
-                let bumps: Vec<&Bump> = spec
-                    .bumps
-                    .iter()
-                    .filter(|b| (b.center_xy_m[1] - y).abs() <= b.shape.extent_m())
-                    .collect();
-                let row_patches: Vec<&RoughPatch> = patches
-                    .iter()
-                    .filter(|p| (p.center[1] - y).abs() <= p.radius)
-                    .collect();
-                for (ix, h) in row.iter_mut().enumerate() {
-                    let x = ox + ix as f32 * res;
-                    let mut z = spec.slope_xy[0] * x + spec.slope_xy[1] * y;
-                    if spec.undulation_amplitude_m > 0.0 {
-                        z += waves_at(&undulation, x, y);
-                    }
-                    for b in &bumps {
-                        if (b.center_xy_m[0] - x).abs() <= b.shape.extent_m() {
-                            z += b.height_at(x, y);
+        // On the fork-safe pool (rayon's global one hangs a forked child).
+        safenav_core::pool::run(|| {
+            heights_m
+                .par_chunks_mut(nx)
+                .enumerate()
+                .for_each(|(iy, row)| {
+                    let y = oy + iy as f32 * res;
+                    let y_local = iy as f32 * res;
+                    let bumps: Vec<&Bump> = spec
+                        .bumps
+                        .iter()
+                        .filter(|b| (b.center_xy_m[1] - y).abs() <= b.shape.extent_m())
+                        .collect();
+                    let row_patches: Vec<&RoughPatch> = patches
+                        .iter()
+                        .filter(|p| (p.center[1] - y).abs() <= p.radius)
+                        .collect();
+                    for (ix, h) in row.iter_mut().enumerate() {
+                        let x = ox + ix as f32 * res;
+                        let mut z = spec.slope_xy[0] * x + spec.slope_xy[1] * y;
+                        if spec.undulation_amplitude_m > 0.0 {
+                            z += waves_at(&undulation, x, y);
                         }
-                    }
-                    for p in &row_patches {
-                        let dx = x - p.center[0];
-                        let dy = y - p.center[1];
-                        let r2 = dx * dx + dy * dy;
-                        if r2 < p.radius * p.radius {
-                            // Smooth window so a patch has no step at its rim.
-                            let w =
-                                0.5 * (1.0 + (std::f32::consts::PI * r2.sqrt() / p.radius).cos());
-                            z += w * waves_at(&p.waves, x, y);
+                        for b in &bumps {
+                            if (b.center_xy_m[0] - x).abs() <= b.shape.extent_m() {
+                                z += b.height_at(x, y);
+                            }
                         }
-                    }
-                    if let Some(c) = &spec.corridor {
-                        let d = distance_to_polyline_m(&c.centreline_xy_m, x, y) - c.half_width_m;
-                        if d > 0.0 {
-                            z += c.bank_height_m * (d / c.bank_width_m).min(1.0);
+                        for p in &row_patches {
+                            let dx = x - p.center[0];
+                            let dy = y - p.center[1];
+                            let r2 = dx * dx + dy * dy;
+                            if r2 < p.radius * p.radius {
+                                // Smooth window so a patch has no step at its rim.
+                                let w = 0.5
+                                    * (1.0 + (std::f32::consts::PI * r2.sqrt() / p.radius).cos());
+                                z += w * waves_at(&p.waves, x, y);
+                            }
                         }
-                    }
-                    if let Some(bank) = &spec.bank {
-                        let x_local = ix as f32 * res;
-                        let d = x_local
-                            .min(size_x - x_local)
-                            .min(y_local)
-                            .min(size_y - y_local);
-                        if d < bank.width_m {
-                            z += bank.height_m * (1.0 - d / bank.width_m);
+                        if let Some(c) = &spec.corridor {
+                            let d =
+                                distance_to_polyline_m(&c.centreline_xy_m, x, y) - c.half_width_m;
+                            if d > 0.0 {
+                                z += c.bank_height_m * (d / c.bank_width_m).min(1.0);
+                            }
                         }
+                        if let Some(bank) = &spec.bank {
+                            let x_local = ix as f32 * res;
+                            let d = x_local
+                                .min(size_x - x_local)
+                                .min(y_local)
+                                .min(size_y - y_local);
+                            if d < bank.width_m {
+                                z += bank.height_m * (1.0 - d / bank.width_m);
+                            }
+                        }
+                        *h = z;
                     }
-                    *h = z;
-                }
-            });
+                });
+        });
 
         let classes: Vec<ClassProperties> = match &spec.class_override {
             Some(classes) => classes.clone(),
@@ -1092,24 +1145,27 @@ fn class_regions(
         (pos, ((b2 >> 32) % num_classes as u64) as u8)
     };
     let mut ids = vec![0u8; nx * ny];
-    ids.par_chunks_mut(nx).enumerate().for_each(|(iy, row)| {
-        let y = iy as f32 * res;
-        let cy = (y / region_m).floor() as i64;
-        for (ix, id) in row.iter_mut().enumerate() {
-            let x = ix as f32 * res;
-            let cx = (x / region_m).floor() as i64;
-            let mut best = (f32::INFINITY, 0u8);
-            for dy in -1..=1 {
-                for dx in -1..=1 {
-                    let (p, class) = site(cx + dx, cy + dy);
-                    let d2 = (p[0] - x).powi(2) + (p[1] - y).powi(2);
-                    if d2 < best.0 {
-                        best = (d2, class);
+    // On the fork-safe pool (rayon's global one hangs a forked child).
+    safenav_core::pool::run(|| {
+        ids.par_chunks_mut(nx).enumerate().for_each(|(iy, row)| {
+            let y = iy as f32 * res;
+            let cy = (y / region_m).floor() as i64;
+            for (ix, id) in row.iter_mut().enumerate() {
+                let x = ix as f32 * res;
+                let cx = (x / region_m).floor() as i64;
+                let mut best = (f32::INFINITY, 0u8);
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        let (p, class) = site(cx + dx, cy + dy);
+                        let d2 = (p[0] - x).powi(2) + (p[1] - y).powi(2);
+                        if d2 < best.0 {
+                            best = (d2, class);
+                        }
                     }
                 }
+                *id = best.1;
             }
-            *id = best.1;
-        }
+        });
     });
     ids
 }
