@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
 
@@ -178,16 +179,23 @@ def test_no_feasible_rollout_gives_the_safe_fallback() -> None:
     assert ctrl.last_info is not None and ctrl.last_info.feasible
 
 
-def test_costmap_is_replaceable_every_cycle(flat_costmap, straight_path) -> None:
+def test_costmap_is_replaceable_every_cycle(straight_path) -> None:
+    """Each command reads the map set just before it: on a uniform map of value v
+    (large enough that no rollout leaves it) the weighted `stable` term is exactly
+    `w_stable * v` per step, whatever the weights, so it changes with every map."""
     ctrl = make(seed=5)
     ctrl.set_reference_path(straight_path)
-    rng = np.random.default_rng(0)
-    for _ in range(5):
-        layer = rng.uniform(0, 1, size=(100, 200)).astype(np.float32)
+    w_stable, horizon = ctrl.config.weights.stable, ctrl.config.horizon_steps
+    for value in (0.1, 0.7, 0.0, 0.4, 0.9):
+        layer = np.full((400, 600), value, np.float32)
         ctrl.set_costmap(
-            safenav.Costmap({"stable": layer}, resolution_m=0.2, origin_m=(-5.0, -10.0))
+            safenav.Costmap({"stable": layer}, resolution_m=0.2, origin_m=(-40.0, -40.0))
         )
         ctrl.command(STATE)
+        info = ctrl.last_info
+        assert info is not None
+        expected = w_stable * np.float32(value) * horizon
+        assert info.term_costs["stable"] == pytest.approx(expected, rel=1e-5, abs=1e-6), value
     assert ctrl.iteration == 5
 
 
@@ -212,27 +220,34 @@ def test_reset_forgets_the_warm_start() -> None:
 
 
 def test_command_releases_the_gil() -> None:
-    cfg = safenav.ControllerConfig(num_samples=4096, horizon_steps=100, num_threads=1)
+    """A spinning Python thread runs while one long command is inside Rust. Only its
+    ticks in the middle of the command count: between calls, and in the first GIL
+    switch interval after the call starts, it would run even if Rust held the GIL."""
+    cfg = safenav.ControllerConfig(num_samples=16384, horizon_steps=150, num_threads=1)
     ctrl = safenav.Controller(safenav.KinematicBicycle(), config=cfg)
     ctrl.command(STATE)
-    ticks = 0
+    ticks: list[float] = []
     stop = threading.Event()
 
     def spin() -> None:
-        nonlocal ticks
         while not stop.is_set():
-            ticks += 1
+            ticks.append(time.perf_counter())
 
     thread = threading.Thread(target=spin)
     thread.start()
-    time.sleep(0.01)
-    before = ticks
-    for _ in range(3):
+    try:
+        time.sleep(0.01)
+        begin = time.perf_counter()
         ctrl.command(STATE)
-    during = ticks - before
-    stop.set()
-    thread.join()
-    assert during > 1000  # the spinning thread ran while Rust worked
+        end = time.perf_counter()
+    finally:
+        stop.set()
+        thread.join()
+    duration = end - begin
+    switch = sys.getswitchinterval()
+    assert duration > 6 * switch, "the command is too short to tell"
+    middle = [t for t in ticks if begin + 2 * switch < t < end - 2 * switch]
+    assert len(middle) > 100, (len(middle), duration)  # the thread ran while Rust worked
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")

@@ -128,7 +128,10 @@ def test_learning_curves_at_a_tiny_budget(tmp_path) -> None:
     for row in rows:
         assert 0 < int(row["steps_collected"]) <= 80
         assert 0 < int(row["num_samples"]) <= int(row["steps_collected"])
-        assert float(row["rmse30_vx"]) >= 0 and float(row["aggr_jrd"]) >= 0
+        # A model trained one epoch cannot be exact, nor an ensemble of random inits
+        # agree: both are positive and finite (a NaN, 0 or inf is a broken metric).
+        assert 0 < float(row["rmse30_vx"]) < 100, row
+        assert 0 < float(row["aggr_jrd"]) < 1e6, row
     # Round 0 of the MPPI strategies is random's round 0: same data, same model.
     by_key = {(r["strategy"], r["seed"], r["round"]): r for r in rows}
     for seed in ("0", "1"):
@@ -199,7 +202,9 @@ def test_deploy_compares_settings_on_the_same_seeds(tmp_path, capsys) -> None:
     for row in runs:
         assert row["termination"] == "max_steps" and int(row["steps"]) == 12
         assert 0 <= float(row["mean_jrd"]) <= float(row["max_jrd"])
-        assert float(row["distance_m"]) >= 0
+        # 12 steps of 0.1 s at no more than the 12 m/s speed limit, and a PENN
+        # commanded from rest still moves the car.
+        assert 0 < float(row["distance_m"]) <= 12 * 0.1 * 12.0 + 1e-3, row
     # w_D changes what the controller does (the same seeds, different paths).
     driven = {row["setting"]: row["mean_jrd"] for row in runs if row["seed"] == "0"}
     assert driven["w_D=0"] != driven["+w_D=50"], rows
