@@ -6,6 +6,18 @@ import numpy as np
 import pytest
 
 import safenav
+from fuzzing import profile
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every hypothesis fuzz test is in the `fuzz` tier (`pytest -m fuzz`)."""
+    for item in items:
+        if item.name.startswith("test_fuzz"):
+            item.add_marker(pytest.mark.fuzz)
+
+
+def pytest_report_header() -> str:
+    return f"safenav fuzz profile: {profile()} (SAFENAV_FUZZ=short|long)"
 
 
 @pytest.fixture

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from fuzzing import fuzz
 from safenav import _core
 from safenav.errors import ConfigError, InvalidValueError, SafenavError, ShapeError
 from safenav.perception import (
@@ -132,7 +133,7 @@ def test_ten_million_points() -> None:
     assert_same(p, pillars_numpy(points))
 
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = fuzz(60)
 special = st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45, 3e38, -3e38, 19.8, 20.0])
 sweeps = hnp.arrays(
     np.float32,

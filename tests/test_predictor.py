@@ -9,11 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import safenav
+from fuzzing import fuzz
 from safenav.errors import CheckpointError, ShapeError
 from safenav.perception.anomaly import AnomalyConfig, AnomalyModel, cell_features
 from safenav.perception.baselines import ElevationCostmap, SlopeCostmap
@@ -266,7 +267,7 @@ def test_ten_million_points_run_in_bounded_memory() -> None:
     assert extra < 480 << 20, f"peak RSS grew by {extra >> 20} MiB"
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@fuzz(40)
 @given(
     points=hnp.arrays(
         st.sampled_from([np.float32, np.float64]),
