@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from fuzzing import fuzz
 from safenav import _core
 from safenav.errors import ConfigError, InvalidValueError, SafenavError, ShapeError
 from safenav.perception import (
@@ -132,7 +133,7 @@ def test_ten_million_points() -> None:
     assert_same(p, pillars_numpy(points))
 
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = fuzz(60)
 # Each value is rounded to float32 first: hypothesis rejects array elements that the
 # dtype cannot represent exactly (1e-45, 3e38 and 19.8 are not float32 values).
 special = st.sampled_from(

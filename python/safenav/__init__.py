@@ -6,6 +6,7 @@ from typing import TYPE_CHECKING, Any
 
 from safenav._core import __version__
 from safenav.control import (
+    BODY_FOOTPRINT_M,
     CENTRE_FOOTPRINT_M,
     TERM_NAMES,
     WHEEL_FOOTPRINT_M,
@@ -28,6 +29,7 @@ from safenav.errors import (
 )
 
 __all__ = [
+    "BODY_FOOTPRINT_M",
     "CENTRE_FOOTPRINT_M",
     "LAYER_NAMES",
     "TERM_NAMES",
