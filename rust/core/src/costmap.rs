@@ -512,10 +512,7 @@ impl Sampler<'_> {
 /// Samples per block of `Sampler::accumulate_into`'s two loops.
 const CORNER_BLOCK: usize = 64;
 
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
-    "x86_64+avx2+fma"
-))]
+crate::simd::multiversion! {
 fn accumulate_kernel<'a>(
     sampler: &Sampler<'a>,
     xs: &[f32],
@@ -524,6 +521,7 @@ fn accumulate_kernel<'a>(
     track_lethal: f32,
 ) {
     sampler.accumulate::<true, true, true>(xs, ys, out, track_lethal);
+}
 }
 
 #[cfg(test)]

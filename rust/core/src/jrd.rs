@@ -32,8 +32,6 @@
 //! Both clamp the result at 0: the divergence is non-negative, and a rounding-level
 //! negative value would only confuse thresholds.
 
-use multiversion::multiversion;
-
 use crate::error::{ensure_finite, Error, Result};
 
 /// JRD of `num_members` diagonal Gaussians at each of `num_points` points.
@@ -176,7 +174,7 @@ pub(crate) fn jrd_soa_from_log_std(g: &SoaGaussians<'_>, scratch: &mut [f32], ou
     jrd_soa_kernel(g, scratch, out);
 }
 
-#[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+crate::simd::multiversion! {
 fn jrd_soa_kernel<'a>(g: &SoaGaussians<'a>, scratch: &mut [f32], out: &mut [f32]) {
     let n = out.len();
     let e = g.num_members;
@@ -282,6 +280,7 @@ fn jrd_soa_kernel<'a>(g: &SoaGaussians<'a>, scratch: &mut [f32], out: &mut [f32]
     for ((o, &m), &total) in out.iter_mut().zip(&*max).zip(&*sum) {
         *o = (-(m + ln_f32(total / e2))).max(0.0);
     }
+}
 }
 
 /// `exp(x)` in `f32` (Cephes `expf` polynomial, ~1 ulp on the core range), written with

@@ -4,6 +4,7 @@
 //! - [`dynamics`]: the models it rolls out (kinematic bicycle, PENN ensemble).
 //! - [`jrd`]: closed-form Jensen-Renyi divergence of an ensemble.
 //! - [`costmap`]: named BEV cost layers on one regular grid.
+//! - [`simd`]: the one runtime choice of CPU path for every hot kernel (`SAFENAV_SIMD`).
 
 pub mod costmap;
 pub mod dynamics;
@@ -13,5 +14,6 @@ pub mod jrd;
 pub mod mppi;
 pub mod pillars;
 pub mod rng;
+pub mod simd;
 
 pub use error::{Error, Result};

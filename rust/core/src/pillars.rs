@@ -329,14 +329,11 @@ impl Geometry {
     }
 }
 
+crate::simd::multiversion! {
 /// The point-wise half of step 1, branch-free so that it vectorises (the AoS input is
 /// de-interleaved in registers): on the OS1 sweep this loop was a third of the time
 /// as scalar branches. `floor(u)` is in `[0, cols)` exactly when `u` is, and then
 /// the truncating cast is the floor; NaN fails every comparison.
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma",
-    "x86_64+avx2+fma",
-))]
 fn cell_ids_kernel(
     g: &Geometry,
     points: &[[f32; POINT_DIM]],
@@ -367,6 +364,7 @@ fn cell_ids_kernel(
         outside += u32::from(finite & !inside);
     }
     (non_finite as usize, outside as usize)
+}
 }
 
 fn run(

@@ -265,14 +265,11 @@ mod tests {
     }
 }
 
+crate::simd::multiversion! {
 /// Standard normals for samples `first_sample..first_sample + z0.len()` at `step`:
 /// one Philox block per (step, sample, iteration), two Box-Muller normals from it.
 /// A straight loop over lanes so it vectorises (the scalar version costs as much as
 /// a whole kinematic rollout).
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma",
-    "x86_64+avx2+fma",
-))]
 pub fn fill_normal_pairs(
     key: [u32; 2],
     iteration: u64,
@@ -284,4 +281,5 @@ pub fn fill_normal_pairs(
     for (k, (a, b)) in z0.iter_mut().zip(z1.iter_mut()).enumerate() {
         (*a, *b) = normal_pair_at(key, iteration, step, first_sample.wrapping_add(k as u32));
     }
+}
 }

@@ -50,8 +50,6 @@
 //! Single thread, 1024 samples x 30 steps x 5 members of 20-40-80-120-40-6: ~43 ms
 //! (~130 GFLOP/s) on one Sapphire Rapids core (`benches/ensemble.rs`).
 
-use multiversion::multiversion;
-
 use super::{Dynamics, RolloutChunk, RolloutStart, ACTION_DIM, STATE_DIM, VX, X, Y, YAW};
 use crate::error::{ensure_finite, Error, Result};
 use crate::jrd::{exp_f32, jrd_soa_from_log_std, jrd_soa_scratch_len, SoaGaussians};
@@ -504,14 +502,21 @@ fn dense_block(
     assert!(layer.in_dim >= 1 && layer.out_dim >= 1);
     assert!(x.len() >= (layer.in_dim - 1) * x_row + width);
     assert!(y.len() >= (layer.out_dim - 1) * y_row + width);
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU has AVX-512F, and the asserts above are exactly the bounds
-        // the kernel relies on.
-        unsafe { avx512::dense_block(layer, x, x_row, y, y_row, width) };
-        return;
+    match crate::simd::path() {
+        #[cfg(target_arch = "x86_64")]
+        crate::simd::Path::Avx512 => {
+            // SAFETY: `simd::path()` returns only paths the CPU supports (AVX-512F
+            // included), and the asserts above are exactly the bounds the kernel
+            // relies on.
+            unsafe { avx512::dense_block(layer, x, x_row, y, y_row, width) }
+        }
+        #[cfg(target_arch = "x86_64")]
+        crate::simd::Path::Avx2 => {
+            // SAFETY: as above, with AVX2 and FMA.
+            unsafe { avx2::dense_block(layer, x, x_row, y, y_row, width) }
+        }
+        _ => dense_block_portable(layer, x, x_row, y, y_row, width),
     }
-    dense_block_portable(layer, x, x_row, y, y_row, width);
 }
 
 /// Explicit AVX-512 kernel: LLVM's auto-vectoriser picks gathers for some tile shapes
@@ -637,8 +642,152 @@ mod avx512 {
     }
 }
 
+/// Explicit AVX2+FMA kernel. Sixteen 256-bit registers leave room for a 5 or 6 x 16
+/// accumulator tile (10-12 registers, enough independent FMA chains to cover the FMA
+/// latency at two per cycle) plus the two input vectors and one broadcast weight;
+/// the auto-vectorised portable tile, compiled for AVX2, reloads and spills. Row
+/// tiles are the outer loop so a tile's weights stay in L1 across the block's
+/// column tiles.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::{
+        __m256, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_max_ps,
+        _mm256_setzero_ps, _mm256_storeu_ps,
+    };
+
+    use super::{activate, Act, Layer, LANES};
+
+    /// f32 lanes of one register.
+    const V: usize = 8;
+
+    struct Ptrs {
+        w: *const f32,
+        b: *const f32,
+        x: *const f32,
+        y: *mut f32,
+        in_dim: usize,
+        out_dim: usize,
+        x_row: usize,
+        y_row: usize,
+        act: Act,
+        width: usize,
+    }
+
+    /// # Safety
+    /// The CPU supports AVX2 and FMA and the bounds asserted in `super::dense_block`
+    /// hold.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn dense_block(
+        layer: Layer<'_>,
+        x: &[f32],
+        x_row: usize,
+        y: &mut [f32],
+        y_row: usize,
+        width: usize,
+    ) {
+        let p = Ptrs {
+            w: layer.weight.as_ptr(),
+            b: layer.bias.as_ptr(),
+            x: x.as_ptr(),
+            y: y.as_mut_ptr(),
+            in_dim: layer.in_dim,
+            out_dim: layer.out_dim,
+            x_row,
+            y_row,
+            act: layer.act,
+            width,
+        };
+        let mut o0 = 0;
+        // Six rows where they divide the outputs (120, 6 in Kim et al.'s net), else
+        // five (40, 80); the rest in narrower tiles.
+        if p.out_dim.is_multiple_of(6) {
+            while o0 + 6 <= p.out_dim {
+                columns::<6, 2>(&p, o0);
+                o0 += 6;
+            }
+        } else {
+            while o0 + 5 <= p.out_dim {
+                columns::<5, 2>(&p, o0);
+                o0 += 5;
+            }
+        }
+        let wide = p.width.is_multiple_of(4 * V);
+        match (p.out_dim - o0, wide) {
+            (0, _) => {}
+            (1, true) => columns::<1, 4>(&p, o0),
+            (2, true) => columns::<2, 4>(&p, o0),
+            (1, false) => columns::<1, 2>(&p, o0),
+            (2, false) => columns::<2, 2>(&p, o0),
+            (3, _) => columns::<3, 2>(&p, o0),
+            (4, _) => columns::<4, 2>(&p, o0),
+            (5, _) => columns::<5, 2>(&p, o0),
+            _ => unreachable!("at most 5 rows remain"),
+        }
+    }
+
+    /// Rows `o0..o0 + R` for every column tile of `C * V` samples; `width` is a
+    /// multiple of `C * V` (`LANES` = 2 V, and 4 V when `C = 4` is chosen).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn columns<const R: usize, const C: usize>(p: &Ptrs, o0: usize) {
+        debug_assert!(p.width.is_multiple_of(C * V) && LANES.is_multiple_of(V));
+        let mut s0 = 0;
+        while s0 < p.width {
+            tile::<R, C>(p, o0, s0);
+            s0 += C * V;
+        }
+    }
+
+    /// Output rows `o0..o0 + R` for samples `s0..s0 + C * V`: for each, the FMA chain
+    /// over the inputs in order from the bias, as every path computes it.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn tile<const R: usize, const C: usize>(p: &Ptrs, o0: usize, s0: usize) {
+        let mut acc: [[__m256; C]; R] = [[_mm256_setzero_ps(); C]; R];
+        for (r, acc_r) in acc.iter_mut().enumerate() {
+            let b = _mm256_broadcast_ss(&*p.b.add(o0 + r));
+            for a in acc_r.iter_mut() {
+                *a = b;
+            }
+        }
+        let mut xp = p.x.add(s0);
+        let mut wp = p.w.add(o0);
+        for _ in 0..p.in_dim {
+            let mut xv: [__m256; C] = [_mm256_setzero_ps(); C];
+            for (c, v) in xv.iter_mut().enumerate() {
+                *v = _mm256_loadu_ps(xp.add(c * V));
+            }
+            for (r, acc_r) in acc.iter_mut().enumerate() {
+                let w = _mm256_broadcast_ss(&*wp.add(r));
+                for (a, &xc) in acc_r.iter_mut().zip(&xv) {
+                    *a = _mm256_fmadd_ps(w, xc, *a);
+                }
+            }
+            xp = xp.add(p.x_row);
+            wp = wp.add(p.out_dim);
+        }
+        let zero = _mm256_setzero_ps();
+        for (r, acc_r) in acc.iter().enumerate() {
+            let yr = p.y.add((o0 + r) * p.y_row + s0);
+            for (c, &a) in acc_r.iter().enumerate() {
+                let v = if p.act == Act::Relu {
+                    _mm256_max_ps(a, zero)
+                } else {
+                    a
+                };
+                _mm256_storeu_ps(yr.add(c * V), v);
+            }
+            if matches!(p.act, Act::Silu | Act::Tanh) {
+                for l in 0..C * V {
+                    *yr.add(l) = activate(p.act, *yr.add(l));
+                }
+            }
+        }
+    }
+}
+
+crate::simd::multiversion! {
 /// Portable version of [`dense_block`] (an AVX2+FMA clone or the baseline).
-#[multiversion(targets("x86_64+avx2+fma"))]
 fn dense_block_portable<'a>(
     layer: Layer<'a>,
     x: &[f32],
@@ -657,6 +806,7 @@ fn dense_block_portable<'a>(
             tile_portable::<1>(&layer, x, x_row, y, y_row, o, s0);
         }
     }
+}
 }
 
 /// `R` output rows x [`LANES`] samples from sample `s0`, by value so LLVM keeps the
@@ -692,12 +842,12 @@ fn tile_portable<const R: usize>(
     }
 }
 
+crate::simd::multiversion! {
 /// One layer for a single sample, column 0 of `x` / `y` (row strides `x_row`, `y_row`):
 /// vectorised over outputs instead of samples, where a [`LANES`]-wide block would
 /// waste all but one lane (the controller's serial rollout of its optimal sequence).
 /// Each output is the same chain `fma(w_i, x_i, ...)` over `i` in order from the bias
 /// as in [`dense_block`], so it is bit-identical to that sample's column there.
-#[multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2+fma"))]
 fn dense_single<'a>(layer: Layer<'a>, x: &[f32], x_row: usize, y: &mut [f32], y_row: usize) {
     // Wide tiles first: each tile's accumulators form independent FMA chains.
     let mut o0 = 0;
@@ -720,6 +870,7 @@ fn dense_single<'a>(layer: Layer<'a>, x: &[f32], x_row: usize, y: &mut [f32], y_
     for o in o0..layer.out_dim {
         single_tile::<1>(&layer, x, x_row, y, y_row, o);
     }
+}
 }
 
 /// Outputs `o0..o0 + W` of [`dense_single`], accumulators by value (in registers).
@@ -1164,16 +1315,27 @@ mod tests {
         }
     }
 
+    /// Every CPU path (`simd`) of the dense kernels against the portable one, bit
+    /// for bit: each output is the same FMA chain whatever the tile shape. The
+    /// shapes cover 5- and 6-row tiles, every remainder of rows and the widths.
     #[test]
     fn kernels_agree_bit_for_bit() {
         for (act, i, o, width) in [
             (Act::Relu, 20, 40, 64),
             (Act::Identity, 40, 6, 48),
+            (Act::Identity, 40, 6, 64),
             (Act::Silu, 7, 13, 16),
             (Act::Tanh, 33, 17, 32),
             (Act::Relu, 40, 120, 16),
+            (Act::Relu, 80, 120, 64),
             (Act::Identity, 80, 25, 16),
             (Act::Relu, 20, 127, 16),
+            (Act::Relu, 20, 41, 64),
+            (Act::Silu, 20, 42, 32),
+            (Act::Relu, 9, 44, 64),
+            (Act::Tanh, 9, 7, 32),
+            (Act::Relu, 3, 3, 48),
+            (Act::Relu, 1, 1, 16),
         ] {
             let weight = values(1, i * o, 1.0);
             let bias = values(2, o, 1.0);
@@ -1185,18 +1347,61 @@ mod tests {
                 out_dim: o,
                 act,
             };
-            let (mut fast, mut portable) = (vec![0.0; o * width], vec![0.0; o * width]);
-            dense_block(layer, &x, width, &mut fast, width, width);
+            let mut portable = vec![0.0; o * width];
             dense_block_portable(layer, &x, width, &mut portable, width, width);
-            assert_eq!(fast, portable, "{act:?}");
-            let mut single = vec![f32::NAN; o * width];
-            dense_single(layer, &x, width, &mut single, width);
-            for r in 0..o {
+            let mut reference = vec![0.0; o * width];
+            crate::simd::with_path(crate::simd::Path::Portable, || {
+                dense_block(layer, &x, width, &mut reference, width, width)
+            });
+            assert_eq!(reference, portable, "{act:?}");
+            for path in crate::simd::supported_paths() {
+                let mut fast = vec![f32::NAN; o * width];
+                crate::simd::with_path(path, || {
+                    dense_block(layer, &x, width, &mut fast, width, width)
+                });
+                let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
                 assert_eq!(
-                    single[r * width].to_bits(),
-                    fast[r * width].to_bits(),
-                    "{act:?} row {r}"
+                    bits(&fast),
+                    bits(&portable),
+                    "{path} {act:?} {i}x{o} w{width}"
                 );
+                let mut single = vec![f32::NAN; o * width];
+                crate::simd::with_path(path, || dense_single(layer, &x, width, &mut single, width));
+                for r in 0..o {
+                    assert_eq!(
+                        single[r * width].to_bits(),
+                        portable[r * width].to_bits(),
+                        "{path} {act:?} row {r}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// A whole rollout (input normalisation, network, JRD, integration) gives the
+    /// same bits on every CPU path.
+    #[test]
+    fn rollouts_agree_across_cpu_paths() {
+        for (act, prop) in [
+            (Activation::Relu, Propagation::Mean),
+            (Activation::Silu, Propagation::RandomMemberPerStep),
+            (Activation::Tanh, Propagation::FixedMemberPerSample),
+        ] {
+            let model = random_model(5, 3, act, prop, &[40, 80, 120, 40], 17);
+            let (n, horizon) = (100, 6);
+            let controls = controls_for(0, n, horizon);
+            let run = |path| {
+                crate::simd::with_path(path, || {
+                    run_rollout(&model, &start(), &controls, n, horizon, 0)
+                })
+                .expect("supported path")
+            };
+            let (want_states, want_d) = run(crate::simd::Path::Portable);
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            for path in crate::simd::supported_paths() {
+                let (states, d) = run(path);
+                assert_eq!(bits(&states), bits(&want_states), "{path} {act:?}");
+                assert_eq!(bits(&d), bits(&want_d), "{path} {act:?}");
             }
         }
     }

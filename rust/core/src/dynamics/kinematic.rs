@@ -91,10 +91,7 @@ impl KinematicBicycle {
     }
 }
 
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
-    "x86_64+avx2+fma",
-))]
+crate::simd::multiversion! {
 fn rollout_kernel<'a>(
     model: &KinematicBicycle,
     dt_secs: f32,
@@ -115,6 +112,7 @@ fn rollout_kernel<'a>(
             (false, false) => model.step::<false, false>(state, control, next, n, dt_secs),
         }
     }
+}
 }
 
 impl KinematicBicycle {

@@ -234,13 +234,10 @@ pub(super) fn evaluate_chunk(ctx: &CostContext<'_>, chunk: &mut ChunkBuffers) {
     }
 }
 
+crate::simd::multiversion! {
 /// All steps of one chunk: per step, separate passes over the samples (heading
 /// trigonometry, footprint points, costmap gathers, state terms, path tracking),
 /// each a straight loop that vectorises; one multiversioned call per chunk.
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
-    "x86_64+avx2+fma"
-))]
 fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut ChunkBuffers) {
     let n = chunk.num_samples;
     let horizon = chunk.horizon_steps;
@@ -349,7 +346,9 @@ fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut Chunk
         }
     }
 }
+}
 
+crate::simd::multiversion! {
 /// After a cost pass over the combined plane (whose total sits in the `stable`
 /// row): writes the exact `track` and `stable` terms of the samples with weight
 /// above `min_weight` into their rows, from the separate layers, for the per-term
@@ -358,10 +357,6 @@ fn cost_kernel<'a>(ctx: &CostContext<'a>, settings: &Settings, chunk: &mut Chunk
 /// fraction of its own weight from `track` to `stable`. Few samples pass, so each is
 /// done alone, its steps as the vector lanes; the passes and operations are those
 /// of the layered cost kernel, so each term has the bits that kernel gives.
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
-    "x86_64+avx2+fma"
-))]
 pub(super) fn split_map_terms<'a>(
     ctx: &CostContext<'a>,
     chunk: &mut ChunkBuffers,
@@ -414,6 +409,7 @@ pub(super) fn split_map_terms<'a>(
         chunk.terms[TRACK * n + k] = track_term;
         chunk.terms[STABLE * n + k] = stable_term;
     }
+}
 }
 
 /// Poses of a batch at one step: `(xs[k], ys[k])` and heading `yaws[k]`.
@@ -701,6 +697,46 @@ mod tests {
                 assert_eq!(bits(one.costs()), bits(two.costs()));
                 assert_eq!(bits(one.weights()), bits(two.weights()));
                 state = a.optimal_trajectory[1];
+            }
+        }
+    }
+
+    /// Every CPU path (`simd`) gives the portable path's commands, costs and
+    /// weights bit for bit (sampling, rollout, cost and update kernels all run the
+    /// same operations in the same order), on the layers and on the combined plane,
+    /// and for 2 threads as for 1.
+    #[test]
+    fn commands_agree_across_cpu_paths() {
+        use crate::simd::{supported_paths, with_path, Path};
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for (footprint, lethal) in [
+            (&WHEEL_FOOTPRINT_M[..], None),
+            (&[[1.35f32, 0.0]][..], Some(1e9f32)),
+        ] {
+            let run = |path: Path, threads: usize| {
+                with_path(path, || {
+                    let mut ctrl = controller_with(threads, footprint, lethal);
+                    let mut state = [0.0f32, 0.0, 0.1, 4.0, 0.0, 0.0];
+                    let mut out = Vec::new();
+                    for _ in 0..3 {
+                        let info = ctrl.command(&state).unwrap();
+                        out.push((
+                            info.command.map(f32::to_bits),
+                            info.term_costs.map(f32::to_bits),
+                            bits(ctrl.costs()),
+                            bits(ctrl.weights()),
+                        ));
+                        state = info.optimal_trajectory[1];
+                    }
+                    out
+                })
+                .expect("supported path")
+            };
+            let want = run(Path::Portable, 1);
+            for path in supported_paths() {
+                for threads in [1, 2] {
+                    assert!(run(path, threads) == want, "{path}, {threads} threads");
+                }
             }
         }
     }

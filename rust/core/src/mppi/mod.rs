@@ -325,7 +325,8 @@ impl Controller {
         // there: each `install` from outside the pool costs two cross-thread
         // wake-ups (tens of microseconds in a VM), one install per command does.
         let pool = Arc::clone(&self.pool);
-        pool.install(|| self.iterate(state, begin))
+        let path = crate::simd::path();
+        pool.install(|| crate::simd::in_path(path, || self.iterate(state, begin)))
     }
 
     /// The body of `command` (on a pool worker) for a validated `state`.
@@ -609,11 +610,15 @@ fn for_each_parallel<T: Send>(items: &mut [T], work: impl Fn(&mut T) + Sync) {
     let total = items.len();
     let queue = Mutex::new(items.iter_mut());
     let done = AtomicUsize::new(0);
-    let run = || loop {
-        let next = queue.lock().unwrap_or_else(|e| e.into_inner()).next();
-        let Some(item) = next else { break };
-        work(item);
-        done.fetch_add(1, Ordering::Release);
+    // Every worker runs the kernels on the caller's CPU path (`simd::with_path`).
+    let path = crate::simd::path();
+    let run = || {
+        crate::simd::in_path(path, || loop {
+            let next = queue.lock().unwrap_or_else(|e| e.into_inner()).next();
+            let Some(item) = next else { break };
+            work(item);
+            done.fetch_add(1, Ordering::Release);
+        })
     };
     rayon::scope(|s| {
         for _ in 1..rayon::current_num_threads() {
@@ -633,13 +638,13 @@ fn write_controls(chunk: &mut ChunkBuffers, sequence: &[[f32; ACTION_DIM]]) {
     }
 }
 
+crate::simd::multiversion! {
 /// `sum_k w_k v_k[t][a]` and `sum_k w_k term_k` over the samples with `w_k > 0` of
 /// one chunk, each row summed as in [`row_sums`], `ROWS` rows at a time so that
 /// their additions overlap. Most weights underflow to exactly 0 (in the benches
 /// ~95%), so a chunk with few positive weights sums just those samples instead, in
 /// the same lanes and order: skipping a sample is the same as adding its `-0.0`.
 /// The order of additions is fixed by the code, so every clone agrees.
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2+fma"))]
 fn weighted_sums(chunk: &ChunkBuffers, weights: &[f32]) -> (Vec<f64>, [f64; NUM_TERMS]) {
     let n = chunk.num_samples;
     let weights = &weights[..n];
@@ -668,6 +673,7 @@ fn weighted_sums(chunk: &ChunkBuffers, weights: &[f32]) -> (Vec<f64>, [f64; NUM_
     }
     let rows: [&[f32]; NUM_TERMS] = std::array::from_fn(|term| &chunk.terms[term * n..][..n]);
     (sums, row_sums(rows, weights))
+}
 }
 
 /// A chunk sums only its positive-weight samples when they are at most one in

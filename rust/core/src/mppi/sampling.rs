@@ -42,10 +42,7 @@ pub(super) fn sample_chunk(ctx: &SamplingContext<'_>, chunk: &mut ChunkBuffers) 
     );
 }
 
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma",
-    "x86_64+avx2+fma",
-))]
+crate::simd::multiversion! {
 fn sample_kernel<'a>(
     ctx: &SamplingContext<'a>,
     first: usize,
@@ -110,6 +107,7 @@ fn sample_kernel<'a>(
             ),
         }
     }
+}
 }
 
 /// Per-step constants of the sampling recipe.
