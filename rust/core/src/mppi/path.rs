@@ -305,9 +305,43 @@ impl ReferencePath {
         distance_sq_m2: &mut [f32],
         unresolved: &mut [bool],
     ) -> u32 {
-        let [x0, x1, x2, x3, x4] = &mut window.px;
-        let [y0, y1, y2, y3, y4] = &mut window.py;
-        let [i0, i1, i2, i3] = &mut window.inv;
+        #[cfg(target_arch = "x86_64")]
+        if crate::simd::path() == crate::simd::Path::Avx2 {
+            // SAFETY: the path is only selected on CPUs with AVX2 and FMA.
+            return unsafe {
+                avx2::track_window::<REFINE>(
+                    self,
+                    xs,
+                    ys,
+                    hints,
+                    window,
+                    distance_sq_m2,
+                    unresolved,
+                )
+            };
+        }
+        self.track_window_portable::<REFINE>(xs, ys, hints, window, distance_sq_m2, unresolved, 0)
+    }
+
+    /// [`Self::track_window`] on samples `from..` (as the auto-vectorised loop).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn track_window_portable<const REFINE: bool>(
+        &self,
+        xs: &[f32],
+        ys: &[f32],
+        hints: &mut [u32],
+        window: &mut TrackWindow,
+        distance_sq_m2: &mut [f32],
+        unresolved: &mut [bool],
+        from: usize,
+    ) -> u32 {
+        let n = xs.len();
+        let [x0, x1, x2, x3, x4] = window.px.each_mut().map(|v| &mut v[from..n]);
+        let [y0, y1, y2, y3, y4] = window.py.each_mut().map(|v| &mut v[from..n]);
+        let [i0, i1, i2, i3] = window.inv.each_mut().map(|v| &mut v[from..n]);
+        let (xs, ys, hints) = (&xs[from..], &ys[from..n], &mut hints[from..n]);
+        let (distance_sq_m2, unresolved) = (&mut distance_sq_m2[from..n], &mut unresolved[from..n]);
         self.track_lanes::<REFINE>(
             xs,
             ys,
@@ -326,7 +360,7 @@ impl ReferencePath {
             i1,
             i2,
             i3,
-            &mut window.forward,
+            &mut window.forward[from..n],
             distance_sq_m2,
             unresolved,
         )
@@ -522,6 +556,258 @@ impl ReferencePath {
             let s = clamp(fma(rx, dx, ry * dy) * inv[i], 0.0, 1.0);
             arc_m[k] = fma(s, len[i], arc[i]);
         }
+    }
+}
+
+/// Explicit AVX2 version of the batch tracker's loop. LLVM emits gathers for AVX2
+/// only on CPUs it tunes as having fast ones (not x86-64-v3 in general, nor Zen 3
+/// even with `-C target-cpu=native`), so the auto-vectorised loop compiles to
+/// scalar code with data-dependent branches there: most of the kinematic
+/// controller's cost pass on an AVX2 CPU. This is the same loop eight samples at a
+/// time, with the same operations (FMAs included) and selects, so it gives the
+/// portable loop's bits; the last `n % 8` samples run through the portable loop.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::{
+        __m128i, __m256, __m256i, _mm256_add_epi32, _mm256_and_ps, _mm256_and_si256,
+        _mm256_andnot_ps, _mm256_blendv_ps, _mm256_castps_si256, _mm256_castsi256_ps,
+        _mm256_castsi256_si128, _mm256_cmp_ps, _mm256_cmpeq_epi32, _mm256_cvtepu8_epi32,
+        _mm256_extracti128_si256, _mm256_fmadd_ps, _mm256_fmsub_ps, _mm256_i32gather_ps,
+        _mm256_loadu_ps, _mm256_loadu_si256, _mm256_mask_i32gather_ps, _mm256_max_epu32,
+        _mm256_max_ps, _mm256_min_epu32, _mm256_min_ps, _mm256_movemask_ps, _mm256_mul_ps,
+        _mm256_or_ps, _mm256_set1_epi32, _mm256_set1_ps, _mm256_setzero_ps, _mm256_storeu_ps,
+        _mm256_storeu_si256, _mm256_sub_epi32, _mm256_sub_ps, _mm256_xor_ps, _mm_loadl_epi64,
+        _mm_packs_epi32, _mm_packus_epi16, _mm_storel_epi64, _CMP_LE_OQ, _CMP_LT_OQ,
+    };
+
+    use super::{ReferencePath, TrackWindow, MAX_POINTS};
+
+    const V: usize = 8;
+
+    /// `if m { a } else { b }` per lane (`m` all ones or zero).
+    #[inline(always)]
+    unsafe fn select(m: __m256, a: __m256, b: __m256) -> __m256 {
+        _mm256_blendv_ps(b, a, m)
+    }
+
+    #[inline(always)]
+    unsafe fn select_i(m: __m256, a: __m256i, b: __m256i) -> __m256i {
+        _mm256_castps_si256(select(m, _mm256_castsi256_ps(a), _mm256_castsi256_ps(b)))
+    }
+
+    /// `super::distance_sq_to`, lane-wise, the same operations.
+    #[inline(always)]
+    unsafe fn distance_sq(
+        a: (__m256, __m256),
+        b: (__m256, __m256),
+        inv_len_sq: __m256,
+        x: __m256,
+        y: __m256,
+    ) -> __m256 {
+        let (dx, dy) = (_mm256_sub_ps(b.0, a.0), _mm256_sub_ps(b.1, a.1));
+        let (rx, ry) = (_mm256_sub_ps(x, a.0), _mm256_sub_ps(y, a.1));
+        let s = _mm256_mul_ps(_mm256_fmadd_ps(rx, dx, _mm256_mul_ps(ry, dy)), inv_len_sq);
+        // `fastmath::clamp(s, 0, 1)`: `max_ps(lo, s)` is `lo > s ? lo : s` and
+        // `min_ps(hi, s)` is `hi < s ? hi : s`, NaN and signed zeros alike.
+        let s = _mm256_min_ps(_mm256_set1_ps(1.0), _mm256_max_ps(_mm256_setzero_ps(), s));
+        let (px, py) = (_mm256_fmsub_ps(s, dx, rx), _mm256_fmsub_ps(s, dy, ry));
+        _mm256_fmadd_ps(px, px, _mm256_mul_ps(py, py))
+    }
+
+    /// Eight bools as a lane mask.
+    #[inline(always)]
+    unsafe fn load_bools(p: *const bool) -> __m256 {
+        let bytes = _mm_loadl_epi64(p.cast::<__m128i>());
+        let wide = _mm256_cvtepu8_epi32(bytes);
+        let zero = _mm256_castps_si256(_mm256_setzero_ps());
+        _mm256_xor_ps(
+            _mm256_castsi256_ps(_mm256_cmpeq_epi32(wide, zero)),
+            _mm256_castsi256_ps(_mm256_set1_epi32(-1)),
+        )
+    }
+
+    /// A lane mask as eight bools (0 or 1).
+    #[inline(always)]
+    unsafe fn store_bools(p: *mut bool, m: __m256) {
+        let ones = _mm256_and_si256(_mm256_castps_si256(m), _mm256_set1_epi32(1));
+        let (lo, hi) = (
+            _mm256_castsi256_si128(ones),
+            _mm256_extracti128_si256::<1>(ones),
+        );
+        let words = _mm_packs_epi32(lo, hi);
+        _mm_storel_epi64(p.cast::<__m128i>(), _mm_packus_epi16(words, words));
+    }
+
+    /// `super::ReferencePath::track_window` for AVX2 CPUs.
+    ///
+    /// # Safety
+    /// The CPU supports AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn track_window<const REFINE: bool>(
+        path: &ReferencePath,
+        xs: &[f32],
+        ys: &[f32],
+        hints: &mut [u32],
+        window: &mut TrackWindow,
+        distance_sq_m2: &mut [f32],
+        unresolved: &mut [bool],
+    ) -> u32 {
+        let n = xs.len();
+        // The same bounds the portable loop slices to; every pointer below reads
+        // or writes lanes `k..k + 8` with `k + 8 <= n`.
+        assert!(ys.len() >= n && hints.len() >= n && distance_sq_m2.len() >= n);
+        assert!(unresolved.len() >= n && window.forward.len() >= n);
+        assert!(window
+            .px
+            .iter()
+            .chain(&window.py)
+            .chain(&window.inv)
+            .all(|v| v.len() >= n));
+        let lanes = &path.lanes;
+        let m = lanes.inv_len_sq.len();
+        assert!(m > 0 && m <= MAX_POINTS);
+        let last = (m - 1) as u32;
+        // Gather indices are clamped to these, as in the portable `point`/`inv_at`.
+        assert!(lanes.point_x.len() > last as usize + 4 && lanes.point_y.len() > last as usize + 4);
+        let (px, py, inv) = (
+            lanes.point_x.as_ptr(),
+            lanes.point_y.as_ptr(),
+            lanes.inv_len_sq.as_ptr(),
+        );
+        let last_v = _mm256_set1_epi32(last as i32);
+        let last4_v = _mm256_set1_epi32((last + 4) as i32);
+        let low31 = _mm256_set1_epi32(0x7FFF_FFFF);
+        let one = _mm256_set1_epi32(1);
+        let zero_i = _mm256_castps_si256(_mm256_setzero_ps());
+        let all = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+        let zero = _mm256_setzero_ps();
+        let add = |a: __m256i, b: i32| _mm256_add_epi32(a, _mm256_set1_epi32(b));
+        let point_index = |i: __m256i| _mm256_min_epu32(_mm256_and_si256(i, low31), last4_v);
+        let inv_index = |i: __m256i| _mm256_min_epu32(_mm256_and_si256(i, low31), last_v);
+        let point = |i: __m256i| {
+            let i = point_index(i);
+            (
+                _mm256_i32gather_ps::<4>(px, i),
+                _mm256_i32gather_ps::<4>(py, i),
+            )
+        };
+        let inv_at = |i: __m256i| _mm256_i32gather_ps::<4>(inv, inv_index(i));
+        let w = window;
+        let (wx, wy, wi) = (
+            w.px.each_mut().map(|v| v.as_mut_ptr()),
+            w.py.each_mut().map(|v| v.as_mut_ptr()),
+            w.inv.each_mut().map(|v| v.as_mut_ptr()),
+        );
+        let forward_open = w.forward.as_mut_ptr();
+        let mut count = 0u32;
+        let full = n - n % V;
+        let mut k = 0;
+        while k < full {
+            let x = _mm256_loadu_ps(xs.as_ptr().add(k));
+            let y = _mm256_loadu_ps(ys.as_ptr().add(k));
+            let hint = _mm256_loadu_si256(hints.as_ptr().add(k).cast::<__m256i>());
+            let h = _mm256_min_epu32(hint, last_v);
+            let old_p: [(__m256, __m256); 5] = std::array::from_fn(|j| {
+                (_mm256_loadu_ps(wx[j].add(k)), _mm256_loadu_ps(wy[j].add(k)))
+            });
+            let old_q: [__m256; 4] = std::array::from_fn(|j| _mm256_loadu_ps(wi[j].add(k)));
+            let was_forward = load_bools(forward_open.add(k));
+            let active = if REFINE {
+                load_bools(unresolved.as_ptr().add(k))
+            } else {
+                all
+            };
+            let before = _mm256_sub_epi32(_mm256_max_epu32(h, one), one);
+            let (p, q) = if REFINE {
+                let (f2, f3) = (point(add(h, 2)), point(add(h, 3)));
+                let (fi1, fi2) = (inv_at(add(h, 1)), inv_at(add(h, 2)));
+                let (b0, bi0) = (point(before), inv_at(before));
+                let sel = |a: (__m256, __m256), b: (__m256, __m256)| {
+                    (select(was_forward, a.0, b.0), select(was_forward, a.1, b.1))
+                };
+                (
+                    [
+                        sel(old_p[2], b0),
+                        sel(old_p[3], old_p[0]),
+                        sel(old_p[4], old_p[1]),
+                        sel(f2, old_p[2]),
+                        sel(f3, old_p[3]),
+                    ],
+                    [
+                        select(was_forward, old_q[2], bi0),
+                        select(was_forward, old_q[3], old_q[0]),
+                        select(was_forward, fi1, old_q[1]),
+                        select(was_forward, fi2, old_q[2]),
+                    ],
+                )
+            } else {
+                (old_p, old_q)
+            };
+            let d0 = distance_sq(p[1], p[2], q[1], x, y);
+            let next = _mm256_min_epu32(add(h, 1), last_v);
+            let d1 = distance_sq(p[2], p[3], q[2], x, y);
+            let h_is_last = _mm256_castsi256_ps(_mm256_cmpeq_epi32(h, last_v));
+            let forward = _mm256_andnot_ps(h_is_last, _mm256_cmp_ps::<_CMP_LE_OQ>(d1, d0));
+            let third = select_i(forward, _mm256_min_epu32(add(h, 2), last_v), before);
+            let d3 = select(
+                forward,
+                distance_sq(p[3], p[4], q[3], x, y),
+                distance_sq(p[0], p[1], q[0], x, y),
+            );
+            let h_is_zero = _mm256_castsi256_ps(_mm256_cmpeq_epi32(h, zero_i));
+            let backward = _mm256_andnot_ps(
+                _mm256_or_ps(forward, h_is_zero),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(d3, d0),
+            );
+            let next_is_last = _mm256_castsi256_ps(_mm256_cmpeq_epi32(next, last_v));
+            let open = _mm256_or_ps(
+                _mm256_and_ps(
+                    _mm256_andnot_ps(next_is_last, forward),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(d3, d1),
+                ),
+                backward,
+            );
+            let segment = select_i(open, third, select_i(forward, next, h));
+            let d = select(open, d3, select(forward, d1, d0));
+            let ahead = _mm256_andnot_ps(open, forward);
+            let g4 = point_index(add(h, 4));
+            let gx = _mm256_mask_i32gather_ps::<4>(zero, px, g4, ahead);
+            let gy = _mm256_mask_i32gather_ps::<4>(zero, py, g4, ahead);
+            let gi = _mm256_mask_i32gather_ps::<4>(zero, inv, inv_index(add(h, 3)), ahead);
+            let shifted_p = [p[1], p[2], p[3], p[4], (gx, gy)];
+            let shifted_q = [q[1], q[2], q[3], gi];
+            for j in 0..5 {
+                let sx = select(ahead, shifted_p[j].0, p[j].0);
+                let sy = select(ahead, shifted_p[j].1, p[j].1);
+                _mm256_storeu_ps(wx[j].add(k), select(active, sx, old_p[j].0));
+                _mm256_storeu_ps(wy[j].add(k), select(active, sy, old_p[j].1));
+            }
+            for j in 0..4 {
+                let sq = select(ahead, shifted_q[j], q[j]);
+                _mm256_storeu_ps(wi[j].add(k), select(active, sq, old_q[j]));
+            }
+            let still_open = _mm256_and_ps(active, open);
+            _mm256_storeu_si256(
+                hints.as_mut_ptr().add(k).cast::<__m256i>(),
+                select_i(active, segment, hint),
+            );
+            let old_d = _mm256_loadu_ps(distance_sq_m2.as_ptr().add(k));
+            _mm256_storeu_ps(distance_sq_m2.as_mut_ptr().add(k), select(active, d, old_d));
+            store_bools(forward_open.add(k), select(active, forward, was_forward));
+            store_bools(unresolved.as_mut_ptr().add(k), still_open);
+            count += _mm256_movemask_ps(still_open).count_ones();
+            k += V;
+        }
+        count
+            + path.track_window_portable::<REFINE>(
+                xs,
+                ys,
+                hints,
+                w,
+                distance_sq_m2,
+                unresolved,
+                full,
+            )
     }
 }
 
