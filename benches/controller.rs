@@ -11,7 +11,10 @@
 //!   ReLU, history 4), all members + JRD at every step, same map and path.
 //!
 //! Each runs with all cores and with one thread (`.../1_thread`) so the scaling is
-//! read off one run. `SAFENAV_BENCH_CHECKPOINT`, if set, is ignored here: the
+//! read off one run. The CPU path the kernels take (`safenav_core::simd`,
+//! `SAFENAV_SIMD`) is printed first, and after each case the median per-phase
+//! times of its commands (`Timings`: sampling, rollout and cost in thread-ms summed
+//! over chunks, update and total wall-clock ms). `SAFENAV_BENCH_CHECKPOINT`, if set, is ignored here: the
 //! Python benchmark covers trained checkpoints.
 
 mod common;
@@ -23,7 +26,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use safenav_core::costmap::Costmap;
 use safenav_core::dynamics::{Dynamics, KinematicBicycle, Propagation};
 use safenav_core::mppi::config::WHEEL_FOOTPRINT_M;
-use safenav_core::mppi::{Controller, ControllerConfig, ReferencePath};
+use safenav_core::mppi::{Controller, ControllerConfig, ReferencePath, Timings};
 
 fn costmap() -> Costmap {
     let (rows, cols) = (200, 200);
@@ -85,7 +88,28 @@ fn controller(
     ctrl
 }
 
+/// Median of each `Timings` field over `commands` commands, in ms.
+fn print_phases(name: &str, ctrl: &mut Controller, state: &[f32; 6], commands: usize) {
+    let timings: Vec<Timings> = (0..commands)
+        .map(|_| ctrl.command(state).expect("valid state").timings)
+        .collect();
+    let median_ms = |field: fn(&Timings) -> f64| {
+        let mut values: Vec<f64> = timings.iter().map(field).collect();
+        values.sort_by(f64::total_cmp);
+        values[values.len() / 2] * 1e3
+    };
+    println!(
+        "phases {name}: sampling {:.3}, rollout {:.3}, cost {:.3} thread-ms; update {:.3}, total {:.3} ms (median of {commands})",
+        median_ms(|t| t.sampling_secs),
+        median_ms(|t| t.rollout_secs),
+        median_ms(|t| t.cost_secs),
+        median_ms(|t| t.update_secs),
+        median_ms(|t| t.total_secs),
+    );
+}
+
 fn bench(c: &mut Criterion) {
+    common::print_simd_path();
     let state = [0.0, 0.0, 0.0, 6.0, 0.0, 0.0];
     let mut group = c.benchmark_group("controller");
     group.sample_size(30);
@@ -130,8 +154,15 @@ fn bench(c: &mut Criterion) {
                 footprint,
                 spacing,
             );
-            group.bench_function(format!("{name}{suffix}"), |b| {
-                b.iter(|| black_box(ctrl.command(black_box(&state)).expect("valid state")))
+            let id = format!("{name}{suffix}");
+            let mut printed = false;
+            group.bench_function(&id, |b| {
+                b.iter(|| black_box(ctrl.command(black_box(&state)).expect("valid state")));
+                // Once per case that runs (a filter skips this closure), after warm-up.
+                if !printed {
+                    print_phases(&id, &mut ctrl, &state, 30);
+                    printed = true;
+                }
             });
         }
     }

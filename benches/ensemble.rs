@@ -48,6 +48,7 @@ fn run(
 }
 
 fn bench(c: &mut Criterion) {
+    common::print_simd_path();
     let model = model();
     let mut rng = 99u64;
     let steer = common::fill(&mut rng, SAMPLES * HORIZON, 0.4);

@@ -78,6 +78,12 @@ fn os1_sweep() -> Vec<f32> {
 }
 
 fn bench(c: &mut Criterion) {
+    let selection = safenav_core::simd::selection();
+    println!(
+        "simd path: {} (SAFENAV_SIMD={})",
+        selection.path,
+        selection.requested.as_deref().unwrap_or("unset")
+    );
     let points = os1_sweep();
     let config = PillarConfig::default();
     let p = pillarize(&points, &config).expect("valid sweep");

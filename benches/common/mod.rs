@@ -19,6 +19,16 @@ pub fn fill(state: &mut u64, len: usize, scale: f32) -> Vec<f32> {
         .collect()
 }
 
+/// Prints the CPU path the core's kernels take (`SAFENAV_SIMD`, `safenav_core::simd`).
+pub fn print_simd_path() {
+    let selection = safenav_core::simd::selection();
+    println!(
+        "simd path: {} (SAFENAV_SIMD={})",
+        selection.path,
+        selection.requested.as_deref().unwrap_or("unset")
+    );
+}
+
 /// Kim et al.'s PENN with random weights drawn from `seed`.
 pub fn kim_penn(seed: u64, propagation: Propagation) -> EnsembleModel {
     let mut rng = seed;
