@@ -5,6 +5,7 @@
 //! - [`jrd`]: closed-form Jensen-Renyi divergence of an ensemble.
 //! - [`costmap`]: named BEV cost layers on one regular grid.
 //! - [`pool`]: the fork-safe thread pools every parallel section runs on.
+//! - [`simd`]: the one runtime choice of CPU path for every hot kernel (`SAFENAV_SIMD`).
 
 pub mod costmap;
 pub mod dynamics;
@@ -15,5 +16,6 @@ pub mod mppi;
 pub mod pillars;
 pub mod pool;
 pub mod rng;
+pub mod simd;
 
 pub use error::{Error, Result};
