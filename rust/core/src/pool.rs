@@ -124,7 +124,7 @@ mod tests {
         assert!(Arc::ptr_eq(&a, &b), "one process, one pool");
         let sum: u64 = pool.install(|| (0..1000u64).into_par_iter().sum());
         assert_eq!(sum, 499_500);
-        assert_eq!(run(|| rayon::current_num_threads()), shared().num_threads());
+        assert_eq!(run(rayon::current_num_threads), shared().num_threads());
         assert!(ForkSafePool::new("test", 0).is_err());
     }
 
