@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import math
 from pathlib import Path
 
@@ -84,13 +85,12 @@ def test_the_navigator_reaches_the_goal_from_its_lidar_alone(
     def forbidden(*args: object, **kwargs: object) -> None:
         raise AssertionError("the navigator read the simulator's terrain")
 
-    monkeypatch.setattr(OffroadEnv, "terrain", property(forbidden))
-    import safenav.sim.drive
-
-    monkeypatch.setattr(safenav.sim.drive, "geometry_costmap", forbidden)
-    for name in ("heights_m", "height_at", "heights_at", "class_at", "normal_at"):
-        if hasattr(safenav._core.Terrain, name):
-            monkeypatch.setattr(safenav._core.Terrain, name, forbidden, raising=False)
+    # The simulator keeps its terrain in Rust; every way Python reads it raises.
+    drive_module = importlib.import_module("safenav.sim.drive")
+    monkeypatch.setattr(drive_module, "geometry_costmap", forbidden)
+    monkeypatch.setattr(safenav.sim, "geometry_costmap", forbidden)
+    for name in ("heights_m", "height_at", "class_ids", "classes"):
+        monkeypatch.setattr(safenav._core.Terrain, name, property(forbidden))
     navigator = small()
     log = run_episode(env, navigator, seed=0)
     assert log.reached_goal, log.outcome

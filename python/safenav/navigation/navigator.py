@@ -77,12 +77,16 @@ NAVIGATION_WEIGHTS = CostWeights(
     speed=1.0,
     target_speed_mps=8.33,
     path=0.5,
+    track_lethal=None,
 )
 """The paper's running cost `q = a1 Track + a2 Stable + a3 Speed` with a1 = 1000
 (per step, on the anomaly layer), a2 = 5 on `stable + 0.5 stable_std` (the risk-aware
 read of the fused map: an unknown cell, mean 0.5 and std 0.5, costs as much as a
 known cell of cost 0.75), a3 = 1 on `(vx - 8.33 m/s)^2` (30 km/h), plus the path
-(0.5 per m^2 off the reference) and progress terms the core uses to follow a route."""
+(0.5 per m^2 off the reference) and progress terms the core uses to follow a route.
+No `track_lethal`: the learned `track` layer is a probability of unfamiliar terrain,
+which the paper weighs (a1) rather than forbids; a lethal level would brake the car
+to a stop in front of every patch the anomaly model has not seen."""
 
 
 def _navigation_controller() -> ControllerConfig:

@@ -177,7 +177,7 @@ class CostmapPredictor:
     `track` (the anomaly layer) and, for `predict`, `costmap` (world resampling and
     `Costmap` construction) and `total`. `last_known` is the `(rows, cols)` bool mask
     of the latest `predict`'s world cells that lie inside the sensor window (what a
-    `safenav.navigation.LocalMap` fuses).
+    `safenav.navigation.LocalMap` fuses; none after a sweep with no usable point).
 
     The fast evaluation copy of the network (`CostNetwork.for_inference`) is rebuilt
     when the network's weights change in place (an optimiser step), so a predictor
@@ -285,7 +285,10 @@ class CostmapPredictor:
             sensor_grid=self.pillar_config,
             world_from_sensor=world_from_sensor,
         )
-        self.last_known = world_cells(self.pillar_config, world_from_sensor)[1]
+        known = world_cells(self.pillar_config, world_from_sensor)[1]
+        # The network densifies the whole window from the points it has; a sweep
+        # with no usable point observed nothing (its map is the all-unknown one).
+        self.last_known = known if prediction.stats.num_used > 0 else np.zeros_like(known)
         end = time.perf_counter()
         self.last_timings_ms["costmap"] = (end - before_costmap) * 1e3
         self.last_timings_ms["total"] = (end - start) * 1e3
