@@ -21,6 +21,7 @@ from collections.abc import Callable
 import numpy as np
 
 import safenav
+from machine import print_machine
 from safenav.scenarios import wall_course
 
 
@@ -114,6 +115,7 @@ class NumpyMPPI:
 
 
 def main() -> None:
+    print_machine()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=2048)
     parser.add_argument("--horizon", type=int, default=100)

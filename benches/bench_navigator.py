@@ -13,34 +13,14 @@ method's cycle against "ours". Run:
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 
 import numpy as np
 
+from machine import print_machine
 from safenav.navigation import Navigator, NavigatorConfig
 from safenav.navigation.episode import run_episode
 from safenav.sim.env import OffroadEnv, SimConfig
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as handle:
-            info = handle.read()
-    except OSError:
-        return platform.processor() or platform.machine()
-    name = next(
-        (
-            line.split(":", 1)[1].strip()
-            for line in info.splitlines()
-            if line.startswith("model name")
-        ),
-        platform.machine(),
-    )
-    flags = next((line for line in info.splitlines() if line.startswith("flags")), "")
-    ext = [f for f in ("avx512f", "avx2", "fma") if f" {f}" in flags]
-    return f"{name} ({', '.join(ext) or 'no AVX'}), {os.cpu_count()} cores"
 
 
 def main() -> None:
@@ -50,13 +30,7 @@ def main() -> None:
     parser.add_argument("--num-samples", type=int, nargs="+", default=[512])
     parser.add_argument("--lidar-columns", type=int, default=1024)
     args = parser.parse_args()
-    print(f"CPU: {cpu_name()}")
-    try:
-        from safenav import _core
-
-        print(f"Rust core SIMD path: {_core.simd_path()}")  # type: ignore[attr-defined]
-    except AttributeError:
-        pass
+    print_machine()
     env = OffroadEnv("q2", config=SimConfig(lidar_columns=args.lidar_columns))
     reference_p95 = None
     for num_samples in args.num_samples:

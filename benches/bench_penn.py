@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 import safenav
+from machine import print_machine
 from safenav.dynamics import torch_reference
 from safenav.dynamics.penn import PENN
 
@@ -85,6 +86,7 @@ def parse_arguments() -> argparse.Namespace:
 
 
 def main() -> None:
+    print_machine()
     arguments = parse_arguments()
     num_samples, horizon_steps = arguments.samples, arguments.horizon
     if arguments.torch_threads is not None:

@@ -30,6 +30,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from machine import print_machine
 from safenav.perception import (
     AnomalyConfig,
     AnomalyModel,
@@ -102,6 +103,7 @@ def original_path(
 
 
 def main() -> None:
+    print_machine()
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--ten-million", action="store_true")

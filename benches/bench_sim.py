@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 
+from machine import print_machine
 from safenav import _core
 from safenav.sim import OffroadEnv, SimConfig, get_scenario
 
@@ -105,6 +106,7 @@ def numpy_sweep(
 
 
 def main() -> None:
+    print_machine()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=200, help="env steps (0.1 s each)")
     parser.add_argument("--columns", type=int, default=1024)

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from machine import print_machine
 from safenav.dynamics.data import Episode, TransitionDataset, build_transitions
 from safenav.dynamics.penn import PENN
 from safenav.dynamics.training import TrainingConfig, evaluate_one_step, train_penn
@@ -152,6 +153,7 @@ def time_default_training(*, budget_steps: int | None, device: str) -> None:
 
 
 def main() -> None:
+    print_machine()
     arguments = parse_arguments()
     if arguments.threads is not None:
         torch.set_num_threads(arguments.threads)

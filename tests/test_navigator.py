@@ -275,3 +275,22 @@ def test_table2_runs_are_the_same_in_worker_processes(short_course: Path) -> Non
         np.testing.assert_array_equal(one.states, two.states)
         np.testing.assert_array_equal(one.commands, two.commands)
     assert rows_1[0].motion == rows_2[0].motion
+
+
+@pytest.mark.parametrize("family", ["unpaved", "rough"])
+def test_the_shipped_weights_drive_a_held_out_course(family: str) -> None:
+    """A generated course from the held-out seeds (never in any training data), its
+    goal moved to about 60 m along the centreline to keep CI short, driven with the
+    shipped weights."""
+    import dataclasses
+
+    from safenav.sim.courses import HELD_OUT_SEEDS, held_out_course
+
+    scenario = held_out_course(family, seed=HELD_OUT_SEEDS[7])
+    line = np.asarray(scenario.course.centreline_xy_m)
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(line, axis=0).T))])
+    goal = line[int(np.searchsorted(along, 60.0))]
+    course = dataclasses.replace(scenario.course, goal_xy_m=(float(goal[0]), float(goal[1])))
+    scenario = dataclasses.replace(scenario, course=course, max_episode_secs=40.0)
+    log = run_episode(OffroadEnv(scenario, config=FAST), small(), seed=0)
+    assert log.reached_goal, log.outcome

@@ -823,6 +823,13 @@ fn jensen_renyi_divergence<'py>(
     Ok(PyArray1::from_vec(py, out))
 }
 
+/// The CPU path the core's kernels take in this process (`SAFENAV_SIMD`): `"avx512"`,
+/// `"avx2"` or `"portable"`.
+#[pyfunction]
+fn simd_path() -> &'static str {
+    safenav_core::simd::selection().path.name()
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
@@ -835,6 +842,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyController>()?;
     m.add_function(wrap_pyfunction!(jensen_renyi_divergence, m)?)?;
     m.add_function(wrap_pyfunction!(default_config, m)?)?;
+    m.add_function(wrap_pyfunction!(simd_path, m)?)?;
     sim::register(m)?;
     m.add_function(wrap_pyfunction!(perception::pillarize, m)?)?;
     m.add(
