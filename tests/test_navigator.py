@@ -294,3 +294,32 @@ def test_the_shipped_weights_drive_a_held_out_course(family: str) -> None:
     scenario = dataclasses.replace(scenario, course=course, max_episode_secs=40.0)
     log = run_episode(OffroadEnv(scenario, config=FAST), small(), seed=0)
     assert log.reached_goal, log.outcome
+
+
+def test_table2_keeps_finished_runs_and_reuses_only_matching_ones(
+    short_course: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A rerun loads the saved runs (same logs, nothing driven); other settings drive
+    again."""
+    from safenav.navigation import table2
+
+    kwargs = {"methods": ["slope"], "runs": 2, "scenario": str(short_course), "max_steps": 6}
+    _, first = table2.run_table2(**kwargs, runs_dir=tmp_path)  # type: ignore[arg-type]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["slope-0.npz", "slope-1.npz"]
+
+    def no_driving(*args: object) -> None:
+        raise AssertionError("a saved run was driven again")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(table2, "_run_one", no_driving)
+        _, again = table2.run_table2(**kwargs, runs_dir=tmp_path)  # type: ignore[arg-type]
+    for one, two in zip(first, again, strict=True):
+        np.testing.assert_array_equal(one.states, two.states)
+        np.testing.assert_array_equal(one.truth, two.truth)
+        assert (one.outcome, one.faults) == (two.outcome, two.faults)
+    driven = []
+    monkeypatch.setattr(
+        table2, "_run_one", lambda settings, method, seed, make: driven.append(seed) or first[seed]
+    )
+    table2.run_table2(**{**kwargs, "max_steps": 7}, runs_dir=tmp_path)  # type: ignore[arg-type]
+    assert driven == [0, 1]

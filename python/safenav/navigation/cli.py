@@ -147,6 +147,7 @@ def _table2(args: argparse.Namespace) -> int:
         num_threads=args.num_threads,
         max_steps=args.max_steps,
         workers=args.workers,
+        runs_dir=None if args.fresh else out / "runs",
         on_run=on_run,
     )
     bar.close()
@@ -200,6 +201,12 @@ def add_experiment_commands(commands: Any) -> None:
     )
     table2.add_argument(
         "--max-steps", type=int, default=None, help="cut every run short (smoke tests)"
+    )
+    table2.add_argument(
+        "--fresh",
+        action="store_true",
+        help="drive every run again (default: reuse the runs in OUT/runs made by the "
+        "same settings and weights)",
     )
     table2.add_argument("--quiet", action="store_true", help="no progress bar")
     table2.set_defaults(run=_table2)

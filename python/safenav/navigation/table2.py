@@ -7,11 +7,19 @@ acceleration| and |pitch acceleration| (the paper's "average and maximum motions
 the vehicle across all trials"), with the failure reasons, the mean speed and the
 navigator's cycle time. Seeds: run `i` of every method uses seed `seed + i` for the
 env and the controller's noise.
+
+Resumable: with `runs_dir`, each finished run is saved there (`<method>-<seed>.npz`,
+written atomically) under a key of everything that decides it (scenario, LiDAR
+columns, step cap, method, seed, the SHA-256 of the weights the method loads, the
+package version); a rerun loads the runs whose key matches and drives only the rest,
+so an interrupted table resumes and a method added later costs only its own runs.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 import math
 import os
 from collections import Counter
@@ -23,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from safenav.errors import ConfigError
-from safenav.io import atomic_write_text
+from safenav.io import atomic_write, atomic_write_text
 from safenav.navigation.episode import MOTION_COLUMNS, NavigationLog, motion_summary, run_episode
 from safenav.navigation.navigator import METHODS, Navigator
 
@@ -107,13 +115,16 @@ def run_table2(
     num_threads: int | None = None,
     max_steps: int | None = None,
     workers: int = 1,
+    runs_dir: str | os.PathLike[str] | None = None,
     make_navigator: Callable[[str], Navigator] | None = None,
     on_run: Callable[[NavigationLog], None] | None = None,
 ) -> tuple[list[Table2Row], list[NavigationLog]]:
     """Drives `runs` paired seeds per method; returns the rows and every run's log.
     `make_navigator(method)` defaults to `Navigator.pretrained(method)`; `max_steps`
     cuts every run short (tests; a cut run counts as a failure, `max_steps`);
-    `workers` > 1 drives runs in that many processes (same results)."""
+    `workers` > 1 drives runs in that many processes (same results); `runs_dir` keeps
+    finished runs and reuses them (module docs; ignored with `make_navigator`, whose
+    navigators the key cannot describe)."""
 
     unknown = [m for m in methods if m not in METHODS]
     if make_navigator is None and unknown:
@@ -126,12 +137,27 @@ def run_table2(
         raise ConfigError(f"workers: must be >= 1, got {workers}")
     tasks = [(method, seed + run) for method in methods for run in range(runs)]
     settings = _RunSettings(scenario, lidar_columns, num_threads, max_steps)
-    logs: list[NavigationLog] = []
-    if workers <= 1 or make_navigator is not None:
+    store = None if runs_dir is None or make_navigator is not None else _RunStore(runs_dir)
+    done: dict[tuple[str, int], NavigationLog] = {}
+    if store is not None:
         for method, run_seed in tasks:
-            logs.append(_run_one(settings, method, run_seed, make_navigator))
-            if on_run is not None:
-                on_run(logs[-1])
+            kept = store.load(settings, method, run_seed)
+            if kept is not None:
+                done[method, run_seed] = kept
+                if on_run is not None:
+                    on_run(kept)
+    todo = [task for task in tasks if task not in done]
+
+    def finished(log: NavigationLog) -> None:
+        done[log.method, log.seed] = log
+        if store is not None:
+            store.save(settings, log)
+        if on_run is not None:
+            on_run(log)
+
+    if workers <= 1 or make_navigator is not None or len(todo) <= 1:
+        for method, run_seed in todo:
+            finished(_run_one(settings, method, run_seed, make_navigator))
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
@@ -140,11 +166,10 @@ def run_table2(
         # spawn, not fork: a forked child would inherit torch's and rayon's threads.
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
-            futures = [pool.submit(_run_one, settings, m, s, None) for m, s in tasks]
+            futures = [pool.submit(_run_one, settings, m, s, None) for m, s in todo]
             for future in futures:
-                logs.append(future.result())
-                if on_run is not None:
-                    on_run(logs[-1])
+                finished(future.result())
+    logs = [done[task] for task in tasks]
     rows = [summarise(m, [log for log in logs if log.method == m]) for m in methods]
     return rows, logs
 
@@ -186,6 +211,96 @@ def _run_one(
         env.close()
     log.method = method
     return log
+
+
+class _RunStore:
+    """Finished runs on disk, one `.npz` per (method, seed), each with the key of the
+    settings and weights that made it."""
+
+    def __init__(self, folder: str | os.PathLike[str]) -> None:
+        self.folder = Path(folder)
+
+    def _file(self, method: str, seed: int) -> Path:
+        return self.folder / f"{method}-{seed}.npz"
+
+    @staticmethod
+    def key(settings: _RunSettings, method: str, seed: int) -> str:
+        import safenav
+        from safenav import pretrained
+
+        weights = {"ours": ("costmodel", "penn")}.get(method, ("penn",))
+        digests = {}
+        for name in weights:
+            with open(pretrained.path(name), "rb") as handle:
+                digests[name] = hashlib.sha256(handle.read()).hexdigest()
+        scenario = settings.scenario
+        if os.path.isfile(scenario):  # a TOML course: its content, not its path
+            with open(scenario, "rb") as handle:
+                scenario = hashlib.sha256(handle.read()).hexdigest()
+        described = {
+            "scenario": scenario,
+            "lidar_columns": settings.lidar_columns,
+            "max_steps": settings.max_steps,
+            "method": method,
+            "seed": seed,
+            "weights": digests,
+            "version": safenav.__version__,
+        }
+        return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
+
+    def load(self, settings: _RunSettings, method: str, seed: int) -> NavigationLog | None:
+        file = self._file(method, seed)
+        if not file.is_file():
+            return None
+        try:
+            with np.load(file, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                if meta.get("key") != self.key(settings, method, seed):
+                    return None
+                timings = {
+                    k[len("timing_") :]: data[k] for k in data.files if k.startswith("timing_")
+                }
+                return NavigationLog(
+                    method=meta["method"],
+                    scenario=meta["scenario"],
+                    seed=int(meta["seed"]),
+                    states=data["states"],
+                    commands=data["commands"],
+                    truth=data["truth"],
+                    timings_ms=timings,
+                    faults=list(meta["faults"]),
+                    termination=meta["termination"],
+                    truncated=bool(meta["truncated"]),
+                    wall_secs=float(meta["wall_secs"]),
+                )
+        except (OSError, ValueError, KeyError) as error:  # a damaged file: drive again
+            print(f"safenav: ignoring {file} ({error})")
+            return None
+
+    def save(self, settings: _RunSettings, log: NavigationLog) -> None:
+        meta = {
+            "key": self.key(settings, log.method, log.seed),
+            "method": log.method,
+            "scenario": log.scenario,
+            "seed": log.seed,
+            "faults": log.faults,
+            "termination": log.termination,
+            "truncated": log.truncated,
+            "wall_secs": log.wall_secs,
+        }
+        arrays = {
+            "states": log.states,
+            "commands": log.commands,
+            "truth": log.truth,
+            **{f"timing_{k}": np.asarray(v) for k, v in log.timings_ms.items()},
+        }
+
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as handle:
+                np.savez(handle, meta=np.array(json.dumps(meta)), **arrays)
+
+        self.folder.mkdir(parents=True, exist_ok=True)
+        atomic_write(self._file(log.method, log.seed), write)
 
 
 def _reseed(navigator: Navigator, seed: int) -> None:
