@@ -147,6 +147,11 @@ def test_a_stale_map_stops_the_car_and_says_so(short_course: Path) -> None:
     }
     navigator.act(empty)
     assert navigator.last_info.fault == "stale_map"
+    # Nor does a sweep whose every point is NaN.
+    all_nan = {**empty, "lidar_points": np.full((500, 4), np.nan, np.float32)}
+    command = navigator.act(all_nan)
+    assert navigator.last_info.fault == "stale_map"
+    assert np.isfinite(command).all() and command[1] == 0.0
     navigator.act(obs)
     assert navigator.last_info.fault is None
 

@@ -48,8 +48,9 @@ def navigator_demo(args: argparse.Namespace) -> int:
     print(f"scenario        {args.scenario} in the rapier3d simulator (seed {args.seed})")
     print(
         f"method          {args.method}: {type(navigator.perception).__name__} from the LiDAR "
-        f"alone, no prior map; weights safenav.pretrained ({manifest.get('created', '?')})"
+        "alone, no prior map"
     )
+    print(f"weights         {_weights_used(args.method, manifest)}")
     print(
         f"controller      MPPI on the PENN ({navigator.controller.dynamics.num_members} members), "
         f"{config.num_samples} samples x {config.horizon_steps} steps, "
@@ -74,6 +75,21 @@ def navigator_demo(args: argparse.Namespace) -> int:
     figure = plot_navigation(log, navigator.costmap, out)
     print(f"figure          {figure}")
     return 0 if log.reached_goal else 1
+
+
+def _weights_used(method: str, manifest: dict[str, Any]) -> str:
+    """The shipped files a method loads, each with its SHA-256 prefix and data hours."""
+    files = manifest.get("files", {})
+    hours = {
+        "costmodel": manifest.get("costmodel", {}).get("dataset", {}).get("driving_hours"),
+        "penn": manifest.get("penn", {}).get("driving_hours"),
+    }
+    parts = []
+    for name in ("costmodel", "penn") if method == "ours" else ("penn",):
+        entry = files.get(name, {})
+        data = f", {hours[name]} h of driving" if hours[name] is not None else ""
+        parts.append(f"{entry.get('file', name)} (sha256 {entry.get('sha256', '?')[:12]}{data})")
+    return "safenav.pretrained: " + " + ".join(parts)
 
 
 def plot_navigation(log: Any, costmap: Any, path: str | Path) -> Path:
