@@ -21,7 +21,9 @@ class ReferenceMap:
         self.c = config
         self.cells: dict[tuple[int, int], list[float]] = {}  # (col, row) -> [mu, var, track]
 
-    def fuse(self, costmap: Costmap, observed: np.ndarray) -> None:
+    def fuse(
+        self, costmap: Costmap, observed: np.ndarray, track_observed: np.ndarray | None = None
+    ) -> None:
         x0, y0 = costmap.origin_m
         col0, row0 = round(x0 / RES), round(y0 / RES)
         stable = costmap.layer("stable")
@@ -34,12 +36,14 @@ class ReferenceMap:
                 s = self.c.default_std if std is None else float(std[r, c])
                 vm = max(s, self.c.min_std) ** 2
                 mm, tm = float(stable[r, c]), float(track[r, c])
+                track_seen = track_observed is None or track_observed[r, c]
                 key = (col0 + c, row0 + r)
                 if key not in self.cells:
-                    self.cells[key] = [mm, vm, tm]
+                    self.cells[key] = [mm, vm, tm if track_seen else 0.0]
                     continue
                 mu, v, t = self.cells[key]
                 new_t = tm if tm >= t else t + self.c.track_decay * (tm - t)
+                new_t = new_t if track_seen else t
                 self.cells[key] = [(vm * mu + v * mm) / (v + vm), v * vm / (v + vm), new_t]
 
     def advance(self, dt: float) -> None:
@@ -81,8 +85,9 @@ def random_prediction(
 
 
 def test_fusion_matches_the_per_cell_reference_over_a_drive() -> None:
-    """Random predictions with and without std, time passing and the vehicle moving
-    far enough to recentre the map several times: every cell equals the reference."""
+    """Random predictions with and without std, `track` scored on all or part of the
+    observed cells, time passing and the vehicle moving far enough to recentre the map
+    several times: every cell equals the reference."""
     config = LocalMapConfig(size_m=16.0, recentre_m=3.0)
     ours, ref = LocalMap(config), ReferenceMap(config)
     rng = np.random.default_rng(0)
@@ -95,8 +100,10 @@ def test_fusion_matches_the_per_cell_reference_over_a_drive() -> None:
         ours.advance(0.1)
         ref.advance(0.1)
         costmap, observed = random_prediction(rng, near_xy=tuple(xy), with_std=step % 3 != 0)
-        ours.fuse(costmap, observed=observed)
-        ref.fuse(costmap, observed)
+        # Every other step, `track` is scored on a random part of the observed cells.
+        track_observed = None if step % 2 else observed & (rng.random(observed.shape) < 0.6)
+        ours.fuse(costmap, observed=observed, track_observed=track_observed)
+        ref.fuse(costmap, observed, track_observed)
         # Cells that left the map are forgotten by ours: drop them from the reference.
         col0, row0 = round(ours.origin_m[0] / RES), round(ours.origin_m[1] / RES)
         n = config.cells

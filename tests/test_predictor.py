@@ -335,3 +335,31 @@ def test_sigma_scale_multiplies_stable_std_and_round_trips(tmp_path: Path) -> No
         with pytest.raises(InvalidValueError, match="sigma_scale"):
             CostmapPredictor(network, sigma_scale=value)
     assert json.loads(metadata["sigma_scale"]) == pytest.approx(0.4)
+
+
+def test_track_is_known_only_where_the_anomaly_model_had_points() -> None:
+    """Cells without LiDAR points read track 1 ("unknown") in the costmap; the
+    predictor says they were not scored (`last_track_known`), so a local map does not
+    fuse them as unfamiliar terrain. The dense layers cover the whole window."""
+    from safenav import pretrained
+
+    predictor = CostmapPredictor.from_checkpoint(pretrained.path("costmodel"))
+    rng = np.random.default_rng(0)
+    patch = np.column_stack(
+        [
+            rng.uniform(5.0, 7.0, 3000),
+            rng.uniform(-1.0, 1.0, 3000),
+            np.full(3000, -1.8),
+            np.ones(3000),
+        ]
+    ).astype(np.float32)
+    pose = np.array([0.0, 0.0, 1.8, 0.0, 0.0, 0.0, 1.0], np.float32)
+    costmap = predictor.predict(patch, speed_mps=3.0, world_from_sensor=pose)
+    known, track_known = predictor.last_known, predictor.last_track_known
+    assert known is not None and track_known is not None
+    assert known.shape == track_known.shape == costmap.shape
+    assert not (track_known & ~known).any()
+    assert 0 < track_known.sum() < 0.05 * known.sum()
+    # Far from the patch, track reads the unobserved 1 and is not marked known.
+    far = costmap.sample(np.array([[25.0, 10.0]], np.float32))[0]
+    assert far[costmap.layer_names.index("track")] == 1.0

@@ -27,7 +27,11 @@ map keeps what earlier sweeps saw (REFERENCE §6b, after elevation_mapping):
 
 Which cells a prediction observed: the perception's `last_known` mask (the
 `(rows, cols)` bool array of its latest costmap, which `CostmapPredictor`,
-`ElevationCostmap` and `SlopeCostmap` set), else every cell of the costmap.
+`ElevationCostmap` and `SlopeCostmap` set), else every cell of the costmap; for
+`track`, its `last_track_known` where it has one (`CostmapPredictor`: the cells the
+anomaly model scored; a cell without LiDAR points reads track 1 in the prediction,
+and fusing that "unknown" as "unfamiliar" at once would carpet the map with the gaps
+between distant rings).
 
 Fusion is numpy on the covered cells only (about 1 ms for a 38 m x 32 m window on
 2 cores, measured by `benches/bench_navigator.py`): not worth a Rust kernel.
@@ -197,9 +201,10 @@ class LocalMap:
         if growth > 0:
             np.add(self._var, np.float32(growth), out=self._var, where=self._known)
 
-    def fuse(self, costmap: Costmap, *, observed: Any = None) -> int:
+    def fuse(self, costmap: Costmap, *, observed: Any = None, track_observed: Any = None) -> int:
         """Fuses one prediction (a `Costmap` with `stable` and `track`, optionally
-        `stable_std`) on the cells `observed` (`(rows, cols)` bool, default all);
+        `stable_std`) on the cells `observed` (`(rows, cols)` bool, default all), its
+        `track` only on those of them in `track_observed` (default: the same);
         returns how many map cells it updated. The costmap must be on this map's
         resolution with its origin on a whole cell."""
         cfg = self.config
@@ -223,6 +228,12 @@ class LocalMap:
         if mask.shape != (rows, cols) or mask.dtype != np.bool_:
             raise ShapeError(
                 f"observed: expected a bool array {(rows, cols)}, got {mask.dtype} {mask.shape}"
+            )
+        track_mask = mask if track_observed is None else np.asarray(track_observed)
+        if track_mask.shape != (rows, cols) or track_mask.dtype != np.bool_:
+            raise ShapeError(
+                f"track_observed: expected a bool array {(rows, cols)}, got "
+                f"{track_mask.dtype} {track_mask.shape}"
             )
         # The overlap, in the prediction's cells and the map's.
         n = cfg.cells
@@ -255,7 +266,7 @@ class LocalMap:
         fused_track = np.where(known & (track_m < track), lowered, track_m)
         np.copyto(mean, fused_mu, where=seen)
         np.copyto(var, fused_var, where=seen)
-        np.copyto(track, fused_track, where=seen)
+        np.copyto(track, fused_track, where=seen & track_mask[pr, pc])
         known |= seen
         return int(np.count_nonzero(seen))
 

@@ -71,7 +71,7 @@ class Perception(Protocol):
 
 
 NAVIGATION_WEIGHTS = CostWeights(
-    track=1000.0,
+    track=100.0,
     stable=5.0,
     stable_std=2.5,
     speed=1.0,
@@ -79,13 +79,18 @@ NAVIGATION_WEIGHTS = CostWeights(
     path=0.5,
     track_lethal=None,
 )
-"""The paper's running cost `q = a1 Track + a2 Stable + a3 Speed` with a1 = 1000
-(per step, on the anomaly layer), a2 = 5 on `stable + 0.5 stable_std` (the risk-aware
-read of the fused map: an unknown cell, mean 0.5 and std 0.5, costs as much as a
-known cell of cost 0.75), a3 = 1 on `(vx - 8.33 m/s)^2` (30 km/h), plus the path
-(0.5 per m^2 off the reference) and progress terms the core uses to follow a route.
+"""The paper's running cost `q = a1 Track + a2 Stable + a3 Speed` with a1 = 100
+(per step and footprint point, on the `track` layer: the anomaly model's probability
+of unfamiliar terrain for "ours", 1 on blocked or unknown cells for the geometric
+baselines), a2 = 5 on `stable + 0.5 stable_std` (the risk-aware read of the fused
+map: an unknown cell, mean 0.5 and std 0.5, costs as much as a known cell of cost
+0.75), a3 = 1 on `(vx - 8.33 m/s)^2` (30 km/h), plus the path (0.5 per m^2 off the
+reference) and progress terms the core uses to follow a route. The paper gives no
+values. a1 = 1000 made a soft anomaly score of 0.5 on a speed bump cost 100 times a
+whole stable layer's range, and on Q2 (seed 0) the car swerved from the bumps into a
+bank at 8.8 m/s and stuck; at 100 it reached the goal at the baselines' speed.
 No `track_lethal`: the learned `track` layer is a probability of unfamiliar terrain,
-which the paper weighs (a1) rather than forbids; a lethal level would brake the car
+which the paper weighs rather than forbids; a lethal level would brake the car
 to a stop in front of every patch the anomaly model has not seen."""
 
 
@@ -292,15 +297,15 @@ class Navigator:
         fused = 0
         if self._pending is not None:
             # The previous cycle's sweep, predicted while its controller ran.
-            prediction, known, perception_ms = self._pending.result()
+            prediction, masks, perception_ms = self._pending.result()
             self._pending = None
-            fused, fuse_ms = self._fuse(prediction, known)
+            fused, fuse_ms = self._fuse(prediction, masks)
         if sweep is not None:
             if self.config.concurrent_perception and self._cycles > 0:
                 self._pending = self._worker().submit(self._predict, *sweep, speed)
             else:
-                prediction, known, perception_ms = self._predict(*sweep, speed)
-                fused, fuse_ms = self._fuse(prediction, known)
+                prediction, masks, perception_ms = self._predict(*sweep, speed)
+                fused, fuse_ms = self._fuse(prediction, masks)
         map_start = clock()
         costmap = self.local_map.costmap()
         self.controller.set_costmap(costmap)
@@ -361,21 +366,30 @@ class Navigator:
 
     def _predict(
         self, points: Any, world_from_sensor: Any, speed_mps: float
-    ) -> tuple[Costmap, npt.NDArray[np.bool_] | None, float]:
-        """The perception's costmap of one sweep, its observed-cells mask (module docs
-        of `local_map`) and the milliseconds it took."""
+    ) -> tuple[Costmap, tuple[npt.NDArray[np.bool_] | None, npt.NDArray[np.bool_] | None], float]:
+        """The perception's costmap of one sweep, its observed-cells masks for the
+        layers and for `track` (module docs of `local_map`) and the milliseconds it
+        took."""
         start = time.perf_counter()
         prediction = self.perception.predict(
             points, speed_mps=speed_mps, world_from_sensor=world_from_sensor
         )
-        known = getattr(self.perception, "last_known", None)
-        if known is not None and np.shape(known) != prediction.shape:
-            known = None
-        return prediction, known, (time.perf_counter() - start) * 1e3
 
-    def _fuse(self, prediction: Costmap, known: npt.NDArray[np.bool_] | None) -> tuple[int, float]:
+        def mask(name: str) -> npt.NDArray[np.bool_] | None:
+            value = getattr(self.perception, name, None)
+            return None if value is None or np.shape(value) != prediction.shape else value
+
+        known = mask("last_known")
+        track_known = mask("last_track_known") if known is not None else None
+        return prediction, (known, track_known), (time.perf_counter() - start) * 1e3
+
+    def _fuse(
+        self,
+        prediction: Costmap,
+        masks: tuple[npt.NDArray[np.bool_] | None, npt.NDArray[np.bool_] | None],
+    ) -> tuple[int, float]:
         start = time.perf_counter()
-        fused = self.local_map.fuse(prediction, observed=known)
+        fused = self.local_map.fuse(prediction, observed=masks[0], track_observed=masks[1])
         if fused > 0:
             self._map_age_secs = 0.0
         return fused, (time.perf_counter() - start) * 1e3

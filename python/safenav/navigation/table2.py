@@ -10,9 +10,10 @@ env and the controller's noise.
 
 Resumable: with `runs_dir`, each finished run is saved there (`<method>-<seed>.npz`,
 written atomically) under a key of everything that decides it (scenario, LiDAR
-columns, step cap, method, seed, the SHA-256 of the weights the method loads, the
-package version); a rerun loads the runs whose key matches and drives only the rest,
-so an interrupted table resumes and a method added later costs only its own runs.
+columns, step cap, method, seed, the navigator's settings, the SHA-256 of the weights
+the method loads, the package version; code changes within a version are not seen).
+A rerun loads the runs whose key matches and drives only the rest, so an interrupted
+table resumes and a method added later costs only its own runs.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import numpy as np
 from safenav.errors import ConfigError
 from safenav.io import atomic_write, atomic_write_text
 from safenav.navigation.episode import MOTION_COLUMNS, NavigationLog, motion_summary, run_episode
-from safenav.navigation.navigator import METHODS, Navigator
+from safenav.navigation.navigator import METHODS, Navigator, NavigatorConfig
 
 __all__ = [
     "PAPER_TABLE2",
@@ -238,6 +239,10 @@ class _RunStore:
             with open(scenario, "rb") as handle:
                 scenario = hashlib.sha256(handle.read()).hexdigest()
         described = {
+            # The navigator every run of a method gets (`_run_one`): the default
+            # settings (weights, map, controller), threads aside (bit-identical).
+            "navigator": repr(NavigatorConfig().controller.replace(num_threads=1))
+            + repr(NavigatorConfig().local_map),
             "scenario": scenario,
             "lidar_columns": settings.lidar_columns,
             "max_steps": settings.max_steps,

@@ -356,6 +356,14 @@ class AnomalyModel:
     ) -> tuple[_F32, SweepStats]:
         """The `(rows, cols)` unfamiliar-terrain probability of one sweep on `grid`
         (unobserved cells: 1) and the sweep's point accounting."""
+        track, _, stats = self.track_layer_observed(points, grid=grid)
+        return track, stats
+
+    def track_layer_observed(
+        self, points: Any, *, grid: PillarConfig | None = None
+    ) -> tuple[_F32, npt.NDArray[np.bool_], SweepStats]:
+        """`track_layer` with the `(rows, cols)` mask of the cells it observed (the
+        others read 1 for want of points, not because they look unfamiliar)."""
         features = cell_features(points, grid=grid, window_cells=self.config.window_cells)
         rows, cols = features.observed.shape
         out = np.ones(rows * cols, dtype=np.float32)
@@ -364,7 +372,7 @@ class AnomalyModel:
             out[observed] = self.unfamiliar(
                 features.values.reshape(-1, NUM_CELL_FEATURES)[observed]
             )
-        return out.reshape(rows, cols), features.stats
+        return out.reshape(rows, cols), features.observed.copy(), features.stats
 
     # Checkpoints ------------------------------------------------------------------
 

@@ -82,12 +82,15 @@ UNKNOWN_LAYERS: dict[str, float] = {"stable": 1.0, "stable_std": 0.0, "track": 1
 @dataclass(frozen=True, eq=False)
 class SensorPrediction:
     """The prediction on the sensor-frame grid: `mu`, `sigma`, `track` `(rows, cols)`
-    float32 (`mu` unclipped), and the sweep's point accounting."""
+    float32 (`mu` unclipped), the sweep's point accounting and which cells' `track` is
+    a score rather than the unobserved 1."""
 
     mu: _F32
     sigma: _F32
     track: _F32
     stats: SweepStats
+    track_observed: npt.NDArray[np.bool_] | None = None
+    """Cells whose `track` the anomaly model scored (None: every cell's is a score)."""
 
 
 def resample_to_world(
@@ -177,7 +180,10 @@ class CostmapPredictor:
     `track` (the anomaly layer) and, for `predict`, `costmap` (world resampling and
     `Costmap` construction) and `total`. `last_known` is the `(rows, cols)` bool mask
     of the latest `predict`'s world cells that lie inside the sensor window (what a
-    `safenav.navigation.LocalMap` fuses; none after a sweep with no usable point).
+    `safenav.navigation.LocalMap` fuses; none after a sweep with no usable point), and
+    `last_track_known` those of them whose `track` the anomaly model scored (a cell
+    without points reads track 1, "unknown", which a local map must not fuse as an
+    observation of unfamiliar terrain).
 
     The fast evaluation copy of the network (`CostNetwork.for_inference`) is rebuilt
     when the network's weights change in place (an optimiser step), so a predictor
@@ -207,6 +213,7 @@ class CostmapPredictor:
         self.num_threads = num_threads
         self.last_stats: SweepStats | None = None
         self.last_known: npt.NDArray[np.bool_] | None = None
+        self.last_track_known: npt.NDArray[np.bool_] | None = None
         self.last_timings_ms: dict[str, float] = {}
         self._inference: InferenceCostNetwork | None = None
         self._inference_key: tuple[int, ...] = ()
@@ -249,16 +256,18 @@ class CostmapPredictor:
                 sigma=np.full(shape, UNKNOWN_LAYERS["stable_std"], np.float32),
                 track=np.full(shape, UNKNOWN_LAYERS["track"], np.float32),
                 stats=stats,
+                track_observed=np.zeros(shape, bool),
             )
         with _torch_threads(self.num_threads):
             mu, sigma = self._inference_network()(pillars, speed, timings_ms=timings)
             if self.sigma_scale != 1.0:
                 sigma = sigma * self.sigma_scale
             before_track = clock()
+            track_observed = None
             if self.anomaly is None:
                 track = np.zeros(shape, np.float32)
             else:
-                track, _ = self.anomaly.track_layer(sweep, grid=config)
+                track, track_observed, _ = self.anomaly.track_layer_observed(sweep, grid=config)
             timings["track"] = (clock() - before_track) * 1e3
         self.last_timings_ms = timings
         return SensorPrediction(
@@ -266,6 +275,7 @@ class CostmapPredictor:
             sigma=np.ascontiguousarray(sigma.numpy()),
             track=track,
             stats=stats,
+            track_observed=track_observed,
         )
 
     def predict(self, points: Any, *, speed_mps: float, world_from_sensor: Any) -> Costmap:
@@ -285,10 +295,15 @@ class CostmapPredictor:
             sensor_grid=self.pillar_config,
             world_from_sensor=world_from_sensor,
         )
-        known = world_cells(self.pillar_config, world_from_sensor)[1]
+        _, inside, flat = world_cells(self.pillar_config, world_from_sensor)
         # The network densifies the whole window from the points it has; a sweep
         # with no usable point observed nothing (its map is the all-unknown one).
-        self.last_known = known if prediction.stats.num_used > 0 else np.zeros_like(known)
+        self.last_known = inside if prediction.stats.num_used > 0 else np.zeros_like(inside)
+        if prediction.track_observed is None:
+            self.last_track_known = self.last_known
+        else:
+            seen = prediction.track_observed.reshape(-1)[flat]
+            self.last_track_known = self.last_known & seen
         end = time.perf_counter()
         self.last_timings_ms["costmap"] = (end - before_costmap) * 1e3
         self.last_timings_ms["total"] = (end - start) * 1e3
