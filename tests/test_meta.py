@@ -1,0 +1,347 @@
+"""MAML of the cost network (`safenav.perception.meta`): the inner loop against a
+hand-written first-order loop, second-order gradients against finite differences,
+adaptation on a segment whose terrain shifted, the task sampler's time discipline, the
+run-time adapter, and meta-training end to end on a tiny synthetic dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from safenav.perception.dataset import CostDatasetSample
+from safenav.perception.meta import (
+    ADAPTED_PARAMETERS,
+    CellHead,
+    CostAdapter,
+    InnerLoopConfig,
+    MetaTrainingConfig,
+    SupportSet,
+    adapt,
+    build_tasks,
+    head_parameters,
+    inner_loop,
+    masked_nll,
+    meta_train_cost_model,
+    read_inner_loop_config,
+    support_from_features,
+    task_losses,
+)
+from safenav.perception.network import CostNetwork, CostNetworkConfig
+from safenav.perception.pillars import PillarConfig
+from safenav.perception.predictor import CostmapPredictor
+
+TINY = CostNetworkConfig(pillar_channels=2, head_channels=3, num_frequencies=2, unet_depth=1)
+
+
+def tiny_network(seed: int = 0, dtype: torch.dtype = torch.float32) -> CostNetwork:
+    torch.manual_seed(seed)
+    return CostNetwork(TINY).to(dtype)
+
+
+def cells(n: int, seed: int, dtype: torch.dtype = torch.float32) -> SupportSet:
+    g = torch.Generator().manual_seed(seed)
+    return SupportSet(
+        torch.rand(n, TINY.pillar_channels, generator=g, dtype=dtype) * 2,
+        torch.rand(n, generator=g, dtype=dtype) * 10,
+        torch.rand(n, generator=g, dtype=dtype),
+    )
+
+
+def reference_head(
+    network: CostNetwork, p: dict[str, torch.Tensor], features: torch.Tensor, speed: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The head written out by hand: 1x1 convolutions as einsums, Fourier features
+    recomputed from the stored frequencies."""
+    v = (speed / network.fourier.max_speed_mps).clamp(0, 1)
+    angle = 2 * np.pi * v[:, None] * network.fourier.frequencies[None, :]
+    fourier = torch.cat([torch.cos(angle), torch.sin(angle)], 1)
+    hidden = torch.einsum("oc,nc->no", p["head_in.weight"][:, :, 0, 0], features)
+    hidden = torch.relu(hidden + p["head_in.bias"] + fourier @ p["speed_in.weight"].T)
+    raw = torch.einsum("oc,nc->no", p["head_out.weight"][:, :, 0, 0], hidden) + p["head_out.bias"]
+    sigma = torch.log1p(torch.exp(raw[:, 1])) + network.config.sigma_min
+    return raw[:, 0], sigma
+
+
+def reference_nll(mu: torch.Tensor, sigma: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
+    return (torch.log(sigma) + 0.5 * (mu - cost) ** 2 / sigma**2).mean()
+
+
+def test_cell_head_is_the_network_head() -> None:
+    network = tiny_network()
+    s = cells(11, 1)
+    image = s.features.T[None, :, None, :]  # (1, C, 1, N)
+    for k in range(3):
+        mu_img, sigma_img = network.head(image, s.speed_mps[k : k + 1])
+        mu, sigma = CellHead(network)(s.features, s.speed_mps[k].expand(11))
+        torch.testing.assert_close(mu, mu_img[0, 0])
+        torch.testing.assert_close(sigma, sigma_img[0, 0])
+
+
+def test_inner_loop_matches_a_hand_written_first_order_loop() -> None:
+    network = tiny_network()
+    s = cells(13, 2)
+    steps, alpha = 4, 0.05
+    p = {k: v.clone().requires_grad_(True) for k, v in head_parameters(network).items()}
+    for _ in range(steps):
+        loss = reference_nll(*reference_head(network, p, s.features, s.speed_mps), s.cost)
+        grads = torch.autograd.grad(loss, list(p.values()))
+        p = {
+            k: (v - alpha * g).detach().requires_grad_(True)
+            for (k, v), g in zip(p.items(), grads, strict=True)
+        }
+    got = inner_loop(
+        CellHead(network),
+        head_parameters(network),
+        s.features,
+        s.speed_mps,
+        s.cost,
+        torch.ones(13),
+        steps=steps,
+        learning_rate=alpha,
+        first_order=True,
+    )
+    assert set(got) == set(ADAPTED_PARAMETERS)
+    for k in ADAPTED_PARAMETERS:
+        torch.testing.assert_close(got[k], p[k].detach(), rtol=1e-5, atol=1e-6)
+    # The steps moved the parameters: a no-op loop would not pass the comparison above
+    # against a reference that moved.
+    assert float((got["head_out.bias"] - network.head_out.bias.detach()).abs().max()) > 1e-3
+    # `adapt` is the same first-order loop.
+    adapted = adapt(network, s, steps=steps, learning_rate=alpha)
+    for k in ADAPTED_PARAMETERS:
+        torch.testing.assert_close(adapted[k], got[k])
+
+
+def test_padding_under_the_mask_changes_nothing() -> None:
+    network = tiny_network()
+    s = cells(9, 3)
+    pad = cells(5, 4)
+    features = torch.cat([s.features, pad.features * 100])
+    speed = torch.cat([s.speed_mps, pad.speed_mps])
+    cost = torch.cat([s.cost, pad.cost])
+    mask = torch.cat([torch.ones(9), torch.zeros(5)])
+    kw = {"steps": 3, "learning_rate": 0.05, "first_order": True}
+    a = inner_loop(CellHead(network), head_parameters(network), features, speed, cost, mask, **kw)
+    b = inner_loop(
+        CellHead(network),
+        head_parameters(network),
+        s.features,
+        s.speed_mps,
+        s.cost,
+        torch.ones(9),
+        **kw,
+    )
+    for k in ADAPTED_PARAMETERS:
+        torch.testing.assert_close(a[k], b[k])
+
+
+def test_second_order_meta_gradient_matches_finite_differences() -> None:
+    network = tiny_network(dtype=torch.float64)
+    head = CellHead(network)
+    support, query = cells(10, 5, torch.float64), cells(8, 6, torch.float64)
+    theta = head_parameters(network)
+
+    def outer(p: dict[str, torch.Tensor], *, first_order: bool) -> torch.Tensor:
+        adapted = inner_loop(
+            head,
+            p,
+            support.features,
+            support.speed_mps,
+            support.cost,
+            torch.ones(10, dtype=torch.float64),
+            steps=2,
+            learning_rate=0.1,
+            first_order=first_order,
+        )
+        mu, sigma = torch.func.functional_call(head, adapted, (query.features, query.speed_mps))
+        return masked_nll(mu, sigma, query.cost, torch.ones(8, dtype=torch.float64))
+
+    p = {k: v.clone().requires_grad_(True) for k, v in theta.items()}
+    second = dict(
+        zip(p, torch.autograd.grad(outer(p, first_order=False), list(p.values())), strict=True)
+    )
+    p = {k: v.clone().requires_grad_(True) for k, v in theta.items()}
+    first = dict(
+        zip(p, torch.autograd.grad(outer(p, first_order=True), list(p.values())), strict=True)
+    )
+    eps = 1e-6
+    largest_gap = 0.0
+    for name in ADAPTED_PARAMETERS:
+        flat = theta[name].reshape(-1)
+        for j in range(flat.numel()):
+            plus = {k: v.clone() for k, v in theta.items()}
+            minus = {k: v.clone() for k, v in theta.items()}
+            plus[name].view(-1)[j] += eps
+            minus[name].view(-1)[j] -= eps
+            with torch.no_grad():
+                fd = (outer(plus, first_order=False) - outer(minus, first_order=False)) / (2 * eps)
+            assert float(second[name].reshape(-1)[j]) == pytest.approx(
+                float(fd), rel=1e-5, abs=1e-7
+            )
+            largest_gap = max(largest_gap, abs(float(first[name].reshape(-1)[j] - fd)))
+    # First order drops the Hessian term: it is measurably not the true gradient here,
+    # so the comparison above does test the second-order path.
+    assert largest_gap > 1e-3
+
+
+def test_vmapped_task_losses_equal_a_loop_over_tasks_and_reach_the_backbone() -> None:
+    network = tiny_network()
+    inner = InnerLoopConfig(steps=2, learning_rate=0.05)
+    support = [cells(7, 10), cells(12, 11), cells(3, 12)]
+    query = [cells(5, 13), cells(9, 14), cells(4, 15)]
+    batched = task_losses(network, support, query, inner=inner, first_order=False)
+    for k in range(3):
+        single = task_losses(
+            network, support[k : k + 1], query[k : k + 1], inner=inner, first_order=False
+        )
+        torch.testing.assert_close(batched[k], single[0])
+    # Gradients reach the meta-parameters of the head.
+    batched.mean().backward()
+    assert (
+        network.head_out.bias.grad is not None and float(network.head_out.bias.grad.abs().sum()) > 0
+    )
+
+
+def test_adaptation_lowers_the_nll_on_a_segment_whose_terrain_shifted() -> None:
+    network = tiny_network(7)
+    head = CellHead(network)
+    # Terrain of a new class: the same geometry (features) costs 0.3 more than the
+    # network predicts, plus noise; adapt on the segment's past cells, score its next.
+    g = torch.Generator().manual_seed(8)
+    past, future = cells(60, 20), cells(60, 21)
+    for segment in (past, future):
+        with torch.no_grad():
+            mu, _ = head(segment.features, segment.speed_mps)
+        segment.cost.copy_(mu + 0.3 + 0.02 * torch.randn(60, generator=g))
+
+    def nll(params: dict[str, torch.Tensor]) -> float:
+        with torch.no_grad():
+            mu, sigma = torch.func.functional_call(
+                head, params, (future.features, future.speed_mps)
+            )
+            return float(masked_nll(mu, sigma, future.cost, torch.ones(60)))
+
+    adapted = adapt(network, past, steps=10, learning_rate=0.05)
+    before, after = nll(head_parameters(network)), nll(adapted)
+    assert after < before - 0.5
+    with torch.no_grad():
+        mu, _ = torch.func.functional_call(head, adapted, (future.features, future.speed_mps))
+    # Before adaptation the squared error is the shift itself, 0.3^2.
+    assert float((mu - future.cost).pow(2).mean()) < 0.2 * 0.3**2
+
+
+def sample(
+    episode: str, t: float, *, rows: int = 8, cols: int = 8, seed: int = 0, family: str = "rough"
+) -> CostDatasetSample:
+    rng = np.random.default_rng(seed)
+    points = np.column_stack(
+        [
+            rng.uniform(0.1, 1.5, 300),
+            rng.uniform(-0.7, 0.7, 300),
+            rng.uniform(-0.3, 0.3, 300),
+            rng.uniform(0, 1, 300),
+        ]
+    ).astype(np.float32)
+    label = np.full((rows, cols), np.nan, np.float32)
+    label[2:6, 3] = rng.uniform(0, 1, 4)
+    return CostDatasetSample(
+        points=points,
+        label_cost=label,
+        label_speed=np.where(np.isfinite(label), 5.0, np.nan).astype(np.float32),
+        speed_mps=5.0,
+        env_family=family,
+        scenario=episode,
+        time_secs=t,
+        episode=episode,
+    )
+
+
+def test_tasks_use_only_labels_complete_before_the_query_and_one_episode() -> None:
+    samples = [sample("a", t, seed=i) for i, t in enumerate([0.0, 1.0, 2.0, 3.0, 4.0, 5.0])]
+    samples += [sample("b", t, seed=10 + i) for i, t in enumerate([0.5, 1.5, 2.5, 3.5])]
+    tasks = build_tasks(samples, horizon_secs=2.0, support_sweeps=2, query_sweeps=2)
+    assert tasks
+    for task in tasks:
+        episodes = {samples[i].episode for i in (*task.support, *task.query)}
+        assert len(episodes) == 1
+        t_query = samples[task.query[0]].time_secs
+        assert all(samples[i].time_secs + 2.0 <= t_query + 1e-9 for i in task.support)
+        assert len(task.support) <= 2 and len(task.query) <= 2
+    # Sweep a@4 s: labels of a@0, a@1, a@2 are complete; the last two are kept.
+    at4 = next(
+        t
+        for t in tasks
+        if samples[t.query[0]].time_secs == 4.0 and samples[t.query[0]].episode == "a"
+    )
+    assert [samples[i].time_secs for i in at4.support] == [1.0, 2.0]
+    assert [samples[i].time_secs for i in at4.query] == [4.0, 5.0]
+    # The first two seconds of each drive have no support: no task.
+    assert all(samples[t.query[0]].time_secs >= 2.0 for t in tasks)
+
+
+def test_support_from_features_takes_the_labelled_cells() -> None:
+    features = torch.arange(2 * 3 * 4, dtype=torch.float32).reshape(2, 3, 4)
+    label = np.full((3, 4), np.nan, np.float32)
+    label[1, 2], label[2, 0] = 0.25, 0.75
+    s = support_from_features(features, label, speed_mps=4.0)
+    torch.testing.assert_close(s.features, torch.tensor([[6.0, 18.0], [8.0, 20.0]]))
+    torch.testing.assert_close(s.cost, torch.tensor([0.25, 0.75]))
+    torch.testing.assert_close(s.speed_mps, torch.tensor([4.0, 4.0]))
+
+
+def test_adapter_starts_from_the_meta_parameters_applies_and_resets() -> None:
+    network = tiny_network(3)
+    predictor = CostmapPredictor(
+        network, pillar_config=PillarConfig(x_range_m=(0.0, 1.6), y_range_m=(-0.8, 0.8))
+    )
+    adapter = CostAdapter(predictor, config=InnerLoopConfig(steps=3, learning_rate=0.05))
+    meta = head_parameters(network)
+    s = cells(20, 30)
+    first = adapter.adapt(s)
+    adapter.apply(first)
+    second = adapter.adapt(s)  # from the meta-parameters again, not from `first`
+    for k in ADAPTED_PARAMETERS:
+        torch.testing.assert_close(first[k], second[k])
+    assert adapter.last_adapt_ms >= 0
+    points = sample("a", 0.0).points
+    adapted_mu = predictor.predict_sensor(points, speed_mps=5.0).mu
+    adapter.reset()
+    for k in ADAPTED_PARAMETERS:
+        torch.testing.assert_close(dict(network.named_parameters())[k].detach(), meta[k])
+    meta_mu = predictor.predict_sensor(points, speed_mps=5.0).mu
+    assert float(np.abs(adapted_mu - meta_mu).max()) > 1e-4
+
+
+def test_meta_training_runs_saves_and_reads_back_its_inner_loop(tmp_path: Path) -> None:
+    config = PillarConfig(x_range_m=(0.0, 1.6), y_range_m=(-0.8, 0.8))
+    train = [sample(f"e{e}", float(t), seed=10 * e + t) for e in range(2) for t in range(6)]
+    validation = [sample("v", float(t), seed=100 + t) for t in range(5)]
+    inner = InnerLoopConfig(steps=2, learning_rate=0.01, support_sweeps=2, query_sweeps=2)
+    result = meta_train_cost_model(
+        train,
+        validation=validation,
+        pillar_config=config,
+        horizon_secs=2.0,
+        config=MetaTrainingConfig(
+            inner=inner, epochs=2, network=TINY, progress=False, patience=None
+        ),
+    )
+    assert len(result.train_nll) == 2 and all(np.isfinite(result.train_nll))
+    assert len(result.validation_nll) == 2 and result.num_tasks > 0
+    predictor = CostmapPredictor(result.network, pillar_config=config)
+    path = predictor.save(
+        tmp_path / "meta.safetensors",
+        extra={
+            "meta": {
+                "inner": {"steps": 2, "learning_rate": 0.01, "support_sweeps": 2, "query_sweeps": 2}
+            }
+        },
+    )
+    assert read_inner_loop_config(path) == inner
+    adapter = CostAdapter.from_checkpoint(path)
+    assert adapter.config == inner
+    plain = CostmapPredictor(tiny_network()).save(tmp_path / "plain.safetensors")
+    assert read_inner_loop_config(plain) is None
