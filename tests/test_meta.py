@@ -5,13 +5,17 @@ run-time adapter, and meta-training end to end on a tiny synthetic dataset."""
 
 from __future__ import annotations
 
+import csv
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from safenav.perception.dataset import CostDatasetSample
+from safenav.cli import main
+from safenav.errors import InvalidValueError
+from safenav.perception.dataset import CostDatasetSample, save_cost_dataset
 from safenav.perception.meta import (
     ADAPTED_PARAMETERS,
     CellHead,
@@ -32,6 +36,14 @@ from safenav.perception.meta import (
 from safenav.perception.network import CostNetwork, CostNetworkConfig
 from safenav.perception.pillars import PillarConfig
 from safenav.perception.predictor import CostmapPredictor
+from safenav.perception.table1 import (
+    ROWS,
+    FamilyErrors,
+    check_split,
+    evaluate_adaptation,
+    summarise_table1,
+)
+from safenav.perception.training import predict_batch
 
 TINY = CostNetworkConfig(pillar_channels=2, head_channels=3, num_frequencies=2, unet_depth=1)
 
@@ -345,3 +357,147 @@ def test_meta_training_runs_saves_and_reads_back_its_inner_loop(tmp_path: Path) 
     assert adapter.config == inner
     plain = CostmapPredictor(tiny_network()).save(tmp_path / "plain.safetensors")
     assert read_inner_loop_config(plain) is None
+
+
+# --- Table I ----------------------------------------------------------------------------
+
+SMALL_GRID = PillarConfig(x_range_m=(0.0, 1.6), y_range_m=(-0.8, 0.8))
+
+
+def course_samples(course: str, times: list[float], *, seed: int) -> list[CostDatasetSample]:
+    family = course.rpartition("-")[0]
+    return [
+        dataclasses.replace(sample(course, t, seed=seed + k, family=family), scenario=course)
+        for k, t in enumerate(times)
+    ]
+
+
+def test_table1_rows_against_an_independent_dense_prediction() -> None:
+    baseline, meta = tiny_network(1), tiny_network(2)
+    held = course_samples("rough-1000000", [0.0, 1.0, 2.0, 3.0, 4.0], seed=40)
+    held += course_samples("grassland-1000001", [0.0, 1.0, 2.0, 3.0], seed=50)
+    inner = InnerLoopConfig(steps=3, learning_rate=0.05, support_sweeps=2, query_sweeps=1)
+    errors = evaluate_adaptation(
+        baseline, meta, held, pillar_config=SMALL_GRID, horizon_secs=2.0, inner=inner
+    )
+    mse = errors.mse()
+    # Queries: sweeps with a complete support label 2 s before, i.e. t >= 2 s.
+    for family, course in (("rough", "rough-1000000"), ("grassland", "grassland-1000001")):
+        queries = [s for s in held if s.scenario == course and s.time_secs >= 2.0]
+        assert errors.sweeps[family] == len(queries)
+        for row, network in (("baseline", baseline), ("without_adaptation", meta)):
+            mu, _ = predict_batch(network, queries, SMALL_GRID)  # the dense image head
+            labels = np.stack([q.label_cost for q in queries])
+            finite = np.isfinite(labels)
+            expected = float(np.mean((mu[finite] - labels[finite]) ** 2))
+            assert mse[row][family] == pytest.approx(expected, rel=1e-4)
+        # The adapted rows differ from the unadapted ones (the inner loop ran).
+        assert mse["with_adaptation"][family] != pytest.approx(mse["without_adaptation"][family])
+    # With no inner step, "w." is "w.o.".
+    still = evaluate_adaptation(
+        baseline,
+        meta,
+        held,
+        pillar_config=SMALL_GRID,
+        horizon_secs=2.0,
+        inner=dataclasses.replace(inner, steps=0),
+    ).mse()
+    for family in ("rough", "grassland"):
+        assert still["with_adaptation"][family] == pytest.approx(
+            still["without_adaptation"][family], rel=1e-6
+        )
+
+
+def test_table1_split_rejects_training_courses_in_held_out_data_and_the_reverse() -> None:
+    train = course_samples("rough-0000003", [0.0, 1.0], seed=1)
+    held = course_samples("rough-1000000", [0.0, 1.0], seed=2)
+    check_split(train, held)
+    with pytest.raises(InvalidValueError, match="--held-out-data"):
+        check_split(train, held + course_samples("rough-0000004", [0.0], seed=3))
+    with pytest.raises(InvalidValueError, match="--held-out-data"):
+        check_split(train, held + course_samples("q3", [0.0], seed=3))
+    with pytest.raises(InvalidValueError, match="--data"):
+        check_split(train + course_samples("unpaved-1000002", [0.0], seed=4), held)
+
+
+def test_table1_summary_counts_the_paper_ordering_only_beyond_the_seed_spread() -> None:
+    def seed_errors(b: float, wo: float, w: float) -> FamilyErrors:
+        e = FamilyErrors(cells={"rough": 10}, sweeps={"rough": 2})
+        for row, v in zip(ROWS, (b, wo, w, b), strict=True):
+            e.add(row, "rough", 10 * v)
+        return e
+
+    clear = summarise_table1([seed_errors(0.30, 0.20, 0.10), seed_errors(0.32, 0.21, 0.11)])
+    assert clear["families_in_paper_order"] == 1
+    assert clear["table"]["baseline"]["rough"]["mean"] == pytest.approx(0.31)
+    assert clear["table"]["baseline"]["rough"]["std"] == pytest.approx(np.std([0.3, 0.32], ddof=1))
+    # w. below w.o. by less than the seeds' spread: not counted.
+    noisy = summarise_table1([seed_errors(0.30, 0.20, 0.10), seed_errors(0.30, 0.10, 0.19)])
+    assert noisy["ordering"]["rough"]["with_below_without"] is False
+    assert noisy["families_in_paper_order"] == 0
+
+
+def test_experiment_table1_cli_writes_the_table_and_resumes(tmp_path: Path) -> None:
+    train = [
+        s
+        for e in range(3)
+        for s in course_samples(f"rough-{e:07d}", [float(t) for t in range(8)], seed=10 * e)
+    ]
+    held = course_samples("rough-1000000", [float(t) for t in range(6)], seed=90)
+    held += course_samples("unpaved-1000000", [float(t) for t in range(6)], seed=95)
+    for path, samples in (("train.npz", train), ("held.npz", held)):
+        save_cost_dataset(samples, tmp_path / path, pillar_config=SMALL_GRID, horizon_secs=2.0)
+    argv = [
+        "experiment",
+        "table1",
+        "--data",
+        str(tmp_path / "train.npz"),
+        "--held-out-data",
+        str(tmp_path / "held.npz"),
+        "--out",
+        str(tmp_path / "t1"),
+        "--seeds",
+        "0",
+        "1",
+        "--epochs",
+        "1",
+        "--pillar-channels",
+        "2",
+        "--head-channels",
+        "3",
+        "--unet-depth",
+        "1",
+        "--support-sweeps",
+        "2",
+        "--query-sweeps",
+        "2",
+        "--inner-steps",
+        "2",
+        "--anomaly-steps",
+        "5",
+        "--validation-fraction",
+        "0.3",
+        "--quiet",
+    ]
+    assert main(argv) == 0
+    rows = list(csv.DictReader((tmp_path / "t1" / "table1.csv").read_text().splitlines()))
+    assert {(r["row"], r["family"]) for r in rows} == {
+        (row, family) for row in ROWS for family in ("unpaved", "rough")
+    }
+    assert all(r["seeds"] == "2" and float(r["mse_std"]) >= 0 for r in rows)
+    md = (tmp_path / "t1" / "table1.md").read_text()
+    assert "w. Adaptation" in md and "experiment table1" in md
+    checkpoint = tmp_path / "t1" / "models" / "meta-seed0.safetensors"
+    assert read_inner_loop_config(checkpoint) == InnerLoopConfig(
+        steps=2, learning_rate=0.01, support_sweeps=2, query_sweeps=2
+    )
+    # A second run evaluates nothing again and writes the same table.
+    before = (tmp_path / "t1" / "table1.csv").read_text()
+    stamp = (tmp_path / "t1" / "seeds" / "seed0.json").stat().st_mtime_ns
+    assert main(argv) == 0
+    assert (tmp_path / "t1" / "seeds" / "seed0.json").stat().st_mtime_ns == stamp
+    assert (tmp_path / "t1" / "table1.csv").read_text() == before
+    # Held-out data from a training course is refused, naming the option.
+    save_cost_dataset(train[:3], tmp_path / "bad.npz", pillar_config=SMALL_GRID, horizon_secs=2.0)
+    bad = [a if a != str(tmp_path / "held.npz") else str(tmp_path / "bad.npz") for a in argv]
+    assert main(bad) == 2

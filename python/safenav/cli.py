@@ -600,6 +600,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # The command as typed, for the result files that record how they were made.
+    args.command_line = list(sys.argv[1:] if argv is None else argv)
     try:
         return int(args.run(args))
     except (SafenavError, FileNotFoundError) as error:

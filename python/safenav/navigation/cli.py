@@ -177,7 +177,7 @@ def add_demo_arguments(demo: argparse.ArgumentParser) -> None:
 
 
 def add_experiment_commands(commands: Any) -> None:
-    """`safenav experiment table2`."""
+    """`safenav experiment table2` and `table1`."""
     experiment = commands.add_parser("experiment", help="the paper's experiments")
     sub = experiment.add_subparsers(dest="experiment", required=True)
     table2 = sub.add_parser(
@@ -203,3 +203,8 @@ def add_experiment_commands(commands: Any) -> None:
     )
     table2.add_argument("--quiet", action="store_true", help="no progress bar")
     table2.set_defaults(run=_table2)
+
+    # Table I (perception/meta_cli.py): registered here, defined there.
+    from safenav.perception.meta_cli import add_table1_command
+
+    add_table1_command(sub)

@@ -549,3 +549,8 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     plot.add_argument("--speed-mps", type=float, default=5.0)
     _label_options(plot)
     plot.set_defaults(run=_plot_drive)
+
+    # MAML and Table I (meta_cli.py): registered here, defined there.
+    from safenav.perception.meta_cli import add_meta_commands
+
+    add_meta_commands(sub)

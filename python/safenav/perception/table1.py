@@ -1,0 +1,351 @@
+"""The paper's Table I: validation MSE of the globally trained Baseline, the
+meta-trained network without adaptation and with it, per terrain family, on held-out
+drives (courses from `HELD_OUT_SEEDS`, never in any training data), over training seeds.
+
+Per training seed, on one training dataset (`costmap build-dataset`): the Baseline is
+`train_cost_model` (what `costmap train` makes), the meta model `meta_train_cost_model`,
+both with the same network settings, time-block validation split, epochs and seed.
+Evaluation on every held-out sweep `q` that has a support set (the last M sweeps of its
+drive whose labels are complete by `q`'s time, `meta.build_tasks` with K = 1): the
+squared error of `mu` on `q`'s labelled cells, pooled per family (a mean over cells).
+"w. Adaptation" adapts the meta-parameters on that support set (N_A first-order steps
+at alpha, from the meta-parameters each time) before predicting `q`;
+"Baseline + adaptation" (not in the paper) adapts the Baseline the same way, to tell
+meta-learning from fine-tuning. The paper's "Simulation" column is the `synthetic`
+family. `mu` is not clipped (the predictor clips `stable` to [0, 1]).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from safenav.errors import InvalidValueError
+from safenav.io import atomic_write_text
+from safenav.perception.collection import DriveJob
+from safenav.perception.dataset import CostDatasetSample
+from safenav.perception.meta import (
+    CellHead,
+    InnerLoopConfig,
+    SupportSet,
+    adapt,
+    build_tasks,
+    head_parameters,
+)
+from safenav.perception.network import CostNetwork, collate_pillars
+from safenav.perception.pillars import PillarConfig, pillarize
+from safenav.sim.courses import FAMILIES, HELD_OUT_SEEDS, held_out_courses
+
+__all__ = [
+    "PAPER_TABLE1",
+    "ROWS",
+    "FamilyErrors",
+    "check_split",
+    "evaluate_adaptation",
+    "held_out_drive_jobs",
+    "summarise_table1",
+    "write_table1",
+]
+
+ROWS: tuple[str, ...] = ("baseline", "without_adaptation", "with_adaptation", "baseline_adapted")
+ROW_LABELS = {
+    "baseline": "Baseline",
+    "without_adaptation": "w.o. Adaptation",
+    "with_adaptation": "w. Adaptation",
+    "baseline_adapted": "Baseline + adaptation (not in the paper)",
+}
+PAPER_TABLE1: dict[str, dict[str, float]] = {
+    "baseline": {
+        "unpaved": 0.1222,
+        "rough": 0.0196,
+        "grassland": 0.2460,
+        "profiled_road": 0.2039,
+        "synthetic": 0.7263,
+    },
+    "without_adaptation": {
+        "unpaved": 0.0713,
+        "rough": 0.0171,
+        "grassland": 0.1961,
+        "profiled_road": 0.1907,
+        "synthetic": 0.6668,
+    },
+    "with_adaptation": {
+        "unpaved": 0.0114,
+        "rough": 0.0015,
+        "grassland": 0.1767,
+        "profiled_road": 0.1523,
+        "synthetic": 0.5725,
+    },
+}
+"""The paper's Table I (its "Simulation" column under `synthetic`)."""
+
+
+def held_out_drive_jobs(
+    courses_per_family: int,
+    *,
+    families: Sequence[str] = FAMILIES,
+    speed_range_mps: tuple[float, float] = (2.0, 10.0),
+    max_steps: int = 900,
+    seed: int = 0,
+    lidar_columns: int = 1024,
+) -> list[DriveJob]:
+    """One job per held-out course, driven as `training_drive_jobs` drives training
+    courses (speed, swing, weave), deterministic in the arguments."""
+    low, high = speed_range_mps
+    rng = np.random.default_rng([seed, 99])
+    jobs = []
+    for index, scenario in enumerate(held_out_courses(courses_per_family, families=families)):
+        speed = float(rng.uniform(low, high))
+        jobs.append(
+            DriveJob(
+                scenario=scenario,
+                seed=HELD_OUT_SEEDS.start + index,
+                num_steps=max_steps,
+                target_speed_mps=round(speed, 3),
+                speed_swing_mps=round(float(rng.uniform(0.0, speed / 3.0)), 3),
+                lateral_amplitude_m=min(6.0, scenario.course.half_width_m / 3.0),
+                lidar_columns=lidar_columns,
+            )
+        )
+    return jobs
+
+
+def _course_seed(scenario: str) -> int | None:
+    """The course seed of a generated course's name (`family-0001234`), else None."""
+    family, _, digits = scenario.rpartition("-")
+    return int(digits) if family in FAMILIES and digits.isdigit() else None
+
+
+def check_split(train: Sequence[CostDatasetSample], held_out: Sequence[CostDatasetSample]) -> None:
+    """Raises `InvalidValueError` unless every held-out sweep comes from a generated
+    course with a seed in `HELD_OUT_SEEDS`, no training sweep does, and the two share
+    no drive (Q2 and Q3, evaluation courses, are in neither)."""
+    for sample in held_out:
+        seed = _course_seed(sample.scenario)
+        if seed is None or seed not in HELD_OUT_SEEDS:
+            raise InvalidValueError(
+                f"--held-out-data: {sample.scenario!r} is not a held-out course "
+                f"(HELD_OUT_SEEDS {HELD_OUT_SEEDS.start}..{HELD_OUT_SEEDS.stop - 1})"
+            )
+    for sample in train:
+        seed = _course_seed(sample.scenario)
+        if seed in HELD_OUT_SEEDS or sample.scenario in ("q2", "q3"):
+            raise InvalidValueError(
+                f"--data: {sample.scenario!r} is a held-out or evaluation course"
+            )
+    shared = {s.episode for s in held_out} & {s.episode for s in train}
+    if shared:
+        raise InvalidValueError(f"--held-out-data: drives {sorted(shared)[:4]} are in --data too")
+
+
+@dataclass
+class FamilyErrors:
+    """Summed squared error and labelled-cell count per (row, family), and sweeps."""
+
+    sse: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
+    cells: dict[str, int] = dataclasses.field(default_factory=dict)
+    sweeps: dict[str, int] = dataclasses.field(default_factory=dict)
+
+    def add(self, row: str, family: str, sse: float) -> None:
+        self.sse.setdefault(row, {}).setdefault(family, 0.0)
+        self.sse[row][family] += sse
+
+    def mse(self) -> dict[str, dict[str, float]]:
+        return {
+            row: {f: v / self.cells[f] for f, v in per.items() if self.cells.get(f)}
+            for row, per in self.sse.items()
+        }
+
+
+def _features(
+    network: CostNetwork, samples: Sequence[CostDatasetSample], config: PillarConfig
+) -> list[torch.Tensor]:
+    """U-Net features `(C, rows, cols)` per sample (evaluation mode)."""
+    network.eval()
+    out: list[torch.Tensor] = []
+    with torch.no_grad():
+        for begin in range(0, len(samples), 4):
+            chunk = samples[begin : begin + 4]
+            batch = collate_pillars([pillarize(s.points, **config.as_kwargs()) for s in chunk])
+            out.extend(network.unet(network.bev(batch)))
+    return out
+
+
+def _cells(features: torch.Tensor, sample: CostDatasetSample) -> SupportSet:
+    label = torch.from_numpy(sample.label_cost)
+    labelled = torch.isfinite(label)
+    return SupportSet(
+        features.permute(1, 2, 0)[labelled].contiguous(),
+        torch.full((int(labelled.sum()),), float(sample.speed_mps)),
+        label[labelled],
+    )
+
+
+def evaluate_adaptation(
+    baseline: CostNetwork,
+    meta: CostNetwork,
+    samples: Sequence[CostDatasetSample],
+    *,
+    pillar_config: PillarConfig,
+    horizon_secs: float,
+    inner: InnerLoopConfig,
+    progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
+) -> FamilyErrors:
+    """The module's evaluation of both networks on held-out `samples`."""
+    tasks = build_tasks(
+        samples,
+        horizon_secs=horizon_secs,
+        support_sweeps=inner.support_sweeps,
+        query_sweeps=1,
+    )
+    needed = sorted({i for t in tasks for i in (*t.support, *t.query)})
+    errors = FamilyErrors()
+    cells: dict[str, dict[int, SupportSet]] = {}
+    for name, network in (("baseline", baseline), ("meta", meta)):
+        chosen = [samples[i] for i in needed]
+        features = _features(network, chosen, pillar_config)
+        cells[name] = {i: _cells(f, samples[i]) for i, f in zip(needed, features, strict=True)}
+    heads = {"baseline": CellHead(baseline), "meta": CellHead(meta)}
+    starts = {"baseline": head_parameters(baseline), "meta": head_parameters(meta)}
+    plan = (
+        ("baseline", "baseline", False),
+        ("without_adaptation", "meta", False),
+        ("with_adaptation", "meta", True),
+        ("baseline_adapted", "baseline", True),
+    )
+    iterator: Iterable[Any] = tasks if progress is None else progress(tasks)
+    for task in iterator:
+        (q,) = task.query
+        family = samples[q].env_family
+        n = samples[q].num_labelled
+        errors.cells[family] = errors.cells.get(family, 0) + n
+        errors.sweeps[family] = errors.sweeps.get(family, 0) + 1
+        for row, name, adapted in plan:
+            query = cells[name][q]
+            params = starts[name]
+            if adapted:
+                support = SupportSet.concat([cells[name][i] for i in task.support])
+                params = adapt(
+                    meta if name == "meta" else baseline,
+                    support,
+                    steps=inner.steps,
+                    learning_rate=inner.learning_rate,
+                    params=params,
+                )
+            with torch.no_grad():
+                mu, _ = torch.func.functional_call(
+                    heads[name], params, (query.features, query.speed_mps)
+                )
+            errors.add(row, family, float(((mu - query.cost) ** 2).sum()))
+    return errors
+
+
+def summarise_table1(per_seed: Sequence[FamilyErrors]) -> dict[str, Any]:
+    """Mean and sample std over seeds of each (row, family) MSE, and the ordering
+    check w. < w.o. < Baseline with each gap larger than both rows' seed std."""
+    mses = [e.mse() for e in per_seed]
+    families = [f for f in FAMILIES if any(f in m.get("baseline", {}) for m in mses)]
+    table: dict[str, dict[str, dict[str, float]]] = {}
+    for row in ROWS:
+        table[row] = {}
+        for family in families:
+            values = np.asarray([m[row][family] for m in mses if family in m.get(row, {})])
+            std = float(values.std(ddof=1)) if values.size > 1 else math.nan
+            table[row][family] = {"mean": float(values.mean()), "std": std, "n": int(values.size)}
+    ordering: dict[str, dict[str, bool]] = {}
+    for family in families:
+        b, wo, w = (table[r][family] for r in ("baseline", "without_adaptation", "with_adaptation"))
+
+        def clear(low: dict[str, float], high: dict[str, float]) -> bool:
+            spread = max(np.nan_to_num(low["std"]), np.nan_to_num(high["std"]))
+            return bool(high["mean"] - low["mean"] > spread)
+
+        ordering[family] = {
+            "with_below_without": clear(w, wo),
+            "without_below_baseline": clear(wo, b),
+        }
+        ordering[family]["paper_order"] = all(ordering[family].values())
+    cells = per_seed[0].cells if per_seed else {}
+    sweeps = per_seed[0].sweeps if per_seed else {}
+    return {
+        "families": families,
+        "table": table,
+        "ordering": ordering,
+        "families_in_paper_order": sum(o["paper_order"] for o in ordering.values()),
+        "cells": cells,
+        "sweeps": sweeps,
+        "num_seeds": len(per_seed),
+    }
+
+
+def write_table1(summary: dict[str, Any], out: Path, *, command: str, info: dict[str, Any]) -> None:
+    """`table1.csv` (row, family, mean, std, seeds, paper), `table1.md` and
+    `table1.json` under `out`."""
+    out.mkdir(parents=True, exist_ok=True)
+    families = summary["families"]
+    handle = io.StringIO(newline="")
+    writer = csv.writer(handle, lineterminator="\n")
+    writer.writerow(["row", "family", "mse_mean", "mse_std", "seeds", "paper_mse"])
+    for row in ROWS:
+        for family in families:
+            cell = summary["table"][row][family]
+            paper = PAPER_TABLE1.get(row, {}).get(family)
+            writer.writerow(
+                [
+                    row,
+                    family,
+                    f"{cell['mean']:.5f}",
+                    f"{cell['std']:.5f}",
+                    cell["n"],
+                    "" if paper is None else paper,
+                ]
+            )
+    atomic_write_text(out / "table1.csv", handle.getvalue())
+    names = {f: ("synthetic (paper: Simulation)" if f == "synthetic" else f) for f in families}
+    lines = [
+        "# Table I: validation MSE on held-out drives",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Mean ± std over {summary['num_seeds']} training seeds; paper's value in brackets.",
+        "",
+        "| | " + " | ".join(names[f] for f in families) + " |",
+        "|---|" + "---|" * len(families),
+    ]
+    for row in ROWS:
+        cells = []
+        for family in families:
+            c = summary["table"][row][family]
+            paper = PAPER_TABLE1.get(row, {}).get(family)
+            text = f"{c['mean']:.4f} ± {c['std']:.4f}"
+            cells.append(text + (f" ({paper})" if paper is not None else ""))
+        lines.append(f"| {ROW_LABELS[row]} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Held-out sweeps (labelled cells) per family: "
+        + ", ".join(f"{f} {summary['sweeps'][f]} ({summary['cells'][f]})" for f in families),
+        "",
+        "Paper ordering (w. < w.o. < Baseline, each gap > the larger seed std): "
+        + ", ".join(
+            f"{f} {'yes' if summary['ordering'][f]['paper_order'] else 'no'}" for f in families
+        )
+        + f" -> {summary['families_in_paper_order']} of {len(families)}",
+        "",
+    ]
+    for key, value in info.items():
+        lines.append(f"- {key}: {value}")
+    atomic_write_text(out / "table1.md", "\n".join(lines) + "\n")
+    atomic_write_text(
+        out / "table1.json",
+        json.dumps({"summary": summary, "command": command, **info}, indent=2) + "\n",
+    )
