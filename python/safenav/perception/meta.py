@@ -475,7 +475,8 @@ class _TaskBatcher:
 
     def features(self, network: CostNetwork, indices: Sequence[int]) -> Tensor:
         batch = collate_pillars([self.pillars(i) for i in indices])
-        return network.unet(network.bev(batch))
+        features: Tensor = network.unet(network.bev(batch))
+        return features
 
     def task_sets(
         self, network: CostNetwork, tasks: Sequence[MetaTask]

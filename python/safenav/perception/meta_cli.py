@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import shlex
 import sys
@@ -253,9 +254,7 @@ def _table1(args: argparse.Namespace) -> int:
             pillar_config=pillar_config,
             horizon_secs=horizon,
             inner=config.inner,
-            progress=lambda items, s=seed: tqdm(
-                items, desc=f"evaluate seed {s}", disable=args.quiet
-            ),
+            progress=functools.partial(tqdm, desc=f"evaluate seed {seed}", disable=args.quiet),
         )
         t3 = time.perf_counter()
         print(
