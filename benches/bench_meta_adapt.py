@@ -82,6 +82,13 @@ def main() -> None:
         adapter.apply(adapter.adapt(supports))
     adapt_ms = timed(lambda: adapter.adapt(supports), args.repeats)
     apply_ms = timed(lambda: adapter.apply(adapter.meta_parameters), args.repeats)
+
+    def apply_and_rebuild() -> None:
+        # The predictor refolds its inference copy on the next predict after a swap.
+        adapter.apply(adapter.meta_parameters)
+        predictor._inference_network()
+
+    rebuild_ms = timed(apply_and_rebuild, args.repeats)
     features_ms = timed(lambda: sweep_features(predictor, points), max(5, args.repeats // 5))
     predict_ms = timed(
         lambda: predictor.predict_sensor(points, speed_mps=5.0), max(5, args.repeats // 5)
@@ -93,8 +100,10 @@ def main() -> None:
         return f"{name:34s} median {statistics.median(values):7.2f} ms  p95 {p95:7.2f} ms"
 
     print(f"threads {args.threads}, {args.steps} steps on {cells} cells ({rows} x {cols} grid)")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} intra-op threads")
     print(line("adapt (N_A steps)", adapt_ms))
     print(line("apply (swap into the predictor)", apply_ms))
+    print(line("apply + inference refold", rebuild_ms))
     print(line("sweep_features (one support sweep)", features_ms))
     print(line("predict_sensor (one sweep, same run)", predict_ms))
     print(

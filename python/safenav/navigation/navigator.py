@@ -59,8 +59,8 @@ __all__ = [
     "Perception",
 ]
 
-Method = Literal["ours", "elevation", "slope"]
-METHODS: tuple[str, ...] = ("ours", "elevation", "slope")
+Method = Literal["ours", "ours_adapt", "elevation", "slope"]
+METHODS: tuple[str, ...] = ("ours", "ours_adapt", "elevation", "slope")
 """Methods of `Navigator.pretrained` (every one perceives from the LiDAR alone)."""
 
 
@@ -208,7 +208,9 @@ class Navigator:
     ) -> Navigator:
         """A navigator on the package's shipped weights (`safenav.pretrained`): the
         PENN dynamics for every method, and for `"ours"` the cost network with its
-        anomaly model; `"elevation"` (a persistent Kalman elevation map with
+        anomaly model; `"ours_adapt"` the meta-trained cost network (`"costmodel_meta"`)
+        adapted online from the IMU (`perception.online.AdaptiveCostmapPredictor`);
+        `"elevation"` (a persistent Kalman elevation map with
         Wermelinger's filters) and `"slope"` (per-sweep plane slope) are the paper's
         geometric baselines. `num_threads` overrides the controller's threads."""
         from safenav import pretrained
@@ -226,6 +228,10 @@ class Navigator:
             from safenav.perception.predictor import CostmapPredictor
 
             perception = CostmapPredictor.from_checkpoint(pretrained.path("costmodel"))
+        elif method == "ours_adapt":
+            from safenav.perception.online import AdaptiveCostmapPredictor
+
+            perception = AdaptiveCostmapPredictor.from_checkpoint(pretrained.path("costmodel_meta"))
         elif method == "elevation":
             perception = ElevationCostmap(persistent=True)
         else:
@@ -276,7 +282,11 @@ class Navigator:
         )
         state = rear_axle_states(state_com)[0].astype(np.float32)
         dt = self.config.controller.dt_secs
-        self._keep_imu(observation)
+        imu = self._keep_imu(observation)
+        observe = getattr(self.perception, "observe", None)
+        if imu is not None and callable(observe):
+            # Self-supervision for online adaptation (perception.online).
+            observe(imu, state_com)
 
         # Perception and fusion.
         self.local_map.follow(state[:2])
@@ -393,10 +403,10 @@ class Navigator:
             self._pending.result()
             self._pending = None
 
-    def _keep_imu(self, observation: Mapping[str, Any]) -> None:
+    def _keep_imu(self, observation: Mapping[str, Any]) -> npt.NDArray[np.float32] | None:
         imu = observation.get("imu")
         if imu is None:
-            return
+            return None
         rows = np.asarray(imu, np.float32)
         if rows.ndim != 2 or rows.shape[1] != 10:
             raise ConfigError(f"observation['imu']: expected (M, 10), got {rows.shape}")
@@ -408,6 +418,7 @@ class Navigator:
         keep = max(1, math.ceil(self.config.imu_history_secs / self.config.controller.dt_secs))
         while len(self.recent_imu) > keep:
             self.recent_imu.popleft()
+        return rows if len(rows) else None
 
     def _path_ahead(self, xy: FloatArray) -> npt.NDArray[np.float64]:
         assert self._path is not None and self._arc is not None

@@ -390,6 +390,7 @@ class InferenceCostNetwork:
             self._head_out_weight = network.head_out.weight.detach()[:, :, 0, 0].t().contiguous()
             self._head_out_bias = network.head_out.bias.detach().clone()
         self.channels = network.pillar_net.channels
+        self.last_features: Tensor | None = None
 
     @staticmethod
     def _fold_pointnet(pillar_net: PillarFeatureNet) -> Callable[[Tensor], Tensor]:
@@ -488,6 +489,9 @@ class InferenceCostNetwork:
         t1 = clock()
         features = self.unet(image)
         t2 = clock()
+        # Kept (a reference, no copy) for online adaptation, which re-reads the
+        # features of past sweeps once their cells are labelled (`perception.online`).
+        self.last_features = features
         mu, sigma = self.head(features, speed_mps)
         t3 = clock()
         if timings_ms is not None:
