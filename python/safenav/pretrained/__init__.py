@@ -18,7 +18,11 @@ from safenav.errors import CheckpointError, ConfigError
 
 __all__ = ["MANIFEST_FILE", "NAMES", "directory", "manifest", "path"]
 
-NAMES: dict[str, str] = {"costmodel": "costmodel.safetensors", "penn": "penn.safetensors"}
+NAMES: dict[str, str] = {
+    "costmodel": "costmodel.safetensors",
+    "costmodel_meta": "costmodel_meta.safetensors",
+    "penn": "penn.safetensors",
+}
 """Shipped weight names and their files."""
 MANIFEST_FILE = "manifest.json"
 
@@ -29,7 +33,8 @@ def directory() -> Path:
 
 
 def path(name: str) -> Path:
-    """The file of the shipped weights `name` (`"costmodel"` or `"penn"`).
+    """The file of the shipped weights `name` (`"costmodel"`, `"costmodel_meta"`, the
+    meta-trained cost network of `Navigator.pretrained("ours_adapt")`, or `"penn"`).
 
     Raises:
         ConfigError: an unknown name (the message lists the known ones).
