@@ -39,6 +39,7 @@ from safenav.perception.predictor import CostmapPredictor
 from safenav.perception.table1 import (
     ROWS,
     FamilyErrors,
+    adaptation_sweep,
     check_split,
     evaluate_adaptation,
     summarise_table1,
@@ -408,6 +409,31 @@ def test_table1_rows_against_an_independent_dense_prediction() -> None:
         )
 
 
+def test_adaptation_sweep_continues_the_inner_loop_and_matches_the_table_rows() -> None:
+    baseline, meta = tiny_network(1), tiny_network(2)
+    held = course_samples("rough-1000000", [0.0, 1.0, 2.0, 3.0, 4.0], seed=40)
+    inner = InnerLoopConfig(steps=3, learning_rate=0.05, support_sweeps=2, query_sweeps=1)
+    table = evaluate_adaptation(
+        baseline, meta, held, pillar_config=SMALL_GRID, horizon_secs=2.0, inner=inner
+    ).mse()
+    rows = adaptation_sweep(
+        {"meta": meta, "baseline": baseline},
+        held,
+        pillar_config=SMALL_GRID,
+        horizon_secs=2.0,
+        learning_rate=0.05,
+        steps=[3, 0, 1],
+        support_sweeps=[2],
+    )
+    mse = {(r["network"], r["steps"]): r["sse"] / r["cells"] for r in rows}
+    assert mse[("meta", 0)] == pytest.approx(table["without_adaptation"]["rough"], rel=1e-5)
+    assert mse[("baseline", 0)] == pytest.approx(table["baseline"]["rough"], rel=1e-5)
+    # 1 step then 2 more is the 3-step loop of the table.
+    assert mse[("meta", 3)] == pytest.approx(table["with_adaptation"]["rough"], rel=1e-4)
+    assert mse[("baseline", 3)] == pytest.approx(table["baseline_adapted"]["rough"], rel=1e-4)
+    assert mse[("meta", 1)] != pytest.approx(mse[("meta", 3)])
+
+
 def test_table1_split_rejects_training_courses_in_held_out_data_and_the_reverse() -> None:
     train = course_samples("rough-0000003", [0.0, 1.0], seed=1)
     held = course_samples("rough-1000000", [0.0, 1.0], seed=2)
@@ -478,8 +504,17 @@ def test_experiment_table1_cli_writes_the_table_and_resumes(tmp_path: Path) -> N
         "--validation-fraction",
         "0.3",
         "--quiet",
+        "--sweep-steps",
+        "0",
+        "2",
     ]
     assert main(argv) == 0
+    sweep = list(
+        csv.DictReader((tmp_path / "t1" / "adaptation_sweep.csv").read_text().splitlines())
+    )
+    assert {(r["network"], r["steps"]) for r in sweep} == {
+        (n, s) for n in ("meta", "baseline") for s in ("0", "2")
+    }
     rows = list(csv.DictReader((tmp_path / "t1" / "table1.csv").read_text().splitlines()))
     assert {(r["row"], r["family"]) for r in rows} == {
         (row, family) for row in ROWS for family in ("unpaved", "rough")

@@ -291,7 +291,46 @@ def _table1(args: argparse.Namespace) -> int:
     }
     write_table1(summary, out, command=command, info=info)
     print((out / "table1.md").read_text())
+    if args.sweep_steps:
+        _adaptation_sweep(args, out, held, pillar_config, horizon, command)
     return 0
+
+
+def _adaptation_sweep(
+    args: argparse.Namespace,
+    out: Path,
+    held: Any,
+    pillar_config: Any,
+    horizon: float,
+    command: str,
+) -> None:
+    from safenav.perception.predictor import CostmapPredictor
+    from safenav.perception.table1 import adaptation_sweep, summarise_sweep, write_sweep
+
+    per_seed = []
+    for seed in args.seeds:
+        path = out / "seeds" / f"sweep{seed}.json"
+        if not path.exists():
+            networks = {
+                name: CostmapPredictor.from_checkpoint(
+                    out / "models" / f"{name}-seed{seed}.safetensors"
+                ).network
+                for name in ("meta", "baseline")
+            }
+            rows = adaptation_sweep(
+                networks,
+                held,
+                pillar_config=pillar_config,
+                horizon_secs=horizon,
+                learning_rate=args.inner_learning_rate,
+                steps=args.sweep_steps,
+                support_sweeps=args.sweep_support or [args.support_sweeps],
+            )
+            atomic_write_text(path, json.dumps(rows, indent=1) + "\n")
+            print(f"seed {seed}: adaptation sweep written to {path}")
+        per_seed.append(json.loads(path.read_text()))
+    write_sweep(summarise_sweep(per_seed), out, command=command)
+    print((out / "adaptation_sweep.md").read_text())
 
 
 def _inner_options(parser: argparse.ArgumentParser) -> None:
@@ -345,5 +384,15 @@ def add_table1_command(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     table.add_argument("--workers", type=int, default=1)
     table.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2])
     table.add_argument("--batch-size", type=int, default=4, help="the Baseline's")
+    table.add_argument(
+        "--sweep-steps",
+        type=int,
+        nargs="*",
+        default=[],
+        help="also write adaptation_sweep.csv/md: MSE after each of these N_A (e.g. 0 1 2 5 10)",
+    )
+    table.add_argument(
+        "--sweep-support", type=int, nargs="*", default=[], help="and these M (default: M)"
+    )
     _inner_options(table)
     table.set_defaults(run=_table1)

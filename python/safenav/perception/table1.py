@@ -22,7 +22,7 @@ import dataclasses
 import io
 import json
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,10 +50,13 @@ __all__ = [
     "PAPER_TABLE1",
     "ROWS",
     "FamilyErrors",
+    "adaptation_sweep",
     "check_split",
     "evaluate_adaptation",
     "held_out_drive_jobs",
+    "summarise_sweep",
     "summarise_table1",
+    "write_sweep",
     "write_table1",
 ]
 
@@ -248,6 +251,138 @@ def evaluate_adaptation(
                 )
             errors.add(row, family, float(((mu - query.cost) ** 2).sum()))
     return errors
+
+
+def adaptation_sweep(
+    networks: Mapping[str, CostNetwork],
+    samples: Sequence[CostDatasetSample],
+    *,
+    pillar_config: PillarConfig,
+    horizon_secs: float,
+    learning_rate: float,
+    steps: Sequence[int],
+    support_sweeps: Sequence[int],
+) -> list[dict[str, Any]]:
+    """Diagnostics of "w. Adaptation": the held-out MSE per family after each of
+    `steps` inner steps (first order, rate `learning_rate`) on the last M labelled
+    sweeps for each M in `support_sweeps`, for each network of `networks` (e.g. the
+    meta model and the Baseline). Every M scores the same query sweeps (those with at
+    least one complete support sweep). Rows: `network`, `support_sweeps`, `steps`,
+    `family`, `sse`, `cells`."""
+    order = sorted(set(int(n) for n in steps))
+    if not order or order[0] < 0:
+        raise InvalidValueError(f"steps: expected counts >= 0, got {list(steps)}")
+    out: list[dict[str, Any]] = []
+    for name, network in networks.items():
+        features = _features(network, samples, pillar_config)
+        cells = [_cells(f, s) for f, s in zip(features, samples, strict=True)]
+        head, start = CellHead(network), head_parameters(network)
+        for m in support_sweeps:
+            tasks = build_tasks(
+                samples, horizon_secs=horizon_secs, support_sweeps=int(m), query_sweeps=1
+            )
+            sse: dict[tuple[int, str], float] = {}
+            count: dict[str, int] = {}
+            for task in tasks:
+                (q,) = task.query
+                family = samples[q].env_family
+                count[family] = count.get(family, 0) + cells[q].num_cells
+                support = SupportSet.concat([cells[i] for i in task.support])
+                params, done = start, 0
+                for n in order:
+                    # First-order steps continue from where the last count stopped.
+                    params = adapt(
+                        network, support, steps=n - done, learning_rate=learning_rate, params=params
+                    )
+                    done = n
+                    with torch.no_grad():
+                        mu, _ = torch.func.functional_call(
+                            head, params, (cells[q].features, cells[q].speed_mps)
+                        )
+                    key = (n, family)
+                    sse[key] = sse.get(key, 0.0) + float(((mu - cells[q].cost) ** 2).sum())
+            for (n, family), value in sorted(sse.items()):
+                out.append(
+                    {
+                        "network": name,
+                        "support_sweeps": int(m),
+                        "steps": n,
+                        "family": family,
+                        "sse": value,
+                        "cells": count[family],
+                    }
+                )
+    return out
+
+
+def summarise_sweep(per_seed: Sequence[Sequence[Mapping[str, Any]]]) -> list[dict[str, Any]]:
+    """Mean and sample std over seeds of each `adaptation_sweep` row's MSE."""
+    values: dict[tuple[str, int, int, str], list[float]] = {}
+    for rows in per_seed:
+        for r in rows:
+            key = (r["network"], r["support_sweeps"], r["steps"], r["family"])
+            values.setdefault(key, []).append(r["sse"] / max(r["cells"], 1))
+    rank = {f: k for k, f in enumerate(FAMILIES)}
+    out = []
+    for (network, m, n, family), v in sorted(
+        values.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2], rank.get(kv[0][3], 99))
+    ):
+        array = np.asarray(v)
+        out.append(
+            {
+                "network": network,
+                "support_sweeps": m,
+                "steps": n,
+                "family": family,
+                "mse_mean": float(array.mean()),
+                "mse_std": float(array.std(ddof=1)) if array.size > 1 else math.nan,
+                "seeds": int(array.size),
+            }
+        )
+    return out
+
+
+def write_sweep(rows: Sequence[Mapping[str, Any]], out: Path, *, command: str) -> None:
+    """`adaptation_sweep.csv` and `.md` (one table per network: rows (M, N_A),
+    columns families) under `out`."""
+    handle = io.StringIO(newline="")
+    writer = csv.writer(handle, lineterminator="\n")
+    fields = ["network", "support_sweeps", "steps", "family", "mse_mean", "mse_std", "seeds"]
+    writer.writerow(fields)
+    for r in rows:
+        writer.writerow([f"{r[k]:.5f}" if isinstance(r[k], float) else r[k] for k in fields])
+    atomic_write_text(out / "adaptation_sweep.csv", handle.getvalue())
+    families = [f for f in FAMILIES if any(r["family"] == f for r in rows)]
+    lines = [
+        "# Table I diagnostics: held-out MSE after N_A inner steps on the last M sweeps",
+        "",
+        f"Command: `{command}`",
+        "",
+        "Mean ± std over seeds; N_A = 0 is the network without adaptation.",
+    ]
+    for network in sorted({r["network"] for r in rows}):
+        lines += [
+            "",
+            f"## {network}",
+            "",
+            "| M | N_A | " + " | ".join(families) + " |",
+            "|---|---|" + "---|" * len(families),
+        ]
+        keys = sorted({(r["support_sweeps"], r["steps"]) for r in rows if r["network"] == network})
+        for m, n in keys:
+            cells = []
+            for family in families:
+                match = [
+                    r
+                    for r in rows
+                    if (r["network"], r["support_sweeps"], r["steps"], r["family"])
+                    == (network, m, n, family)
+                ]
+                cells.append(
+                    f"{match[0]['mse_mean']:.4f} ± {match[0]['mse_std']:.4f}" if match else ""
+                )
+            lines.append(f"| {m} | {n} | " + " | ".join(cells) + " |")
+    atomic_write_text(out / "adaptation_sweep.md", "\n".join(lines) + "\n")
 
 
 def summarise_table1(per_seed: Sequence[FamilyErrors]) -> dict[str, Any]:
