@@ -84,7 +84,7 @@ def main() -> None:
     apply_ms = timed(lambda: adapter.apply(adapter.meta_parameters), args.repeats)
 
     def apply_and_rebuild() -> None:
-        # The predictor refolds its inference copy on the next predict after a swap.
+        # After a swap the next predict finds its inference copy current (head refreshed).
         adapter.apply(adapter.meta_parameters)
         predictor._inference_network()
 
@@ -103,7 +103,7 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} intra-op threads")
     print(line("adapt (N_A steps)", adapt_ms))
     print(line("apply (swap into the predictor)", apply_ms))
-    print(line("apply + inference refold", rebuild_ms))
+    print(line("apply + next predict's inference lookup", rebuild_ms))
     print(line("sweep_features (one support sweep)", features_ms))
     print(line("predict_sensor (one sweep, same run)", predict_ms))
     print(

@@ -328,6 +328,25 @@ def test_adapter_starts_from_the_meta_parameters_applies_and_resets() -> None:
     assert float(np.abs(adapted_mu - meta_mu).max()) > 1e-4
 
 
+def test_apply_updates_the_fast_inference_head_as_a_full_refold_would() -> None:
+    predictor = CostmapPredictor(
+        tiny_network(4), pillar_config=PillarConfig(x_range_m=(0.0, 1.6), y_range_m=(-0.8, 0.8))
+    )
+    points = sample("a", 0.0).points
+    predictor.predict_sensor(points, speed_mps=5.0)  # builds the inference copy
+    folded = predictor._inference
+    adapter = CostAdapter(predictor, config=InnerLoopConfig(steps=3, learning_rate=0.05))
+    adapter.apply(adapter.adapt(cells(20, 31)))
+    assert predictor.inference_is_current() and predictor._inference is folded  # no refold
+    refreshed = predictor.predict_sensor(points, speed_mps=5.0).mu
+    predictor._inference = None  # force a full refold of the adapted network
+    refolded = predictor.predict_sensor(points, speed_mps=5.0).mu
+    np.testing.assert_allclose(refreshed, refolded, rtol=1e-5, atol=1e-6)
+    adapter.reset()
+    meta_mu = predictor.predict_sensor(points, speed_mps=5.0).mu
+    assert float(np.abs(meta_mu - refreshed).max()) > 1e-4
+
+
 def test_meta_training_runs_saves_and_reads_back_its_inner_loop(tmp_path: Path) -> None:
     config = PillarConfig(x_range_m=(0.0, 1.6), y_range_m=(-0.8, 0.8))
     train = [sample(f"e{e}", float(t), seed=10 * e + t) for e in range(2) for t in range(6)]

@@ -335,9 +335,13 @@ class CostAdapter:
 
     def apply(self, params: Mapping[str, Tensor]) -> None:
         named = dict(self.predictor.network.named_parameters())
+        current = self.predictor.inference_is_current()
         with torch.no_grad():
             for k in ADAPTED_PARAMETERS:
                 named[k].copy_(params[k])
+        if current:
+            # Only the head changed: no refold of the backbone (tens of ms).
+            self.predictor.refresh_head()
 
     def reset(self) -> None:
         self.apply(self.meta_parameters)

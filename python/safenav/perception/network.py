@@ -392,6 +392,18 @@ class InferenceCostNetwork:
         self.channels = network.pillar_net.channels
         self.last_features: Tensor | None = None
 
+    def load_head(self, network: CostNetwork) -> None:
+        """Re-reads only the head (`head_in`, `speed_in`, `head_out`) from `network`:
+        after an online adaptation that changed nothing else, much cheaper than a new
+        fold of the backbone."""
+        with torch.no_grad():
+            self._speed_in = network.speed_in.weight.detach().clone()
+            self._head_in_weight = network.head_in.weight.detach()[:, :, 0, 0].t().contiguous()
+            assert network.head_in.bias is not None and network.head_out.bias is not None
+            self._head_in_bias = network.head_in.bias.detach().clone()
+            self._head_out_weight = network.head_out.weight.detach()[:, :, 0, 0].t().contiguous()
+            self._head_out_bias = network.head_out.bias.detach().clone()
+
     @staticmethod
     def _fold_pointnet(pillar_net: PillarFeatureNet) -> Callable[[Tensor], Tensor]:
         """`(M, 9)` -> `(C, M)`: channel-major, the layout the scatter is fast in."""

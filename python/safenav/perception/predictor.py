@@ -211,11 +211,26 @@ class CostmapPredictor:
         self._inference: InferenceCostNetwork | None = None
         self._inference_key: tuple[int, ...] = ()
 
-    def _inference_network(self) -> InferenceCostNetwork:
+    def _weights_key(self) -> tuple[int, ...]:
         # Tensor version counters move on every in-place update (optimiser steps,
         # load_state_dict); identities change when a parameter is replaced.
         tensors = [*self.network.parameters(), *self.network.buffers()]
-        key = tuple(t._version for t in tensors) + tuple(id(t) for t in tensors)
+        return tuple(t._version for t in tensors) + tuple(id(t) for t in tensors)
+
+    def inference_is_current(self) -> bool:
+        """Whether the fast inference copy matches the network's weights now."""
+        return self._inference is not None and self._inference_key == self._weights_key()
+
+    def refresh_head(self) -> None:
+        """After only the head's parameters changed in place (and the inference copy
+        was current before): updates the copy's head without refolding the backbone."""
+        if self._inference is None:
+            return
+        self._inference.load_head(self.network)
+        self._inference_key = self._weights_key()
+
+    def _inference_network(self) -> InferenceCostNetwork:
+        key = self._weights_key()
         if self._inference is None or key != self._inference_key or self.network.training:
             self.network.eval()
             self._inference = self.network.for_inference()
