@@ -59,6 +59,10 @@ __all__ = [
     "Perception",
 ]
 
+_Mask = npt.NDArray[np.bool_]
+_Masks = tuple[_Mask | None, _Mask | None]
+"""A prediction's observed cells: for its layers, and for `track` (`_predict`)."""
+
 Method = Literal["ours", "ours_adapt", "elevation", "slope"]
 METHODS: tuple[str, ...] = ("ours", "ours_adapt", "elevation", "slope")
 """Methods of `Navigator.pretrained` (every one perceives from the LiDAR alone)."""
@@ -205,7 +209,7 @@ class Navigator:
         self._map_age_secs = math.inf
         self._cycles = 0
         self._executor: ThreadPoolExecutor | None = None
-        self._pending: Future[tuple[Costmap, npt.NDArray[np.bool_] | None, float]] | None = None
+        self._pending: Future[tuple[Costmap, _Masks, float]] | None = None
 
     @classmethod
     def pretrained(
@@ -393,11 +397,7 @@ class Navigator:
         track_known = mask("last_track_known") if known is not None else None
         return prediction, (known, track_known), (time.perf_counter() - start) * 1e3
 
-    def _fuse(
-        self,
-        prediction: Costmap,
-        masks: tuple[npt.NDArray[np.bool_] | None, npt.NDArray[np.bool_] | None],
-    ) -> tuple[int, float]:
+    def _fuse(self, prediction: Costmap, masks: _Masks) -> tuple[int, float]:
         start = time.perf_counter()
         fused = self.local_map.fuse(prediction, observed=masks[0], track_observed=masks[1])
         if fused > 0:

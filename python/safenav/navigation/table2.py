@@ -293,7 +293,7 @@ class _RunStore:
             "truncated": log.truncated,
             "wall_secs": log.wall_secs,
         }
-        arrays = {
+        arrays: dict[str, Any] = {
             "states": log.states,
             "commands": log.commands,
             "truth": log.truth,
