@@ -555,3 +555,26 @@ def test_experiment_table1_cli_writes_the_table_and_resumes(tmp_path: Path) -> N
     save_cost_dataset(train[:3], tmp_path / "bad.npz", pillar_config=SMALL_GRID, horizon_secs=2.0)
     bad = [a if a != str(tmp_path / "held.npz") else str(tmp_path / "bad.npz") for a in argv]
     assert main(bad) == 2
+
+
+def test_costmap_meta_train_cli_writes_a_checkpoint_with_its_inner_loop(tmp_path: Path) -> None:
+    train = [
+        s
+        for e in range(2)
+        for s in course_samples(f"rough-{e:07d}", [float(t) for t in range(8)], seed=10 * e)
+    ]
+    save_cost_dataset(train, tmp_path / "train.npz", pillar_config=SMALL_GRID, horizon_secs=2.0)
+    out = tmp_path / "meta.safetensors"
+    argv = ["costmap", "meta-train", "--data", str(tmp_path / "train.npz"), "--out", str(out)]
+    argv += ["--epochs", "1", "--pillar-channels", "2", "--head-channels", "3"]
+    argv += ["--unet-depth", "1", "--support-sweeps", "2", "--query-sweeps", "2"]
+    argv += ["--inner-steps", "3", "--inner-learning-rate", "0.02", "--first-order"]
+    argv += ["--anomaly-steps", "5", "--quiet"]
+    assert main(argv) == 0
+    assert read_inner_loop_config(out) == InnerLoopConfig(
+        steps=3, learning_rate=0.02, support_sweeps=2, query_sweeps=2
+    )
+    adapter = CostAdapter.from_checkpoint(out)
+    assert adapter.predictor.anomaly is not None and adapter.config.steps == 3
+    # A bad inner loop is refused, naming the setting.
+    assert main([*argv[:4], "--inner-steps", "-1", "--out", str(tmp_path / "x.safetensors")]) == 2
