@@ -27,6 +27,7 @@ __all__ = [
     "default_config",
     "jensen_renyi_divergence",
     "pillarize",
+    "simd_path",
     "validate_sim_spec",
 ]
 
