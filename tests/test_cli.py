@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from safenav.cli import main
 
@@ -67,7 +68,10 @@ def test_ground_truth_demo_is_labelled_privileged(tmp_path, capsys) -> None:
 
 def test_demo_rejects_a_bad_step_count_before_driving(tmp_path, capsys) -> None:
     out = tmp_path / "never.png"
-    assert main(["demo", "--out", str(out), "--max-steps", "0"]) == 2
+    # argparse rejects it (exit status 2) before anything is built or driven.
+    with pytest.raises(SystemExit) as exited:
+        main(["demo", "--out", str(out), "--max-steps", "0"])
+    assert exited.value.code == 2
     assert "--max-steps" in capsys.readouterr().err
     assert not out.exists()
 

@@ -77,12 +77,15 @@ def test_cell_convention_rows_along_y_cols_along_x() -> None:
     np.testing.assert_array_equal(costmap.layer("track"), layer)
 
 
-def test_outside_value_and_nan_points() -> None:
+def test_outside_value_and_nan_points_raise() -> None:
     costmap = safenav.Costmap(
         {"stable": np.zeros((4, 4), np.float32)}, resolution_m=1.0, outside_value=3.5
     )
-    got = costmap.sample([[-0.01, 1.0], [4.0, 1.0], [1.0, np.nan], [2.0, 2.0]])
-    np.testing.assert_array_equal(got[:, 0], [3.5, 3.5, 3.5, 0.0])
+    got = costmap.sample([[-0.01, 1.0], [4.0, 1.0], [2.0, 2.0]])
+    np.testing.assert_array_equal(got[:, 0], [3.5, 3.5, 0.0])
+    # A NaN point has no place on the map: an error naming it, not the outside value.
+    with pytest.raises(safenav.InvalidValueError, match=r"points_xy.*finite"):
+        costmap.sample([[1.0, np.nan], [2.0, 2.0]])
 
 
 @pytest.mark.parametrize(
