@@ -229,7 +229,9 @@ class _RunStore:
         import safenav
         from safenav import pretrained
 
-        weights = {"ours": ("costmodel", "penn")}.get(method, ("penn",))
+        weights = {"ours": ("costmodel", "penn"), "ours_adapt": ("costmodel_meta", "penn")}.get(
+            method, ("penn",)
+        )
         digests = {}
         for name in weights:
             with open(pretrained.path(name), "rb") as handle:
