@@ -380,7 +380,7 @@ class Navigator:
 
     def _predict(
         self, points: Any, world_from_sensor: Any, speed_mps: float
-    ) -> tuple[Costmap, tuple[npt.NDArray[np.bool_] | None, npt.NDArray[np.bool_] | None], float]:
+    ) -> tuple[Costmap, _Masks, float]:
         """The perception's costmap of one sweep, its observed-cells masks for the
         layers and for `track` (module docs of `local_map`) and the milliseconds it
         took."""
