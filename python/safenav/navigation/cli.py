@@ -85,9 +85,10 @@ def _weights_used(method: str, manifest: dict[str, Any]) -> str:
         "penn": manifest.get("penn", {}).get("driving_hours"),
     }
     parts = []
-    for name in ("costmodel", "penn") if method == "ours" else ("penn",):
+    loads = {"ours": ("costmodel", "penn"), "ours_adapt": ("costmodel_meta", "penn")}
+    for name in loads.get(method, ("penn",)):
         entry = files.get(name, {})
-        data = f", {hours[name]} h of driving" if hours[name] is not None else ""
+        data = f", {hours[name]} h of driving" if hours.get(name) is not None else ""
         parts.append(f"{entry.get('file', name)} (sha256 {entry.get('sha256', '?')[:12]}{data})")
     return "safenav.pretrained: " + " + ".join(parts)
 
@@ -180,9 +181,10 @@ def add_demo_arguments(demo: argparse.ArgumentParser) -> None:
     demo.add_argument(
         "--method",
         default="ours",
-        choices=["ours", "elevation", "slope", "ground_truth"],
+        choices=["ours", "ours_adapt", "elevation", "slope", "ground_truth"],
         help=(
-            "costmap source: ours (the learned cost network and anomaly model), the "
+            "costmap source: ours (the learned cost network and anomaly model), ours_adapt "
+            "(the meta-trained network adapted online from the IMU), the "
             "elevation or slope baseline, all from the LiDAR; ground_truth is PRIVILEGED "
             "(the terrain's true heights, kinematic model; a reference, not a result) "
             "(default: %(default)s)"
@@ -205,7 +207,7 @@ def add_experiment_commands(commands: Any) -> None:
         "--methods",
         nargs="+",
         default=["elevation", "slope", "ours"],
-        choices=["ours", "elevation", "slope"],
+        choices=["ours", "ours_adapt", "elevation", "slope"],
     )
     table2.add_argument("--out", default="table2", help="folder (default: %(default)s)")
     table2.add_argument("--seed", type=int, default=0, help="first seed (default: %(default)s)")
