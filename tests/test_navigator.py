@@ -309,7 +309,7 @@ def test_table2_keeps_finished_runs_and_reuses_only_matching_ones(
 ) -> None:
     """A rerun loads the saved runs (same logs, nothing driven); other settings drive
     again."""
-    from safenav.navigation import table2
+    from safenav.navigation import runs, table2
 
     kwargs = {"methods": ["slope"], "runs": 2, "scenario": str(short_course), "max_steps": 6}
     _, first = table2.run_table2(**kwargs, runs_dir=tmp_path)  # type: ignore[arg-type]
@@ -319,15 +319,13 @@ def test_table2_keeps_finished_runs_and_reuses_only_matching_ones(
         raise AssertionError("a saved run was driven again")
 
     with monkeypatch.context() as patch:
-        patch.setattr(table2, "_run_one", no_driving)
+        patch.setattr(runs, "drive_run", no_driving)
         _, again = table2.run_table2(**kwargs, runs_dir=tmp_path)  # type: ignore[arg-type]
     for one, two in zip(first, again, strict=True):
         np.testing.assert_array_equal(one.states, two.states)
         np.testing.assert_array_equal(one.truth, two.truth)
         assert (one.outcome, one.faults) == (two.outcome, two.faults)
     driven = []
-    monkeypatch.setattr(
-        table2, "_run_one", lambda settings, method, seed, make: driven.append(seed) or first[seed]
-    )
+    monkeypatch.setattr(runs, "drive_run", lambda job: driven.append(job[2]) or first[job[2]])
     table2.run_table2(**{**kwargs, "max_steps": 7}, runs_dir=tmp_path)  # type: ignore[arg-type]
     assert driven == [0, 1]

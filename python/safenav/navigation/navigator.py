@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -218,6 +219,7 @@ class Navigator:
         *,
         config: NavigatorConfig | None = None,
         num_threads: int | None = None,
+        weights_dir: str | os.PathLike[str] | None = None,
     ) -> Navigator:
         """A navigator on the package's shipped weights (`safenav.pretrained`): the
         PENN dynamics for every method, and for `"ours"` the cost network with its
@@ -225,7 +227,9 @@ class Navigator:
         adapted online from the IMU (`perception.online.AdaptiveCostmapPredictor`);
         `"elevation"` (a persistent Kalman elevation map with
         Wermelinger's filters) and `"slope"` (per-sweep plane slope) are the paper's
-        geometric baselines. `num_threads` overrides the controller's threads."""
+        geometric baselines. `num_threads` overrides the controller's threads;
+        `weights_dir` loads the same files from another folder (`safenav.pretrained.path`),
+        e.g. weights `safenav reproduce` trained."""
         from safenav import pretrained
         from safenav.perception.baselines import ElevationCostmap, SlopeCostmap
 
@@ -240,16 +244,22 @@ class Navigator:
         if method == "ours":
             from safenav.perception.predictor import CostmapPredictor
 
-            perception = CostmapPredictor.from_checkpoint(pretrained.path("costmodel"))
+            perception = CostmapPredictor.from_checkpoint(
+                pretrained.path("costmodel", weights_dir=weights_dir)
+            )
         elif method == "ours_adapt":
             from safenav.perception.online import AdaptiveCostmapPredictor
 
-            perception = AdaptiveCostmapPredictor.from_checkpoint(pretrained.path("costmodel_meta"))
+            perception = AdaptiveCostmapPredictor.from_checkpoint(
+                pretrained.path("costmodel_meta", weights_dir=weights_dir)
+            )
         elif method == "elevation":
             perception = ElevationCostmap(persistent=True)
         else:
             perception = SlopeCostmap()
-        dynamics = EnsembleDynamics.from_checkpoint(pretrained.path("penn"))
+        dynamics = EnsembleDynamics.from_checkpoint(
+            pretrained.path("penn", weights_dir=weights_dir)
+        )
         return cls(perception, dynamics, config=config, method=method)
 
     # The loop -----------------------------------------------------------------------

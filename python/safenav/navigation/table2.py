@@ -5,22 +5,14 @@ Per method: the success rate (goal reached), and the mean and max over every phy
 step of every run of |vertical velocity|, |vertical acceleration|, |roll
 acceleration| and |pitch acceleration| (the paper's "average and maximum motions of
 the vehicle across all trials"), with the failure reasons, the mean speed and the
-navigator's cycle time. Seeds: run `i` of every method uses seed `seed + i` for the
-env and the controller's noise.
-
-Resumable: with `runs_dir`, each finished run is saved there (`<method>-<seed>.npz`,
-written atomically) under a key of everything that decides it (scenario, LiDAR
-columns, step cap, method, seed, the navigator's settings, the SHA-256 of the weights
-the method loads, the package version; code changes within a version are not seen).
-A rerun loads the runs whose key matches and drives only the rest, so an interrupted
-table resumes and a method added later costs only its own runs.
+navigator's cycle time. The runs, their seeds and their resumable store are
+`safenav.navigation.runs`: an interrupted table resumes, and a method added later
+costs only its own runs.
 """
 
 from __future__ import annotations
 
 import csv
-import hashlib
-import json
 import math
 import os
 from collections import Counter
@@ -32,9 +24,9 @@ from typing import Any
 import numpy as np
 
 from safenav.errors import ConfigError
-from safenav.io import atomic_write, atomic_write_text
-from safenav.navigation.episode import MOTION_COLUMNS, NavigationLog, motion_summary, run_episode
-from safenav.navigation.navigator import METHODS, Navigator, NavigatorConfig
+from safenav.io import atomic_write_text
+from safenav.navigation.episode import MOTION_COLUMNS, NavigationLog, motion_summary
+from safenav.navigation.runs import RunSettings, RunStore, drive_runs
 
 __all__ = [
     "PAPER_TABLE2",
@@ -116,206 +108,40 @@ def run_table2(
     num_threads: int | None = None,
     max_steps: int | None = None,
     workers: int = 1,
+    executor: Any = None,
     runs_dir: str | os.PathLike[str] | None = None,
-    make_navigator: Callable[[str], Navigator] | None = None,
+    weights_dir: str | os.PathLike[str] | None = None,
+    controller: Sequence[tuple[str, Any]] = (),
     on_run: Callable[[NavigationLog], None] | None = None,
 ) -> tuple[list[Table2Row], list[NavigationLog]]:
-    """Drives `runs` paired seeds per method; returns the rows and every run's log.
-    `make_navigator(method)` defaults to `Navigator.pretrained(method)`; `max_steps`
-    cuts every run short (tests; a cut run counts as a failure, `max_steps`);
-    `workers` > 1 drives runs in that many processes (same results); `runs_dir` keeps
-    finished runs and reuses them (module docs; ignored with `make_navigator`, whose
-    navigators the key cannot describe)."""
+    """Drives `runs` paired seeds per method (`safenav.navigation.runs`); returns the
+    rows and every run's log. `max_steps` cuts every run short (tests; a cut run
+    counts as a failure, `max_steps`); `executor` (a `safenav.executor`) drives the
+    runs, default `workers` local processes (same results); `runs_dir` keeps finished
+    runs and reuses them; `weights_dir` and `controller` as in `RunSettings`."""
+    from safenav.executor import LocalExecutor
 
-    unknown = [m for m in methods if m not in METHODS]
-    if make_navigator is None and unknown:
-        raise ConfigError(f"methods: unknown {unknown}; expected some of {METHODS}")
-    if not methods:
-        raise ConfigError("methods: expected at least one method")
-    if runs < 1:
-        raise ConfigError(f"runs: must be >= 1, got {runs}")
     if workers < 1:
         raise ConfigError(f"workers: must be >= 1, got {workers}")
-    tasks = [(method, seed + run) for method in methods for run in range(runs)]
-    settings = _RunSettings(scenario, lidar_columns, num_threads, max_steps)
-    store = None if runs_dir is None or make_navigator is not None else _RunStore(runs_dir)
-    done: dict[tuple[str, int], NavigationLog] = {}
-    if store is not None:
-        for method, run_seed in tasks:
-            kept = store.load(settings, method, run_seed)
-            if kept is not None:
-                done[method, run_seed] = kept
-                if on_run is not None:
-                    on_run(kept)
-    todo = [task for task in tasks if task not in done]
-
-    def finished(log: NavigationLog) -> None:
-        done[log.method, log.seed] = log
-        if store is not None:
-            store.save(settings, log)
-        if on_run is not None:
-            on_run(log)
-
-    if workers <= 1 or make_navigator is not None or len(todo) <= 1:
-        for method, run_seed in todo:
-            finished(_run_one(settings, method, run_seed, make_navigator))
-    else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        # Runs are independent and seeded: the same logs whichever worker drives them.
-        # spawn, not fork: a forked child would inherit torch's and rayon's threads.
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context) as pool:
-            futures = [pool.submit(_run_one, settings, m, s, None) for m, s in todo]
-            for future in futures:
-                finished(future.result())
-    logs = [done[task] for task in tasks]
+    settings = RunSettings(
+        scenario=scenario,
+        lidar_columns=lidar_columns,
+        num_threads=num_threads,
+        max_steps=max_steps,
+        weights_dir=None if weights_dir is None else str(weights_dir),
+        controller=tuple(controller),
+    )
+    logs = drive_runs(
+        settings,
+        methods=methods,
+        runs=runs,
+        seed=seed,
+        executor=LocalExecutor(workers) if executor is None else executor,
+        store=None if runs_dir is None else RunStore(runs_dir),
+        on_run=on_run,
+    )
     rows = [summarise(m, [log for log in logs if log.method == m]) for m in methods]
     return rows, logs
-
-
-@dataclass(frozen=True)
-class _RunSettings:
-    scenario: str
-    lidar_columns: int
-    num_threads: int | None
-    max_steps: int | None
-
-
-_NAVIGATORS: dict[str, Navigator] = {}
-"""A worker's navigators, one per method, kept across its runs (weights load once)."""
-
-
-def _run_one(
-    settings: _RunSettings,
-    method: str,
-    run_seed: int,
-    make_navigator: Callable[[str], Navigator] | None,
-) -> NavigationLog:
-    from safenav.sim.env import OffroadEnv, SimConfig
-
-    if make_navigator is not None:
-        navigator = make_navigator(method)
-    else:
-        if method not in _NAVIGATORS:
-            _NAVIGATORS[method] = Navigator.pretrained(
-                method,  # type: ignore[arg-type]
-                num_threads=settings.num_threads,
-            )
-        navigator = _NAVIGATORS[method]
-    _reseed(navigator, run_seed)
-    env = OffroadEnv(settings.scenario, config=SimConfig(lidar_columns=settings.lidar_columns))
-    try:
-        log = run_episode(env, navigator, seed=run_seed, max_steps=settings.max_steps)
-    finally:
-        env.close()
-    log.method = method
-    return log
-
-
-class _RunStore:
-    """Finished runs on disk, one `.npz` per (method, seed), each with the key of the
-    settings and weights that made it."""
-
-    def __init__(self, folder: str | os.PathLike[str]) -> None:
-        self.folder = Path(folder)
-
-    def _file(self, method: str, seed: int) -> Path:
-        return self.folder / f"{method}-{seed}.npz"
-
-    @staticmethod
-    def key(settings: _RunSettings, method: str, seed: int) -> str:
-        import safenav
-        from safenav import pretrained
-
-        weights = {"ours": ("costmodel", "penn"), "ours_adapt": ("costmodel_meta", "penn")}.get(
-            method, ("penn",)
-        )
-        digests = {}
-        for name in weights:
-            with open(pretrained.path(name), "rb") as handle:
-                digests[name] = hashlib.sha256(handle.read()).hexdigest()
-        scenario = settings.scenario
-        if os.path.isfile(scenario):  # a TOML course: its content, not its path
-            with open(scenario, "rb") as handle:
-                scenario = hashlib.sha256(handle.read()).hexdigest()
-        described = {
-            # The navigator every run of a method gets (`_run_one`): the default
-            # settings (weights, map, controller), threads aside (bit-identical).
-            "navigator": repr(NavigatorConfig().controller.replace(num_threads=1))
-            + repr(NavigatorConfig().local_map),
-            "scenario": scenario,
-            "lidar_columns": settings.lidar_columns,
-            "max_steps": settings.max_steps,
-            "method": method,
-            "seed": seed,
-            "weights": digests,
-            "version": safenav.__version__,
-        }
-        return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
-
-    def load(self, settings: _RunSettings, method: str, seed: int) -> NavigationLog | None:
-        file = self._file(method, seed)
-        if not file.is_file():
-            return None
-        try:
-            with np.load(file, allow_pickle=False) as data:
-                meta = json.loads(str(data["meta"]))
-                if meta.get("key") != self.key(settings, method, seed):
-                    return None
-                timings = {
-                    k[len("timing_") :]: data[k] for k in data.files if k.startswith("timing_")
-                }
-                return NavigationLog(
-                    method=meta["method"],
-                    scenario=meta["scenario"],
-                    seed=int(meta["seed"]),
-                    states=data["states"],
-                    commands=data["commands"],
-                    truth=data["truth"],
-                    timings_ms=timings,
-                    faults=list(meta["faults"]),
-                    termination=meta["termination"],
-                    truncated=bool(meta["truncated"]),
-                    wall_secs=float(meta["wall_secs"]),
-                )
-        except (OSError, ValueError, KeyError) as error:  # a damaged file: drive again
-            print(f"safenav: ignoring {file} ({error})")
-            return None
-
-    def save(self, settings: _RunSettings, log: NavigationLog) -> None:
-        meta = {
-            "key": self.key(settings, log.method, log.seed),
-            "method": log.method,
-            "scenario": log.scenario,
-            "seed": log.seed,
-            "faults": log.faults,
-            "termination": log.termination,
-            "truncated": log.truncated,
-            "wall_secs": log.wall_secs,
-        }
-        arrays: dict[str, Any] = {
-            "states": log.states,
-            "commands": log.commands,
-            "truth": log.truth,
-            **{f"timing_{k}": np.asarray(v) for k, v in log.timings_ms.items()},
-        }
-
-        def write(tmp: Path) -> None:
-            with open(tmp, "wb") as handle:
-                np.savez(handle, meta=np.array(json.dumps(meta)), **arrays)
-
-        self.folder.mkdir(parents=True, exist_ok=True)
-        atomic_write(self._file(log.method, log.seed), write)
-
-
-def _reseed(navigator: Navigator, seed: int) -> None:
-    """The controller's noise seed for a run (a new controller, same settings)."""
-    from safenav.control import Controller
-
-    config = navigator.controller.config.replace(seed=seed)
-    navigator.controller = Controller(navigator.controller.dynamics, config=config)
 
 
 # Output ---------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ checkpoint), with a manifest of how they were made.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -32,21 +33,26 @@ def directory() -> Path:
     return Path(__file__).resolve().parent
 
 
-def path(name: str) -> Path:
+def path(name: str, *, weights_dir: str | os.PathLike[str] | None = None) -> Path:
     """The file of the shipped weights `name` (`"costmodel"`, `"costmodel_meta"`, the
-    meta-trained cost network of `Navigator.pretrained("ours_adapt")`, or `"penn"`).
+    meta-trained cost network of `Navigator.pretrained("ours_adapt")`, or `"penn"`);
+    with `weights_dir`, the file of that name in a folder laid out like this one
+    (e.g. the weights `safenav reproduce` trained).
 
     Raises:
         ConfigError: an unknown name (the message lists the known ones).
-        FileNotFoundError: the package was installed without its weights.
+        FileNotFoundError: the package was installed without its weights, or
+            `weights_dir` lacks them.
     """
     if name not in NAMES:
         raise ConfigError(
             f"unknown pretrained weights {name!r}; shipped: {', '.join(sorted(NAMES))}"
         )
-    file = directory() / NAMES[name]
+    folder = directory() if weights_dir is None else Path(weights_dir)
+    file = folder / NAMES[name]
     if not file.is_file():
-        raise FileNotFoundError(2, "shipped weights missing from the package", str(file))
+        where = "the package" if weights_dir is None else str(folder)
+        raise FileNotFoundError(2, f"weights {name!r} missing from {where}", str(file))
     return file
 
 
