@@ -16,6 +16,7 @@ from safenav.io import check_output_file, check_output_folder
 from safenav.navigation.cli import add_demo_arguments, add_experiment_commands
 from safenav.perception.cli import add_costmap_commands
 from safenav.pretrain import add_pretrain_command
+from safenav.reproduce.cli import add_reproduce_command
 
 
 def _count(minimum: int) -> Callable[[str], int]:
@@ -594,6 +595,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_costmap_commands(commands)
     add_experiment_commands(commands)
     add_pretrain_command(commands)
+    add_reproduce_command(commands)
     return parser
 
 

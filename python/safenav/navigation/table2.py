@@ -160,39 +160,41 @@ def write_table2(
     out_dir: str | os.PathLike[str],
     *,
     command: str = "",
+    timings: bool = True,
 ) -> list[Path]:
     """Writes `table2.csv` (one row per method), `table2_runs.csv` (one per run) and
-    `table2.md` (ours beside the paper's) into `out_dir`; returns the paths."""
+    `table2.md` (ours beside the paper's) into `out_dir`; returns the paths. Without
+    `timings` the CSVs hold no wall-clock figure (cycle times, run wall time): the
+    same seeds give the same bytes on any machine or executor."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     header = ["method", "runs", "successes", "success_rate"]
     for name in MOTION_COLUMNS:
         header += [f"{name}_mean", f"{name}_max"]
-    header += ["mean_speed_mps", "cycle_p50_ms", "cycle_p95_ms", "failures"]
+    header += ["mean_speed_mps"] + (["cycle_p50_ms", "cycle_p95_ms"] if timings else [])
+    header += ["failures"]
     lines = [header]
     for row in rows:
         values: list[Any] = [row.method, row.runs, row.successes, row.successes / row.runs]
         for name in MOTION_COLUMNS:
             values += list(row.motion[name])
         failures = ";".join(f"{k}={v}" for k, v in row.failures.items())
-        values += [row.mean_speed_mps, row.cycle_p50_ms, row.cycle_p95_ms, failures]
+        values += [row.mean_speed_mps]
+        values += [row.cycle_p50_ms, row.cycle_p95_ms] if timings else []
+        values += [failures]
         lines.append([_cell(v) for v in values])
     paths = [out / "table2.csv", out / "table2_runs.csv", out / "table2.md"]
     atomic_write_text(paths[0], _csv(lines))
-    run_lines = [["method", "seed", "outcome", "steps", "duration_secs", "wall_secs", "p95_ms"]]
+    run_lines = [["method", "seed", "outcome", "steps", "duration_secs"]]
+    run_lines[0] += ["wall_secs", "p95_ms"] if timings else []
     for log in logs:
-        p95 = float(np.percentile(log.timings_ms["total"], 95)) if len(log.commands) else math.nan
-        run_lines.append(
-            [
-                log.method,
-                str(log.seed),
-                log.outcome,
-                str(len(log.commands)),
-                _cell(log.duration_secs),
-                _cell(log.wall_secs),
-                _cell(p95),
-            ]
-        )
+        line = [log.method, str(log.seed), log.outcome, str(len(log.commands))]
+        line.append(_cell(log.duration_secs))
+        if timings:
+            total = log.timings_ms["total"]
+            p95 = float(np.percentile(total, 95)) if len(total) else math.nan
+            line += [_cell(log.wall_secs), _cell(p95)]
+        run_lines.append(line)
     atomic_write_text(paths[1], _csv(run_lines))
     atomic_write_text(paths[2], markdown_table2(rows, command=command))
     return paths

@@ -1,0 +1,291 @@
+"""`safenav reproduce`: the paper from one command.
+
+Stages, in order, each a folder of `stages.StageStore` keyed by its settings and its
+inputs' keys:
+
+1. `dynamics`: PENN data by active exploration on training courses, the PENN
+   (`safenav pretrain` stage `dynamics`).
+2. `costmodel`: the costmap dataset on training courses, the cost network and the
+   anomaly model, their held-out evaluation against the baselines (`pretrain`
+   stages `cost`, `evaluate`; the held-out drives are reused by Table I).
+3. `table1`: meta-training and Table I, `safenav experiment table1` on the dataset
+   and the held-out drives: per seed of `[table1]`, the Baseline (the globally
+   trained network) and the meta model (MAML, Algorithm 1), both from scratch on
+   the same data, evaluated without and with adaptation.
+4. `weights`: the PENN, the cost model and Table I's meta model of the pipeline's
+   seed (for "ours_adapt") together, laid out like `safenav.pretrained`.
+5. `table2`: every method on Q2 through the navigator, paired seeds.
+6. `q3`: "ours" and "ours_adapt" on Q3 (three laps), impacts at each obstacle per
+   lap.
+
+Then `report.write_report` puts `report.md`, `table1.csv`, `table2.csv`, `q3.csv`,
+the figures and `config.toml` into the output folder. The runs of stages 5 and 6 go
+to the configured executor (local processes or Ray); training runs here. No stage
+reads Q2 or Q3 for training: the training courses are generated from
+`TRAINING_SEEDS`, the evaluation drives from `HELD_OUT_SEEDS`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from safenav.errors import SafenavError
+from safenav.reproduce.config import ReproduceConfig
+from safenav.reproduce.stages import Stage, StageStore
+
+__all__ = ["STAGES", "reproduce"]
+
+STAGES: tuple[str, ...] = ("dynamics", "costmodel", "table1", "weights", "table2", "q3")
+
+# Fields of `PretrainProfile` that decide the PENN (the rest decide the cost model).
+_DYNAMICS_FIELDS = frozenset(
+    {"families", "disagreement_weight"}
+    | {
+        f.name
+        for f in dataclasses.fields(ReproduceConfig().pretrain)
+        if f.name.startswith(("dynamics_", "penn_"))
+    }
+)
+# Settings that change how fast, not what: never in a key.
+_SPEED_ONLY = frozenset({"workers"})
+
+
+def _pretrain_settings(config: ReproduceConfig, *, dynamics: bool) -> dict[str, Any]:
+    settings = dataclasses.asdict(config.pretrain)
+    return {
+        k: v
+        for k, v in settings.items()
+        if k not in _SPEED_ONLY and ((k in _DYNAMICS_FIELDS) == dynamics)
+    }
+
+
+def _command(argv: Sequence[str]) -> None:
+    """Runs a `safenav` command in this process; errors propagate."""
+    from safenav.cli import build_parser
+
+    args = build_parser().parse_args(list(argv))
+    args.command_line = list(argv)
+    rc = int(args.run(args))
+    if rc != 0:
+        raise SafenavError(f"safenav {' '.join(argv)}: exit status {rc}")
+
+
+def reproduce(
+    config: ReproduceConfig,
+    out_dir: str | Path,
+    *,
+    executor: Any = None,
+    quiet: bool = False,
+    command: str = "safenav reproduce",
+    log: Callable[[str], None] = print,
+) -> Path:
+    """Runs (or resumes) every stage into `out_dir` and writes the report; returns the
+    path of `report.md`. `executor` (a `safenav.executor`) overrides the config's."""
+    import torch
+
+    from safenav.executor import make_executor
+    from safenav.pretrain import pretrain
+    from safenav.reproduce.report import write_report
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    p = config.pipeline
+    torch.set_num_threads(p.torch_threads)
+    if executor is None:
+        executor = make_executor(p.executor, workers=p.workers, address=p.address or None)
+    store = StageStore(out)
+    profile = dataclasses.replace(config.pretrain, workers=p.workers)
+    stages: dict[str, Stage] = {}
+
+    def pretrain_work(names: tuple[str, ...]) -> Callable[[Path], dict[str, Any]]:
+        def work(folder: Path) -> dict[str, Any]:
+            manifest = pretrain(
+                folder,
+                profile=profile,
+                seed=p.seed,
+                reuse=True,
+                stages=names,
+                command=command,
+                profile_name="reproduce",
+                quiet=quiet,
+                log=log,
+            )
+            return {
+                k: manifest[k]
+                for k in ("costmodel", "costmodel_evaluation", "penn")
+                if k in manifest
+            }
+
+        return work
+
+    stages["dynamics"] = store.run(
+        "dynamics",
+        settings={"pretrain": _pretrain_settings(config, dynamics=True), "seed": p.seed},
+        inputs={},
+        work=pretrain_work(("dynamics",)),
+        log=log,
+    )
+    stages["costmodel"] = store.run(
+        "costmodel",
+        settings={"pretrain": _pretrain_settings(config, dynamics=False), "seed": p.seed},
+        inputs={},
+        work=pretrain_work(("cost", "evaluate")),
+        log=log,
+    )
+    cost = stages["costmodel"].folder
+    meta = config.meta
+
+    def meta_options() -> list[str]:
+        net = config.pretrain
+        options = [
+            f"--inner-steps={meta.inner_steps}",
+            f"--inner-learning-rate={meta.inner_learning_rate!r}",
+            f"--support-sweeps={meta.support_sweeps}",
+            f"--query-sweeps={meta.query_sweeps}",
+            f"--tasks-per-batch={meta.tasks_per_batch}",
+            f"--learning-rate={meta.outer_learning_rate!r}",
+            f"--epochs={meta.epochs}",
+            f"--patience={meta.patience}",
+            f"--pillar-channels={net.pillar_channels}",
+            f"--head-channels={net.head_channels}",
+            f"--unet-depth={net.unet_depth}",
+            f"--validation-fraction={net.validation_fraction!r}",
+            f"--anomaly-steps={net.anomaly_steps}",
+            f"--torch-threads={p.torch_threads}",
+        ]
+        options += ["--first-order"] if meta.first_order else []
+        return options + (["--quiet"] if quiet else [])
+
+    def table1_work(folder: Path) -> dict[str, Any]:
+        _command(
+            [
+                "experiment",
+                "table1",
+                "--data",
+                str(cost / "cost_dataset.npz"),
+                "--held-out-data",
+                str(cost / "held_out_dataset.npz"),
+                "--out",
+                str(folder),
+                "--seeds",
+                *map(str, config.table1.seeds),
+                f"--batch-size={config.pretrain.batch_size}",
+                *meta_options(),
+            ]
+        )
+        return {}
+
+    stages["table1"] = store.run(
+        "table1",
+        settings={"table1": dataclasses.asdict(config.table1), "meta": dataclasses.asdict(meta)},
+        inputs={"costmodel": stages["costmodel"]},
+        work=table1_work,
+        log=log,
+    )
+
+    def weights_work(folder: Path) -> dict[str, Any]:
+        from safenav import pretrained
+
+        sources = {
+            "costmodel": cost,
+            "penn": stages["dynamics"].folder,
+        }
+        for name, source in sources.items():
+            file = pretrained.NAMES[name]
+            _copy(source / file, folder / file)
+        # "ours_adapt" drives on Table I's meta model of the pipeline's seed.
+        meta_model = stages["table1"].folder / "models" / f"meta-seed{p.seed}.safetensors"
+        _copy(meta_model, folder / pretrained.NAMES["costmodel_meta"])
+        return {"files": sorted(pretrained.NAMES.values())}
+
+    stages["weights"] = store.run(
+        "weights",
+        settings={},
+        inputs={k: stages[k] for k in ("costmodel", "dynamics", "table1")},
+        work=weights_work,
+        log=log,
+    )
+
+    def runs_work(section: str, scenario: str) -> Callable[[Path], dict[str, Any]]:
+        from safenav.navigation.runs import RunSettings, RunStore, drive_runs
+
+        runs = getattr(config, section)
+        settings = RunSettings(
+            scenario=scenario,
+            lidar_columns=config.pretrain.lidar_columns,
+            max_steps=runs.max_steps or None,
+            torch_threads=p.torch_threads,
+            weights_dir=str(stages["weights"].folder.resolve()),
+            controller=config.navigation.overrides(),
+        )
+
+        def work(folder: Path) -> dict[str, Any]:
+            from tqdm.auto import tqdm
+
+            total = runs.runs * len(runs.methods)
+            bar = tqdm(total=total, unit="run", desc=section, disable=quiet)
+
+            def on_run(run: Any) -> None:
+                bar.set_postfix_str(f"{run.method} seed {run.seed}: {run.outcome}")
+                bar.update(1)
+
+            try:
+                logs = drive_runs(
+                    settings,
+                    methods=runs.methods,
+                    runs=runs.runs,
+                    seed=p.seed,
+                    executor=executor,
+                    store=RunStore(folder / "runs"),
+                    on_run=on_run,
+                )
+            finally:
+                bar.close()
+            _experiment_outputs(section, logs, folder, command=command)
+            return {"runs": len(logs), "executor": executor.describe()}
+
+        return work
+
+    run_settings = {"navigation": dataclasses.asdict(config.navigation), "seed": p.seed}
+    run_settings["lidar_columns"] = config.pretrain.lidar_columns
+    for section, scenario in (("table2", "q2"), ("q3", "q3")):
+        stages[section] = store.run(
+            section,
+            settings={**run_settings, section: dataclasses.asdict(getattr(config, section))},
+            inputs={"weights": stages["weights"]},
+            work=runs_work(section, scenario),
+            log=log,
+        )
+    close = getattr(executor, "close", None)
+    if close is not None:
+        close()
+    return write_report(config, out, stages, command=command)
+
+
+def _copy(source: Path, target: Path) -> None:
+    from safenav.io import atomic_write
+
+    def write(tmp: Path) -> None:
+        shutil.copyfile(source, tmp)
+
+    atomic_write(target, write)
+
+
+def _experiment_outputs(section: str, logs: Sequence[Any], folder: Path, *, command: str) -> None:
+    """The experiment's tables and figures from its runs, into its stage folder."""
+    if section == "table2":
+        from safenav.navigation.table2 import plot_table2, summarise, write_table2
+
+        methods = list(dict.fromkeys(log.method for log in logs))
+        rows = [summarise(m, [log for log in logs if log.method == m]) for m in methods]
+        write_table2(rows, logs, folder, command=command, timings=False)
+        plot_table2(logs, folder / "table2_trajectories.png")
+    else:
+        from safenav.navigation.q3 import plot_q3, write_q3
+
+        write_q3(logs, folder, command=command)
+        plot_q3(logs, folder)

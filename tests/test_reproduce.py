@@ -1,0 +1,251 @@
+"""`safenav reproduce`: the quick run end to end (report and CSVs well formed), stage
+reuse and resumption after an interruption, the config file, and the same CSV bytes
+from every executor (in process, local processes, a Ray instance on 127.0.0.1)."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from safenav.errors import ConfigError
+from safenav.executor import LocalExecutor, RayExecutor, make_executor
+from safenav.navigation import runs as runs_module
+from safenav.navigation.runs import RunSettings, drive_runs
+from safenav.navigation.table2 import summarise, write_table2
+from safenav.reproduce import ReproduceConfig, load_config, reproduce
+from safenav.reproduce.config import dump_toml
+
+try:
+    import tomllib
+except ImportError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+FILES = ("report.md", "table1.csv", "table2.csv", "q3.csv", "config.toml")
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="", encoding="utf-8") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _assert_well_formed(rows: list[dict[str, str]], *, numeric: tuple[str, ...]) -> None:
+    assert rows, "no row"
+    for row in rows:
+        for column in numeric:
+            value = float(row[column])
+            assert math.isfinite(value), (column, row)
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, ReproduceConfig]:
+    out = tmp_path_factory.mktemp("reproduce")
+    config = ReproduceConfig.quick()
+    reproduce(config, out, executor=LocalExecutor(1), quiet=True, log=lambda _: None)
+    return out, config
+
+
+@pytest.mark.slow
+def test_quick_run_writes_every_table_row_and_column_with_finite_numbers(
+    quick_run: tuple[Path, ReproduceConfig],
+) -> None:
+    out, config = quick_run
+    for name in FILES:
+        assert (out / name).is_file(), name
+    for figure in ("table2_trajectories.png", "q3_trajectories.png", "q3_vertical_accel.png"):
+        assert (out / figure).stat().st_size > 1000, figure
+
+    table1 = _rows(out / "table1.csv")
+    families = config.pretrain.families
+    assert {(r["row"], r["family"]) for r in table1} >= {
+        (row, family)
+        for row in ("baseline", "without_adaptation", "with_adaptation")
+        for family in families
+    }
+    _assert_well_formed(table1, numeric=("mse_mean", "mse_std"))
+
+    table2 = _rows(out / "table2.csv")
+    assert [r["method"] for r in table2] == list(config.table2.methods)
+    motion = [c for c in table2[0] if c.endswith(("_mean", "_max"))]
+    assert len(motion) == 8
+    _assert_well_formed(table2, numeric=("runs", "successes", "success_rate", *motion))
+    assert all(int(r["runs"]) == config.table2.runs for r in table2)
+
+    q3 = _rows(out / "q3.csv")
+    assert set(r["method"] for r in q3) == set(config.q3.methods)
+    _assert_well_formed(q3, numeric=("runs", "successes"))
+    for row in q3:
+        if row["lap"]:
+            _assert_well_formed([row], numeric=("peak_vertical_accel_mps2",))
+
+    report = (out / "report.md").read_text()
+    for heading in ("## Table I", "## Table II", "## Q3", "Where the settings differ"):
+        assert heading in report
+    assert "paper: Elevation Based" in report  # the paper's rows beside ours
+    saved = tomllib.loads((out / "config.toml").read_text())
+    assert saved["provenance"]["machine"]["cores"] >= 1
+    assert set(saved["provenance"]["stage_wall_secs"]) == {
+        "dynamics",
+        "costmodel",
+        "meta",
+        "weights",
+        "table1",
+        "table2",
+        "q3",
+    }
+    # The saved settings are the settings: loading them back gives the same config.
+    settings = {k: v for k, v in saved.items() if k != "provenance"}
+    assert ReproduceConfig.from_dict(settings) == config
+
+
+@pytest.mark.slow
+def test_a_rerun_reuses_every_stage_and_an_interrupted_one_resumes(
+    quick_run: tuple[Path, ReproduceConfig], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    first, config = quick_run
+    out = tmp_path / "again"
+    shutil.copytree(first, out)
+    before = {name: (out / name).read_bytes() for name in ("table1.csv", "table2.csv", "q3.csv")}
+
+    import safenav.pretrain
+
+    def no_training(*args: Any, **kwargs: Any) -> None:
+        raise AssertionError("a finished stage ran again")
+
+    monkeypatch.setattr(safenav.pretrain, "pretrain", no_training)
+    monkeypatch.setattr(runs_module, "drive_run", no_training)
+    reproduce(config, out, executor=LocalExecutor(1), quiet=True, log=lambda _: None)
+    for name, data in before.items():
+        assert (out / name).read_bytes() == data, name
+
+    # Interrupt Table II after its first run: no marker, one run kept; the rerun
+    # drives only the rest and writes the same table.
+    monkeypatch.undo()
+    table2 = next((out / "stages").glob("table2-*"))
+    shutil.rmtree(table2)
+    real = runs_module.drive_run
+    driven: list[Any] = []
+
+    def interrupted(job: Any) -> Any:
+        if driven:
+            raise KeyboardInterrupt
+        driven.append(job)
+        return real(job)
+
+    monkeypatch.setattr(runs_module, "drive_run", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(config, out, executor=LocalExecutor(1), quiet=True, log=lambda _: None)
+    assert not (table2 / "stage.json").exists()
+    assert len(list((table2 / "runs").glob("*.npz"))) == 1
+    monkeypatch.setattr(runs_module, "drive_run", real)
+    reproduce(config, out, executor=LocalExecutor(1), quiet=True, log=lambda _: None)
+    assert (table2 / "stage.json").is_file()
+    assert (out / "table2.csv").read_bytes() == before["table2.csv"]
+
+
+def test_the_config_file_changes_named_keys_and_rejects_unknown_ones(tmp_path: Path) -> None:
+    file = tmp_path / "config.toml"
+    file.write_text("[table2]\nruns = 3\nmethods = ['ours']\n[navigation]\ntrack = 50\n")
+    config = load_config(file)
+    assert config.table2.runs == 3 and config.table2.methods == ("ours",)
+    assert config.navigation.track == 50.0
+    assert config.q3 == ReproduceConfig().q3  # untouched sections keep the defaults
+    for text, named in (
+        ("[table3]\nruns = 1\n", "table3"),
+        ("[table2]\nrunz = 1\n", "table2.runz"),
+        ("[table2]\nruns = 'many'\n", "table2.runs"),
+        ("[table2]\nmethods = ['teleport']\n", "table2.methods"),
+        ("[pipeline]\nexecutor = 'slurm'\n", "pipeline.executor"),
+        ("[navigation]\nstable = -1\n", "navigation.stable"),
+    ):
+        file.write_text(text)
+        with pytest.raises(ConfigError, match=named.replace(".", r"\.")):
+            load_config(file)
+    file.write_text("[table2\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(file)
+    with pytest.raises(ConfigError, match="no file"):
+        load_config(tmp_path / "missing.toml")
+
+
+def test_the_written_toml_reads_back_as_the_same_values() -> None:
+    data = {
+        "a": {"x": 1, "y": 0.1, "z": [1.5, 2.0], "s": 'quote " and \\', "b": True},
+        "b": {"inner": {"nan": math.nan, "e": 1e-300}},
+    }
+    back = tomllib.loads(dump_toml(data, header="two\nlines"))
+    assert back["a"] == data["a"]
+    assert math.isnan(back["b"]["inner"]["nan"]) and back["b"]["inner"]["e"] == 1e-300
+
+
+def test_make_executor_names_what_is_wrong() -> None:
+    with pytest.raises(ConfigError, match="executor"):
+        make_executor("slurm")
+    with pytest.raises(ConfigError, match="workers"):
+        LocalExecutor(0)
+    with pytest.raises(ConfigError, match="address"):
+        make_executor("local", address="1.2.3.4:6379")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _table2_bytes(logs: list[Any], out: Path) -> bytes:
+    methods = list(dict.fromkeys(log.method for log in logs))
+    rows = [summarise(m, [log for log in logs if log.method == m]) for m in methods]
+    write_table2(rows, logs, out, timings=False)
+    return (out / "table2.csv").read_bytes() + (out / "table2_runs.csv").read_bytes()
+
+
+@pytest.mark.slow
+def test_every_executor_gives_the_same_csv_bytes(short_course: Path, tmp_path: Path) -> None:
+    """The same seeds in this process, in two local processes and as Ray tasks on a
+    Ray instance started here on 127.0.0.1: byte-identical CSVs."""
+    pytest.importorskip("ray")
+    settings = RunSettings(scenario=str(short_course), max_steps=12, lidar_columns=512)
+    kwargs: dict[str, Any] = {"methods": ["slope", "ours"], "runs": 2}
+    here = drive_runs(settings, executor=LocalExecutor(1), **kwargs)
+    local = drive_runs(settings, executor=LocalExecutor(2), **kwargs)
+    port = _free_port()
+    ray_bin = Path(sys.executable).with_name("ray")
+    start = [str(ray_bin), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}"]
+    start += ["--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"]
+    subprocess.run(start, check=True, capture_output=True, timeout=180)
+    try:
+        executor = RayExecutor(f"127.0.0.1:{port}")
+        try:
+            on_ray = drive_runs(settings, executor=executor, **kwargs)
+            assert "ray at 127.0.0.1" in executor.describe()
+        finally:
+            import ray
+
+            ray.shutdown()
+    finally:
+        subprocess.run([str(ray_bin), "stop", "--force"], capture_output=True, timeout=120)
+    for one, other in ((here, local), (here, on_ray)):
+        for a, b in zip(one, other, strict=True):
+            np.testing.assert_array_equal(a.states, b.states)
+    expected = _table2_bytes(here, tmp_path / "here")
+    assert _table2_bytes(local, tmp_path / "local") == expected
+    assert _table2_bytes(on_ray, tmp_path / "ray") == expected
+
+
+def test_run_settings_reject_unknown_controller_keys() -> None:
+    with pytest.raises(ConfigError, match="controller"):
+        RunSettings(controller=(("warp_drive", 1.0),))
+    settings = RunSettings(controller=(("num_samples", 64), ("track", 7.0)))
+    config = runs_module.navigator_config(settings)
+    assert config.controller.num_samples == 64 and config.controller.weights.track == 7.0
+    assert dataclasses.replace(settings, controller=()) == RunSettings()
