@@ -177,6 +177,50 @@ def _table2(args: argparse.Namespace) -> int:
     return 0
 
 
+def _q3(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from safenav.executor import make_executor
+    from safenav.navigation.q3 import plot_q3, write_q3
+    from safenav.navigation.runs import RunSettings, RunStore, drive_runs
+
+    out = Path(args.out)
+    bar = tqdm(total=args.runs * len(args.methods), unit="run", disable=args.quiet)
+
+    def on_run(log: Any) -> None:
+        bar.set_postfix_str(f"{log.method} seed {log.seed}: {log.outcome}")
+        bar.update(1)
+
+    executor = make_executor(args.executor, workers=args.workers, address=args.address)
+    settings = RunSettings(
+        scenario="q3",
+        lidar_columns=args.lidar_columns,
+        num_threads=args.num_threads,
+        max_steps=args.max_steps,
+    )
+    try:
+        logs = drive_runs(
+            settings,
+            methods=args.methods,
+            runs=args.runs,
+            seed=args.seed,
+            executor=executor,
+            store=None if args.fresh else RunStore(out / "runs"),
+            on_run=on_run,
+        )
+    finally:
+        bar.close()
+        close = getattr(executor, "close", None)
+        if close is not None:
+            close()
+    command = "safenav " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    paths = write_q3(logs, out, command=command) + plot_q3(logs, out)
+    print(paths[2].read_text())
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
 def add_demo_arguments(demo: argparse.ArgumentParser) -> None:
     demo.add_argument(
         "--method",
@@ -196,7 +240,7 @@ def add_demo_arguments(demo: argparse.ArgumentParser) -> None:
 
 
 def add_experiment_commands(commands: Any) -> None:
-    """`safenav experiment table2` and `table1`."""
+    """`safenav experiment table2`, `q3` and `table1`."""
     experiment = commands.add_parser("experiment", help="the paper's experiments")
     sub = experiment.add_subparsers(dest="experiment", required=True)
     table2 = sub.add_parser(
@@ -228,6 +272,29 @@ def add_experiment_commands(commands: Any) -> None:
     )
     table2.add_argument("--quiet", action="store_true", help="no progress bar")
     table2.set_defaults(run=_table2)
+
+    q3 = sub.add_parser(
+        "q3",
+        help="Q3: impacts at each obstacle on laps 2-3 against lap 1, with and without adaptation",
+    )
+    q3.add_argument("--runs", type=int, default=15)
+    q3.add_argument(
+        "--methods",
+        nargs="+",
+        default=["ours", "ours_adapt"],
+        choices=["ours", "ours_adapt", "elevation", "slope"],
+    )
+    q3.add_argument("--out", default="q3", help="folder (default: %(default)s)")
+    q3.add_argument("--seed", type=int, default=0, help="first seed (default: %(default)s)")
+    q3.add_argument("--lidar-columns", type=int, default=1024)
+    q3.add_argument("--num-threads", type=int, default=None, help="MPPI threads per run")
+    q3.add_argument("--workers", type=int, default=1, help="local processes (same results)")
+    q3.add_argument("--executor", choices=["local", "ray"], default="local")
+    q3.add_argument("--address", default=None, help="Ray cluster address")
+    q3.add_argument("--max-steps", type=int, default=None, help="cut every run short")
+    q3.add_argument("--fresh", action="store_true", help="drive every run again")
+    q3.add_argument("--quiet", action="store_true", help="no progress bar")
+    q3.set_defaults(run=_q3)
 
     # Table I (perception/meta_cli.py): registered here, defined there.
     from safenav.perception.meta_cli import add_table1_command

@@ -27,7 +27,15 @@ import numpy as np
 from safenav.io import atomic_write_text
 from safenav.navigation.episode import NavigationLog
 
-__all__ = ["encounter_rows", "paired_sign_flip_p", "plot_q3", "summarise_q3", "write_q3"]
+__all__ = [
+    "GROUPS",
+    "encounter_rows",
+    "markdown_q3",
+    "paired_sign_flip_p",
+    "plot_q3",
+    "summarise_q3",
+    "write_q3",
+]
 
 IMPACTS = ("peak_vertical_accel_mps2", "peak_rotational_accel_radps2")
 
@@ -39,8 +47,20 @@ def encounter_rows(logs: Sequence[NavigationLog]) -> list[dict[str, Any]]:
 
     rows = []
     for log in logs:
-        for row in q3_obstacle_encounters(log.scenario, log.truth, truth_columns=TRUTH_COLUMNS):
-            rows.append({"method": log.method, "seed": log.seed, **row})
+        for met in q3_obstacle_encounters(log.scenario, log.truth, truth_columns=TRUTH_COLUMNS):
+            if met.met:
+                rows.append(
+                    {
+                        "method": log.method,
+                        "seed": log.seed,
+                        "obstacle": met.obstacle_index,
+                        "shape": met.shape,
+                        "unseen": met.unseen,
+                        "lap": met.lap,
+                        "start_secs": met.start_secs,
+                        **{k: getattr(met, k) for k in IMPACTS},
+                    }
+                )
     return rows
 
 
@@ -74,37 +94,47 @@ def _per_seed_change(rows: Sequence[dict[str, Any]], method: str, impact: str) -
     return {seed: float(np.mean(v)) for seed, v in sorted(changes.items())}
 
 
+GROUPS = ("all", "unseen")
+"""Obstacle groups: every obstacle, and those of shapes no training course has."""
+
+
 def summarise_q3(logs: Sequence[NavigationLog]) -> dict[str, Any]:
-    """Per method: success, the mean per-lap peaks, the re-encounter change and its
-    test; and the paired comparison of the methods' changes (module docs)."""
-    rows = encounter_rows(logs)
+    """Per method and obstacle group: success, the mean per-lap peaks, the
+    re-encounter change and its test; and the paired comparison of the methods'
+    changes (module docs)."""
+    every = encounter_rows(logs)
     methods = list(dict.fromkeys(log.method for log in logs))
-    out: dict[str, Any] = {"methods": {}, "encounters": rows}
+    out: dict[str, Any] = {"methods": {}, "encounters": every, "compare": {}}
     for method in methods:
         runs = [log for log in logs if log.method == method]
         entry: dict[str, Any] = {
             "runs": len(runs),
             "successes": sum(log.reached_goal for log in runs),
-            "laps": {},
+            "groups": {},
         }
-        for lap in (1, 2, 3):
-            met = [r for r in rows if r["method"] == method and r["lap"] == lap]
-            if met:
-                entry["laps"][lap] = {
-                    "encounters": len(met),
-                    **{k: float(np.mean([r[k] for r in met])) for k in IMPACTS},
-                }
-        for impact in IMPACTS:
-            change = _per_seed_change(rows, method, impact)
-            entry[f"{impact}_change_pct"] = change
-            entry[f"{impact}_p_drop"] = paired_sign_flip_p(list(change.values()))
+        for group in GROUPS:
+            rows = [r for r in every if group == "all" or r["unseen"]]
+            part: dict[str, Any] = {"laps": {}}
+            for lap in (1, 2, 3):
+                met = [r for r in rows if r["method"] == method and r["lap"] == lap]
+                if met:
+                    part["laps"][lap] = {
+                        "encounters": len(met),
+                        **{k: float(np.mean([r[k] for r in met])) for k in IMPACTS},
+                    }
+            for impact in IMPACTS:
+                change = _per_seed_change(rows, method, impact)
+                part[f"{impact}_change_pct"] = change
+                part[f"{impact}_p_drop"] = paired_sign_flip_p(list(change.values()))
+            entry["groups"][group] = part
         out["methods"][method] = entry
     if {"ours", "ours_adapt"} <= set(methods):
-        for impact in IMPACTS:
-            a = out["methods"]["ours_adapt"][f"{impact}_change_pct"]
-            b = out["methods"]["ours"][f"{impact}_change_pct"]
-            paired = [a[s] - b[s] for s in sorted(set(a) & set(b))]
-            out[f"{impact}_p_adapt_lower"] = paired_sign_flip_p(paired)
+        for group in GROUPS:
+            for impact in IMPACTS:
+                a = out["methods"]["ours_adapt"]["groups"][group][f"{impact}_change_pct"]
+                b = out["methods"]["ours"]["groups"][group][f"{impact}_change_pct"]
+                paired = [a[s] - b[s] for s in sorted(set(a) & set(b))]
+                out["compare"][group, impact] = paired_sign_flip_p(paired)
     return out
 
 
@@ -115,31 +145,33 @@ def _cell(value: Any) -> str:
 def write_q3(
     logs: Sequence[NavigationLog], out_dir: str | os.PathLike[str], *, command: str = ""
 ) -> list[Path]:
-    """`q3.csv` (per method and lap: encounters and mean peaks; per method: success
-    and the re-encounter change with its p-value), `q3_encounters.csv` (every
-    encounter) and `q3.md`. No wall-clock figure: the same seeds give the same bytes."""
+    """`q3.csv` (per method, obstacle group and lap: encounters and mean peaks, with
+    the method's success and re-encounter change and its p-value),
+    `q3_encounters.csv` (every encounter) and `q3.md`. No wall-clock figure: the same
+    seeds give the same bytes."""
     summary = summarise_q3(logs)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    header = ["method", "runs", "successes", "lap", "encounters", *IMPACTS]
+    header = ["method", "runs", "successes", "obstacles", "lap", "encounters", *IMPACTS]
     header += [f"{k}_change_pct" for k in IMPACTS] + [f"{k}_p_drop" for k in IMPACTS]
     lines = [header]
     for method, entry in summary["methods"].items():
-        changes = [entry[f"{k}_change_pct"] for k in IMPACTS]
-        means = [float(np.mean(list(c.values()))) if c else math.nan for c in changes]
-        base = [method, entry["runs"], entry["successes"]]
-        for lap, lap_entry in entry["laps"].items():
-            lines.append(
-                [_cell(v) for v in [*base, lap, lap_entry["encounters"]]]
-                + [_cell(lap_entry[k]) for k in IMPACTS]
-                + [_cell(m) for m in means]
-                + [_cell(entry[f"{k}_p_drop"]) for k in IMPACTS]
-            )
-        if not entry["laps"]:
-            lines.append([_cell(v) for v in [*base, "", 0]] + [""] * (len(header) - 5))
+        for group, part in entry["groups"].items():
+            changes = [part[f"{k}_change_pct"] for k in IMPACTS]
+            means = [float(np.mean(list(c.values()))) if c else math.nan for c in changes]
+            base = [method, entry["runs"], entry["successes"], group]
+            for lap, lap_entry in part["laps"].items():
+                lines.append(
+                    [_cell(v) for v in [*base, lap, lap_entry["encounters"]]]
+                    + [_cell(lap_entry[k]) for k in IMPACTS]
+                    + [_cell(m) for m in means]
+                    + [_cell(part[f"{k}_p_drop"]) for k in IMPACTS]
+                )
+            if not part["laps"]:  # met nothing (a run cut short): the row says so
+                lines.append([_cell(v) for v in [*base, "", 0]] + [""] * (len(header) - 6))
     paths = [out / "q3.csv", out / "q3_encounters.csv", out / "q3.md"]
     atomic_write_text(paths[0], _csv(lines))
-    keys = ["method", "seed", "obstacle", "shape", "unseen", "lap", *IMPACTS]
+    keys = ["method", "seed", "obstacle", "shape", "unseen", "lap", "start_secs", *IMPACTS]
     enc = [keys] + [[_cell(r[k]) for k in keys] for r in summary["encounters"]]
     atomic_write_text(paths[1], _csv(enc))
     atomic_write_text(paths[2], markdown_q3(summary, command=command))
@@ -147,34 +179,42 @@ def write_q3(
 
 
 def markdown_q3(summary: dict[str, Any], *, command: str = "") -> str:
+    """The summary as markdown: one table per obstacle group."""
     text = (
         "Q3, three laps: mean over obstacles and seeds of the peak |vertical acc.| "
-        "[m/s^2] / rotational impact [rad/s^2] per lap; re-encounter change = laps 2-3 "
-        "against lap 1, mean over seeds, with the one-sided paired sign-flip p-value of "
-        "a drop.\n\n| method | success | lap 1 | lap 2 | lap 3 | change vertical | "
-        "change rotational |\n|---|---|---|---|---|---|---|\n"
+        "[m/s^2] / rotational impact [rad/s^2] per lap; the re-encounter change is laps "
+        "2-3 against lap 1 (mean over seeds of the mean over obstacles), with the "
+        "one-sided paired sign-flip p-value of a drop.\n"
     )
-    for method, entry in summary["methods"].items():
-        laps = []
-        for lap in (1, 2, 3):
-            e = entry["laps"].get(lap)
-            laps.append("-" if e is None else f"{e[IMPACTS[0]]:.2f} / {e[IMPACTS[1]]:.2f}")
-        change = []
-        for k in IMPACTS:
-            values = list(entry[f"{k}_change_pct"].values())
-            if values:
-                change.append(f"{np.mean(values):+.1f} % (p = {entry[f'{k}_p_drop']:.3f})")
-            else:
-                change.append("-")
+    for group in GROUPS:
+        title = "every obstacle" if group == "all" else "obstacles of unseen shapes only"
         text += (
-            f"| {method} | {entry['successes']}/{entry['runs']} | {' | '.join(laps)} | "
-            f"{' | '.join(change)} |\n"
+            f"\n{title}:\n\n| method | success | lap 1 | lap 2 | lap 3 | change vertical | "
+            "change rotational |\n|---|---|---|---|---|---|---|\n"
         )
-    for k, label in zip(IMPACTS, ("vertical", "rotational"), strict=True):
-        p = summary.get(f"{k}_p_adapt_lower")
-        if p is not None and math.isfinite(p):
-            text += f"\nours_adapt's {label} change below ours', paired over seeds: p = {p:.3f}"
-    return text + (f"\n\n`{command}`\n" if command else "\n")
+        for method, entry in summary["methods"].items():
+            part = entry["groups"][group]
+            laps = []
+            for lap in (1, 2, 3):
+                e = part["laps"].get(lap)
+                laps.append("-" if e is None else f"{e[IMPACTS[0]]:.2f} / {e[IMPACTS[1]]:.2f}")
+            change = []
+            for k in IMPACTS:
+                values = list(part[f"{k}_change_pct"].values())
+                if values:
+                    change.append(f"{np.mean(values):+.1f} % (p = {part[f'{k}_p_drop']:.3f})")
+                else:
+                    change.append("-")
+            text += (
+                f"| {method} | {entry['successes']}/{entry['runs']} | {' | '.join(laps)} | "
+                f"{' | '.join(change)} |\n"
+            )
+        for k, label in zip(IMPACTS, ("vertical", "rotational"), strict=True):
+            p = summary["compare"].get((group, k))
+            if p is not None and math.isfinite(p):
+                text += f"\nours_adapt's {label} change below ours', paired over seeds: p = {p:.3f}"
+        text += "\n"
+    return text + (f"\n`{command}`\n" if command else "")
 
 
 def plot_q3(logs: Sequence[NavigationLog], out_dir: str | os.PathLike[str]) -> list[Path]:
