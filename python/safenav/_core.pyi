@@ -24,6 +24,7 @@ __all__ = [
     "Terrain",
     "__version__",
     "builtin_scenario",
+    "bump_half_extents_m",
     "default_config",
     "jensen_renyi_divergence",
     "pillarize",
@@ -211,6 +212,7 @@ def validate_sim_spec(
     terrain: dict[str, Any], *, vehicle: dict[str, Any], course: dict[str, Any] | None
 ) -> None: ...
 def builtin_scenario(name: str) -> dict[str, Any]: ...
+def bump_half_extents_m(bump: dict[str, Any]) -> tuple[float, float]: ...
 
 # Perception (safenav.perception.pillars wraps these).
 PILLAR_FEATURE_NAMES: list[str]

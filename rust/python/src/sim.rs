@@ -148,15 +148,14 @@ fn unknown_key(what: &str, key: &str, known: &[&str]) -> PyErr {
     ))
 }
 
-fn parse_bump(value: &Bound<'_, PyAny>, index: usize) -> PyResult<Bump> {
-    let label = format!("terrain.bumps[{index}]");
-    let d = dict(value, &label)?;
+fn parse_bump(value: &Bound<'_, PyAny>, label: &str) -> PyResult<Bump> {
+    let d = dict(value, label)?;
     let mut shape_name: Option<String> = None;
     let mut center = None;
     let mut yaw = 0.0;
     let mut params: Vec<(String, f32)> = Vec::new();
     for (k, v) in d.iter() {
-        let key = key_str(&k, &label)?;
+        let key = key_str(&k, label)?;
         match key.as_str() {
             "shape" => {
                 shape_name = Some(
@@ -174,7 +173,7 @@ fn parse_bump(value: &Bound<'_, PyAny>, index: usize) -> PyResult<Bump> {
     let center =
         center.ok_or_else(|| config_error(format!("{label}: missing key \"center_xy_m\"")))?;
     let shape = BumpShape::from_named(&shape_name, &params)
-        .map_err(|e| crate::errors::to_py(prefix(e, &label)))?;
+        .map_err(|e| crate::errors::to_py(prefix(e, label)))?;
     Ok(Bump {
         shape,
         center_xy_m: center,
@@ -242,7 +241,7 @@ pub fn parse_terrain_spec(d: &Bound<'_, PyDict>) -> PyResult<TerrainSpec> {
                 spec.bumps = items
                     .iter()
                     .enumerate()
-                    .map(|(i, b)| parse_bump(b, i))
+                    .map(|(i, b)| parse_bump(b, &format!("terrain.bumps[{i}]")))
                     .collect::<PyResult<_>>()?;
             }
             "rough_patches" if v.is_none() => spec.rough_patches = None,
@@ -1061,6 +1060,15 @@ pub fn validate_sim_spec(
     Ok(())
 }
 
+/// Half extents `(along the bump's local x, along its local y)` in metres of the
+/// rectangle outside which a bump (a dict as in `terrain.bumps`) is zero.
+#[pyfunction]
+pub fn bump_half_extents_m(bump: &Bound<'_, PyAny>) -> PyResult<(f32, f32)> {
+    let b = parse_bump(bump, "bump")?;
+    let [along, across] = b.shape.half_extents_m();
+    Ok((along, across))
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("IMU_COLUMNS", IMU_COLUMNS.to_vec())?;
     m.add("TRUTH_COLUMNS", TRUTH_COLUMNS.to_vec())?;
@@ -1071,5 +1079,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyLidar>()?;
     m.add_function(wrap_pyfunction!(validate_sim_spec, m)?)?;
     m.add_function(wrap_pyfunction!(builtin_scenario, m)?)?;
+    m.add_function(wrap_pyfunction!(bump_half_extents_m, m)?)?;
     Ok(())
 }

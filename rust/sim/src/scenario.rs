@@ -9,7 +9,8 @@
 //! - `q2`: the paper's Q2 course in spirit: an S-shaped off-road track between steep
 //!   banks with a large bump every 18 m and random rough patches, start to goal.
 //! - `q3`: the paper's Q3 course in spirit: a stadium loop driven over three laps
-//!   with several bump types met on every lap.
+//!   with several bump types met on every lap, four of them (log, kerb, ruts,
+//!   ledges) shapes no training course has.
 
 use std::f64::consts::PI;
 
@@ -296,12 +297,21 @@ fn polyline_length_m(points: &[[f32; 2]]) -> f64 {
 /// The paper's Q3 course, in spirit ("an off-road race track designed for online
 /// adaptation", bumps met again after they were learnt): a stadium loop of two 60 m
 /// straights and 20 m radius bends, 10 m wide between banks, driven counter-clockwise
-/// over three laps, with a speed-bump pair, a washboard and a ramp on the straights, a
-/// rock garden at the first bend's apex and potholes at the second's; profiled-road
-/// classes. The goal is the start line after three laps.
+/// over three laps; profiled-road classes. The goal is the start line after three laps.
+///
+/// Every lap meets, in order: on the first straight (heading +x from the start at
+/// x = 0) a speed-bump pair (x = 8, 12 m) and a log across the track (x = 22 m, 0.12 m
+/// radius); a rock garden at the first bend's apex; on the second straight (heading
+/// -x) a kerb (x = 22 m, 0.1 m up, 1.2 m plateau), a washboard (x = 1..11 m), a stair
+/// of three 5 cm ledges (x = -8 m) and a ramp (x = -22 m); potholes at the second
+/// bend's apex; and back on the first straight, before the start line, a pair of
+/// ruts along the track (x = -21..-11 m, 1.6 m apart like the car's wheels, 8 cm deep). The log, ruts, kerb and ledges are shapes no
+/// training course has (`safenav.sim.courses.UNSEEN_SHAPES`): Q3 is the one course
+/// where they are met, three times each.
 ///
 /// Sized for the 2.7 m wheelbase car at 30 km/h: a 20 m bend needs 8 degrees of
-/// steering (of 34) and 3.5 m/s^2 of lateral acceleration.
+/// steering (of 34) and 3.5 m/s^2 of lateral acceleration; no step is higher than
+/// 0.15 m, within the 0.25 m suspension travel.
 pub fn q3() -> Scenario {
     const STRAIGHT_M: f64 = 60.0;
     const RADIUS_M: f64 = 20.0;
@@ -319,16 +329,46 @@ pub fn q3() -> Scenario {
         width_m: 8.0,
     };
     let mut bumps = vec![
+        bump(speed_bump, 8.0, -RADIUS_M, 0.0),
         bump(speed_bump, 12.0, -RADIUS_M, 0.0),
-        bump(speed_bump, 16.0, -RADIUS_M, 0.0),
+        bump(
+            BumpShape::Log {
+                radius_m: 0.12,
+                length_m: 8.0,
+            },
+            22.0,
+            -RADIUS_M,
+            0.0,
+        ),
+        bump(
+            BumpShape::Kerb {
+                height_m: 0.1,
+                plateau_length_m: 1.2,
+                width_m: 8.0,
+            },
+            22.0,
+            RADIUS_M,
+            PI,
+        ),
         bump(
             BumpShape::Washboard {
                 amplitude_m: 0.05,
                 wavelength_m: 0.6,
-                length_m: 12.0,
+                length_m: 10.0,
                 width_m: 8.0,
             },
-            0.0,
+            6.0,
+            RADIUS_M,
+            PI,
+        ),
+        bump(
+            BumpShape::Ledges {
+                num_steps: 3,
+                step_height_m: 0.05,
+                step_length_m: 1.0,
+                width_m: 8.0,
+            },
+            -8.0,
             RADIUS_M,
             PI,
         ),
@@ -339,11 +379,24 @@ pub fn q3() -> Scenario {
                 plateau_length_m: 1.0,
                 width_m: 8.0,
             },
-            -18.0,
+            -22.0,
             RADIUS_M,
             PI,
         ),
     ];
+    // Ruts along the last stretch to the start line, the car's track apart, so a car
+    // on the centreline drops into them with both sides.
+    bumps.push(bump(
+        BumpShape::Ruts {
+            depth_m: 0.08,
+            rut_width_m: 0.5,
+            spacing_m: 1.6,
+            length_m: 10.0,
+        },
+        -16.0,
+        -RADIUS_M,
+        0.0,
+    ));
     // A rock garden across the first bend's apex (x = 50 m), rocks 4 m apart.
     for (k, dx) in [-2.0f64, 0.5, 2.5, -1.0].into_iter().enumerate() {
         bumps.push(bump(
@@ -466,6 +519,120 @@ mod tests {
                 h_bank - h_centre > 1.5,
                 "bank at {x}, {y}: {h_bank} vs {h_centre}"
             );
+        }
+    }
+
+    #[test]
+    fn q3_meets_the_unseen_shapes_on_its_centreline_every_lap() {
+        let s = q3();
+        let names: Vec<&str> = s.terrain.bumps.iter().map(|b| b.shape.named().0).collect();
+        for unseen in ["log", "kerb", "ruts", "ledges"] {
+            assert_eq!(
+                names.iter().filter(|n| **n == unseen).count(),
+                1,
+                "{unseen}"
+            );
+        }
+        for seen in ["speed_bump", "washboard", "ramp", "rock", "pothole"] {
+            assert!(names.contains(&seen), "{seen}");
+        }
+        let line = &s.course.centreline_xy_m;
+        let distance_to_line = |p: [f32; 2]| {
+            line.windows(2)
+                .map(|w| {
+                    let (a, b) = (w[0], w[1]);
+                    let d = [b[0] - a[0], b[1] - a[1]];
+                    let t = (((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1])
+                        / (d[0] * d[0] + d[1] * d[1]))
+                        .clamp(0.0, 1.0);
+                    (p[0] - a[0] - t * d[0]).hypot(p[1] - a[1] - t * d[1])
+                })
+                .fold(f32::INFINITY, f32::min)
+        };
+        for b in s.terrain.bumps.iter().filter(|b| {
+            matches!(
+                b.shape,
+                BumpShape::Log { .. }
+                    | BumpShape::Kerb { .. }
+                    | BumpShape::Ruts { .. }
+                    | BumpShape::Ledges { .. }
+            )
+        }) {
+            // On the centreline and inside the corridor: across its whole width, or
+            // (ruts) under the car's wheels.
+            assert!(distance_to_line(b.center_xy_m) < 0.05, "{b:?}");
+            let [_, half_across] = b.shape.half_extents_m();
+            assert!(half_across < s.course.half_width_m, "{b:?}");
+            assert!(half_across >= 1.0, "{b:?}");
+        }
+    }
+
+    #[test]
+    fn q3_is_drivable_at_30_kmh_over_a_lap_and_its_new_obstacles_jolt_the_car() {
+        let s = q3();
+        let terrain = Arc::new(Terrain::generate(&s.terrain, 3).unwrap());
+        let mut w = SimWorld::new(
+            terrain,
+            Some(s.course.clone()),
+            s.start,
+            SimConfig::default(),
+            1,
+        )
+        .unwrap();
+        let line = s.course.centreline_xy_m.clone();
+        let lap_m = polyline_length_m(&line) as f32;
+        let wheelbase = crate::vehicle::VehicleParams::default().wheelbase_m;
+        let bumps = s.terrain.bumps.clone();
+        let mut peaks = vec![(0.0f32, 0.0f32, false); bumps.len()];
+        // Pure pursuit 8 m ahead on the centreline at 8.33 m/s (30 km/h), one lap.
+        while w.travel_m() < lap_m + 5.0 {
+            let st = *w.state();
+            let p = [st.position_m[0], st.position_m[1]];
+            let nearest = (0..line.len() - 1)
+                .min_by(|&i, &j| {
+                    let d = |k: usize| (line[k][0] - p[0]).hypot(line[k][1] - p[1]);
+                    d(i).total_cmp(&d(j))
+                })
+                .unwrap();
+            let target = line[(nearest + 4) % (line.len() - 1)];
+            let alpha = (target[1] - p[1]).atan2(target[0] - p[0]) - st.yaw_rad;
+            let alpha = alpha.sin().atan2(alpha.cos());
+            let lookahead = (target[1] - p[1]).hypot(target[0] - p[0]);
+            let steer = (2.0 * wheelbase * alpha.sin() / lookahead).atan();
+            let o = w.step([steer, 8.33]).unwrap();
+            assert!(
+                o.termination.is_none(),
+                "{:?} at {:?}",
+                o.termination,
+                o.state
+            );
+            for (b, peak) in bumps.iter().zip(peaks.iter_mut()) {
+                let (sn, cs) = b.yaw_rad.sin_cos();
+                let (dx, dy) = (p[0] - b.center_xy_m[0], p[1] - b.center_xy_m[1]);
+                let [ex, ey] = b.shape.half_extents_m();
+                if (cs * dx + sn * dy).abs() <= ex + 1.5 && (-sn * dx + cs * dy).abs() <= ey {
+                    let rot = o.state.roll_accel_radps2.hypot(o.state.pitch_accel_radps2);
+                    *peak = (
+                        peak.0.max(o.state.vertical_accel_mps2.abs()),
+                        peak.1.max(rot),
+                        true,
+                    );
+                }
+            }
+            assert!(w.state().time_secs < 60.0, "too slow: {:?}", w.state());
+        }
+        let st = w.state();
+        // Back on the first straight, upright, near the target speed.
+        assert!(st.position_m[1] < -15.0 && st.position_m[0] > 0.0, "{st:?}");
+        assert!(st.roll_rad.abs() < 0.2 && st.pitch_rad.abs() < 0.2);
+        assert!(st.linvel_in_body_mps[0] > 7.0, "{st:?}");
+        for (b, (accel, rot, met)) in bumps.iter().zip(&peaks) {
+            let name = b.shape.named().0;
+            eprintln!("{name}: |a_z| {accel:.2} m/s^2, rotational {rot:.2} rad/s^2");
+            if ["log", "kerb", "ruts", "ledges"].contains(&name) {
+                // Met, and felt: one the car rolled past without a jolt was missed.
+                assert!(*met && *accel > 2.0, "{b:?}: {accel}");
+            }
         }
     }
 

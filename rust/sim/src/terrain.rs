@@ -1728,7 +1728,8 @@ mod tests {
         let named = |pairs: &[(&str, f32)]| -> Vec<(String, f32)> {
             pairs.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect()
         };
-        let cases: [(&str, Vec<(String, f32)>, &str); 7] = [
+        type Case<'a> = (&'a str, Vec<(String, f32)>, &'a str);
+        let cases: [Case; 7] = [
             (
                 "log",
                 named(&[("radius_m", 0.0), ("length_m", 8.0)]),
