@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from safenav import _core
 from safenav.errors import ConfigError
 from safenav.perception.collection import training_drive_jobs
 from safenav.pretrain import DYNAMICS_FIRST_INDEX, PROFILES
@@ -15,6 +16,7 @@ from safenav.sim.courses import (
     FAMILIES,
     HELD_OUT_SEEDS,
     TRAINING_SEEDS,
+    UNSEEN_SHAPES,
     generate_course,
     held_out_course,
     held_out_courses,
@@ -148,3 +150,24 @@ def test_training_drive_jobs_vary_speed_over_the_range() -> None:
     assert speeds.min() >= 2.0 and speeds.max() <= 10.0 and np.ptp(speeds) > 4.0
     assert all(0 <= j.speed_swing_mps <= j.target_speed_mps / 3 for j in jobs)
     assert jobs == training_drive_jobs(6, speed_range_mps=(2.0, 10.0))
+
+
+def test_no_generated_course_has_an_unseen_shape_and_q3_has_them_all() -> None:
+    assert set(_core.BUMP_SHAPES) >= UNSEEN_SHAPES
+    q3_shapes = {b.shape for b in get_scenario("q3").terrain.bumps}
+    assert q3_shapes >= UNSEEN_SHAPES
+    assert not UNSEEN_SHAPES & {b.shape for b in get_scenario("q2").terrain.bumps}
+    courses = [
+        *training_courses(40),
+        *held_out_courses(40),
+        *(generate_course(f, seed=TRAINING_SEEDS[-1 - k]) for k in range(5) for f in FAMILIES),
+        *_training_courses_of_the_pipeline(),
+    ]
+    placed: set[str] = set()
+    for course in courses:
+        shapes = {b.shape for b in course.terrain.bumps}  # type: ignore[attr-defined]
+        assert not shapes & UNSEEN_SHAPES, course.name  # type: ignore[attr-defined]
+        placed |= shapes
+    assert {c.terrain.family for c in courses} == set(FAMILIES)  # type: ignore[attr-defined]
+    # Every other shape is placed somewhere: the unseen set is exactly the rest.
+    assert placed == set(_core.BUMP_SHAPES) - UNSEEN_SHAPES

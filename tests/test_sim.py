@@ -272,6 +272,45 @@ def test_a_physics_blow_up_ends_the_episode_with_an_error() -> None:
     env.step([0.0, 1.0])
 
 
+NEW_SHAPES = {
+    "log": {"radius_m": 0.12, "length_m": 6.0},
+    "kerb": {"height_m": 0.1, "plateau_length_m": 1.2, "width_m": 6.0},
+    "ruts": {"depth_m": 0.08, "rut_width_m": 0.5, "spacing_m": 1.6, "length_m": 8.0},
+    "ledges": {"num_steps": 3, "step_height_m": 0.05, "step_length_m": 1.0, "width_m": 6.0},
+}
+
+
+def test_the_evaluation_only_shapes_cross_the_boundary_with_their_errors() -> None:
+    assert set(NEW_SHAPES) <= set(_core.BUMP_SHAPES)
+    bumps = tuple(
+        Bump(shape, (-10.0 + 10.0 * k, 0.0), 0.0, params)
+        for k, (shape, params) in enumerate(NEW_SHAPES.items())
+    )
+    scenario = small_flat(bumps=bumps)
+    terrain = _core.Terrain(scenario.terrain_dict(), seed=0)
+    h = terrain.height_at(np.float32([[-10.0, 0.0], [0.0, 0.0], [10.0, 0.8], [20.0, 0.0]]))
+    # Peak of each: the log's radius, the kerb's height, the ruts' depth at a rut's
+    # centre line, three ledges up.
+    np.testing.assert_allclose(h, [0.12, 0.1, -0.08, 0.15], atol=1e-5)
+    assert _core.bump_half_extents_m(bumps[1].to_dict()) == pytest.approx((0.75, 3.3))
+    for shape, key, value in [
+        ("log", "radius_m", 0.0),
+        ("kerb", "height_m", -0.1),
+        ("ruts", "spacing_m", math.nan),
+        ("ledges", "num_steps", 2.5),
+        ("ledges", "step_length_m", 0.0),
+    ]:
+        params = {**NEW_SHAPES[shape], key: value}
+        with pytest.raises(safenav.InvalidValueError, match=rf"bumps\[0\]: bump\.{key}"):
+            small_flat(bumps=(Bump(shape, (0.0, 0.0), 0.0, params),))
+    with pytest.raises(safenav.ConfigError, match='ruts.*needs the parameter "rut_width_m"'):
+        small_flat(bumps=(Bump("ruts", (0.0, 0.0), 0.0, {"depth_m": 0.1}),))
+    with pytest.raises(safenav.InvalidValueError, match=r"bump\.width_m"):
+        _core.bump_half_extents_m(
+            {"shape": "kerb", "center_xy_m": [0, 0], **NEW_SHAPES["kerb"], "width_m": 0}
+        )
+
+
 @pytest.mark.parametrize("name", ["q2", "q3", "open_ground"])
 def test_builtin_courses_are_drivable_at_the_start(name: str) -> None:
     scenario = get_scenario(name)

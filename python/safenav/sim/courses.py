@@ -22,6 +22,10 @@ Seed split (`TRAINING_SEEDS`, `HELD_OUT_SEEDS`): disjoint ranges; `training_cour
 and `held_out_course` refuse a seed from the other range. The built-in `q2` and `q3`
 courses are never generated: their hand-placed layouts are not a family draw, and
 `tests/test_courses.py` checks that no training course equals or contains them.
+
+Unseen shapes (`UNSEEN_SHAPES`: log, kerb, ruts, ledges): bump shapes the core knows
+that no family here ever places, `synthetic` included; Q3 has them, so a model trained
+on these courses meets them there first.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ __all__ = [
     "FAMILIES",
     "HELD_OUT_SEEDS",
     "TRAINING_SEEDS",
+    "UNSEEN_SHAPES",
     "generate_course",
     "held_out_course",
     "held_out_courses",
@@ -56,7 +61,12 @@ HELD_OUT_SEEDS = range(1_000_000, 1_001_000)
 
 _FAMILY_KEY = {name: 7919 * (k + 1) for k, name in enumerate(FAMILIES)}
 
-# Bump shapes with their parameter ranges (uniform), per family. Sizes overlap across
+UNSEEN_SHAPES: frozenset[str] = frozenset({"log", "kerb", "ruts", "ledges"})
+"""Bump shapes (of `_core.BUMP_SHAPES`) that no generated course has, training or
+held out: Q3's obstacles that no model has seen."""
+
+# Bump shapes with their parameter ranges (uniform), per family. Never one of
+# `UNSEEN_SHAPES` (tests/test_courses.py draws every family to check). Sizes overlap across
 # families on purpose and reach the large bumps of the evaluation courses.
 _Ranges = dict[str, tuple[float, float]]
 _SHAPES: dict[str, _Ranges] = {

@@ -5,7 +5,8 @@ Built-ins (`SCENARIO_NAMES`, defined once in the Rust core's `safenav_sim::scena
 and converted here): `flat` (tests), `open_ground` (dynamics data collection), `q2`
 (the paper's Q2 course: an S-shaped off-road track between banks with large bumps and
 random rough patterns from a start to a goal) and `q3` (a stadium loop with several
-bump types met on every lap, driven over three laps).
+bump types met on every lap, driven over three laps; its log, kerb, ruts and ledges
+are shapes no training course has, `safenav.sim.courses.UNSEEN_SHAPES`).
 
 TOML layout (every key optional unless marked; units in the names)::
 
@@ -34,8 +35,9 @@ TOML layout (every key optional unless marked; units in the names)::
     width_m = 3.0
     height_m = 4.0
     [[terrain.bumps]]                  # shape: speed_bump | gaussian_mound | ramp |
-    shape = "speed_bump"               #   pothole | rock | washboard; the remaining
-    center_xy_m = [20.0, 0.0]          #   keys are the shape's parameters
+    shape = "speed_bump"               #   pothole | rock | washboard | log | kerb |
+    center_xy_m = [20.0, 0.0]          #   ruts | ledges; the remaining keys are the
+                                       #   shape's parameters (the Rust BumpShape's)
     yaw_rad = 0.0
     height_m = 0.12
     length_m = 0.8
