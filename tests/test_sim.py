@@ -303,7 +303,7 @@ def test_the_evaluation_only_shapes_cross_the_boundary_with_their_errors() -> No
         params = {**NEW_SHAPES[shape], key: value}
         with pytest.raises(safenav.InvalidValueError, match=rf"bumps\[0\]: bump\.{key}"):
             small_flat(bumps=(Bump(shape, (0.0, 0.0), 0.0, params),))
-    with pytest.raises(safenav.ConfigError, match='ruts.*needs the parameter "rut_width_m"'):
+    with pytest.raises(safenav.ConfigError, match=r'ruts.*needs the parameter "rut_width_m"'):
         small_flat(bumps=(Bump("ruts", (0.0, 0.0), 0.0, {"depth_m": 0.1}),))
     with pytest.raises(safenav.InvalidValueError, match=r"bump\.width_m"):
         _core.bump_half_extents_m(
