@@ -105,3 +105,20 @@ def test_encounters_check_their_input() -> None:
         q3_obstacle_encounters("q3", truth, truth_columns=columns)
     with pytest.raises(safenav.ConfigError, match="scenario"):
         q3_obstacle_encounters("q9", truth)
+
+
+def test_a_closed_loop_drive_of_q3_crosses_every_unseen_obstacle_on_every_lap() -> None:
+    # The kinematic MPPI drive at its cruise speed: the log, kerb, ledges and ruts
+    # jolt the car (1 m/s^2 and more) but none stops it; it finishes three laps.
+    # (Seed 7 gets stuck on the first bend's outer bank on lap 2, as it did before
+    # these obstacles: a weakness of the kinematic drive, not of the obstacles.)
+    from safenav.sim import drive
+
+    log = drive("q3", seed=0)
+    assert log.reached_goal, (log.termination, log.states[-1])
+    rows = [r for r in q3_obstacle_encounters("q3", log.truth) if r.unseen]
+    assert {(r.shape, r.lap) for r in rows} == {
+        (s, lap) for s in UNSEEN_SHAPES for lap in (1, 2, 3)
+    }
+    for r in rows:
+        assert r.met and r.peak_vertical_accel_mps2 > 1.0, r
