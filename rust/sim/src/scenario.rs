@@ -432,7 +432,8 @@ pub fn q3() -> Scenario {
     };
     Scenario {
         name: "q3",
-        description: "Q3: loop course with several bump types met repeatedly (3 laps)",
+        description: "Q3: loop course with several bump types met repeatedly (3 laps), \
+                      log, kerb, ruts and ledges unseen in training",
         terrain: TerrainSpec {
             size_xy_m: [140.0, 70.0],
             resolution_m: 0.1,
