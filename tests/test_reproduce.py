@@ -22,7 +22,7 @@ from safenav.executor import LocalExecutor, RayExecutor, make_executor
 from safenav.navigation import runs as runs_module
 from safenav.navigation.runs import RunSettings, drive_runs
 from safenav.navigation.table2 import summarise, write_table2
-from safenav.reproduce import ReproduceConfig, load_config, reproduce
+from safenav.reproduce import STAGES, ReproduceConfig, load_config, reproduce
 from safenav.reproduce.config import dump_toml
 
 try:
@@ -93,15 +93,7 @@ def test_quick_run_writes_every_table_row_and_column_with_finite_numbers(
     assert "paper: Elevation Based" in report  # the paper's rows beside ours
     saved = tomllib.loads((out / "config.toml").read_text())
     assert saved["provenance"]["machine"]["cores"] >= 1
-    assert set(saved["provenance"]["stage_wall_secs"]) == {
-        "dynamics",
-        "costmodel",
-        "meta",
-        "weights",
-        "table1",
-        "table2",
-        "q3",
-    }
+    assert list(saved["provenance"]["stage_wall_secs"]) == list(STAGES)
     # The saved settings are the settings: loading them back gives the same config.
     settings = {k: v for k, v in saved.items() if k != "provenance"}
     assert ReproduceConfig.from_dict(settings) == config

@@ -87,6 +87,11 @@ def _copy(source: Path, target: Path) -> None:
     atomic_write(target, write)
 
 
+def _number(value: Any) -> str:
+    """A metric that may be missing (None: undefined, e.g. an AUROC without positives)."""
+    return "-" if value is None or not math.isfinite(value) else f"{value:.3f}"
+
+
 def _read(path: Path) -> str:
     return path.read_text(encoding="utf-8") if path.is_file() else ""
 
@@ -168,7 +173,7 @@ def write_report(
     rows = evaluation.get("metrics", {}).get("rows", [])
     eval_lines = [
         f"| {r['family']} | {r['mse']['network']:.4f} | {r['mse']['elevation']:.4f} | "
-        f"{r['mse']['slope']:.4f} | {r['mse']['constant']:.4f} | {r.get('auroc', math.nan):.3f} |"
+        f"{r['mse']['slope']:.4f} | {r['mse']['constant']:.4f} | {_number(r.get('auroc'))} |"
         for r in rows
     ]
     figures = [
