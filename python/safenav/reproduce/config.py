@@ -9,7 +9,8 @@ Sections (TOML tables) and the paper's names:
 - `[pretrain]`: the data and training of the cost network, the anomaly model and the
   PENN, `safenav.pretrain.PretrainProfile` field for field (courses per family,
   drive length, label horizon, network sizes, epochs, active-exploration rounds,
-  `disagreement_weight` = w_D while exploring, ...).
+  `disagreement_weight` = w_D while exploring, ...); its `workers` is replaced by
+  `pipeline.workers`.
 - `[meta]`: MAML (Algorithm 1): `inner_steps` N_A, `inner_learning_rate` alpha,
   `support_sweeps` M, `query_sweeps` K, `tasks_per_batch` N, `outer_learning_rate`
   beta, `first_order`, `epochs`, `patience`.
@@ -179,7 +180,7 @@ class ReproduceConfig:
             table1=Table1Settings(seeds=(0, 1)),
             navigation=NavigationSettings(num_samples=128, horizon_steps=20),
             table2=dataclasses.replace(_table2(), runs=1, max_steps=25),
-            q3=dataclasses.replace(_q3(), runs=1, max_steps=25),
+            q3=dataclasses.replace(_q3(), runs=1, max_steps=80),  # meets the first bumps
         )
 
     def to_dict(self) -> dict[str, Any]:

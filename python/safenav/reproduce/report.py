@@ -56,28 +56,30 @@ def machine() -> dict[str, Any]:
 
 
 def _git_commit() -> str:
-    """The commit of the source tree safenav runs from, or where it came from."""
-    here = Path(__file__).resolve().parent
-    try:
-        result = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown (no git)"
-    if result.returncode != 0:
-        return "unknown (an installed package, not a git checkout)"
-    dirty = subprocess.run(
-        ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-        capture_output=True,
-        text=True,
-        timeout=10,
-        check=False,
-    ).stdout.strip()
-    return result.stdout.strip() + (" (with uncommitted changes)" if dirty else "")
+    """The commit of the source tree safenav runs from (an editable install), else of
+    the working directory (a checkout the package was installed from)."""
+    for where in (Path(__file__).resolve().parent, Path.cwd()):
+        try:
+            head = subprocess.run(
+                ["git", "-C", str(where), "rev-parse", "HEAD"],
+                capture_output=True,
+                text=True,
+                timeout=10,
+                check=False,
+            )
+            if head.returncode != 0:
+                continue
+            dirty = subprocess.run(
+                ["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True,
+                text=True,
+                timeout=10,
+                check=False,
+            ).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return "unknown (no git)"
+        return head.stdout.strip() + (" (with uncommitted changes)" if dirty else "")
+    return "unknown (not run from a git checkout)"
 
 
 def _copy(source: Path, target: Path) -> None:
