@@ -3,8 +3,9 @@ paper's value where the paper gives one, and the `quick` variant CI runs.
 
 Sections (TOML tables) and the paper's names:
 
-- `[pipeline]`: `seed`, `torch_threads` (per job: results do not depend on the
-  executor), `workers` (local processes for drives and runs), `executor`
+- `[pipeline]`: `seed`, `torch_threads` (per run of Table II and Q3, wherever it
+  runs: results do not depend on the executor), `train_torch_threads` (the training
+  stages, here), `workers` (local processes for drives and runs), `executor`
   (`"local"` or `"ray"`), `address` (a Ray cluster; empty: start one here).
 - `[pretrain]`: the data and training of the cost network, the anomaly model and the
   PENN, `safenav.pretrain.PretrainProfile` field for field (courses per family,
@@ -54,6 +55,7 @@ __all__ = [
 class PipelineSettings:
     seed: int = 0
     torch_threads: int = 1
+    train_torch_threads: int = 2
     workers: int = 2
     executor: str = "local"
     address: str = ""
@@ -139,7 +141,7 @@ class ReproduceConfig:
         p = self.pipeline
         if p.executor not in EXECUTORS:
             raise ConfigError(f"pipeline.executor: expected one of {EXECUTORS}, got {p.executor!r}")
-        for name in ("torch_threads", "workers"):
+        for name in ("torch_threads", "train_torch_threads", "workers"):
             if getattr(p, name) < 1:
                 raise ConfigError(f"pipeline.{name}: must be >= 1, got {getattr(p, name)}")
         if p.seed not in self.table1.seeds:

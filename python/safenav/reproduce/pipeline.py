@@ -94,7 +94,7 @@ def reproduce(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     p = config.pipeline
-    torch.set_num_threads(p.torch_threads)
+    torch.set_num_threads(p.train_torch_threads)
     if executor is None:
         executor = make_executor(p.executor, workers=p.workers, address=p.address or None)
     store = StageStore(out)
@@ -124,14 +124,22 @@ def reproduce(
 
     stages["dynamics"] = store.run(
         "dynamics",
-        settings={"pretrain": _pretrain_settings(config, dynamics=True), "seed": p.seed},
+        settings={
+            "pretrain": _pretrain_settings(config, dynamics=True),
+            "seed": p.seed,
+            "threads": p.train_torch_threads,
+        },
         inputs={},
         work=pretrain_work(("dynamics",)),
         log=log,
     )
     stages["costmodel"] = store.run(
         "costmodel",
-        settings={"pretrain": _pretrain_settings(config, dynamics=False), "seed": p.seed},
+        settings={
+            "pretrain": _pretrain_settings(config, dynamics=False),
+            "seed": p.seed,
+            "threads": p.train_torch_threads,
+        },
         inputs={},
         work=pretrain_work(("cost", "evaluate")),
         log=log,
@@ -155,7 +163,7 @@ def reproduce(
             f"--unet-depth={net.unet_depth}",
             f"--validation-fraction={net.validation_fraction!r}",
             f"--anomaly-steps={net.anomaly_steps}",
-            f"--torch-threads={p.torch_threads}",
+            f"--torch-threads={p.train_torch_threads}",
         ]
         options += ["--first-order"] if meta.first_order else []
         return options + (["--quiet"] if quiet else [])
@@ -181,7 +189,11 @@ def reproduce(
 
     stages["table1"] = store.run(
         "table1",
-        settings={"table1": dataclasses.asdict(config.table1), "meta": dataclasses.asdict(meta)},
+        settings={
+            "table1": dataclasses.asdict(config.table1),
+            "meta": dataclasses.asdict(meta),
+            "threads": p.train_torch_threads,
+        },
         inputs={"costmodel": stages["costmodel"]},
         work=table1_work,
         log=log,
@@ -251,6 +263,7 @@ def reproduce(
         return work
 
     run_settings = {"navigation": dataclasses.asdict(config.navigation), "seed": p.seed}
+    run_settings["threads"] = p.torch_threads
     run_settings["lidar_columns"] = config.pretrain.lidar_columns
     for section, scenario in (("table2", "q2"), ("q3", "q3")):
         stages[section] = store.run(
