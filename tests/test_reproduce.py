@@ -241,3 +241,47 @@ def test_run_settings_reject_unknown_controller_keys() -> None:
     config = runs_module.navigator_config(settings)
     assert config.controller.num_samples == 64 and config.controller.weights.track == 7.0
     assert dataclasses.replace(settings, controller=()) == RunSettings()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_local_workers_end_when_the_process_that_spawned_them_is_killed(tmp_path: Path) -> None:
+    import os
+    import signal
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import os, sys, time\n"
+        "from safenav.executor import LocalExecutor\n"
+        "def job(path):\n"
+        "    with open(path + '.tmp', 'w') as f:\n"
+        "        f.write(str(os.getpid()))\n"
+        "    os.replace(path + '.tmp', path)\n"
+        "    time.sleep(120)\n"
+        "if __name__ == '__main__':\n"
+        "    list(LocalExecutor(2).map(job, [sys.argv[1] + '/a', sys.argv[1] + '/b']))\n"
+    )
+    parent = subprocess.Popen([sys.executable, str(script), str(tmp_path)])
+    pid_files = [tmp_path / "a", tmp_path / "b"]
+    deadline = time.monotonic() + 120
+    while not all(p.is_file() for p in pid_files):
+        assert time.monotonic() < deadline, "the workers never started"
+        time.sleep(0.2)
+    workers = [int(p.read_text()) for p in pid_files]
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(timeout=30)
+
+    def alive(pid: int) -> bool:
+        try:
+            state = Path(f"/proc/{pid}/status").read_text()
+        except OSError:
+            return False
+        return "\nState:\tZ" not in state  # a zombie has ended
+
+    deadline = time.monotonic() + 30
+    while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = [pid for pid in workers if alive(pid)]
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert not left, "workers outlived the killed parent"

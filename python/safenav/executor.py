@@ -57,7 +57,9 @@ class LocalExecutor:
         from concurrent.futures import ProcessPoolExecutor
 
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(self.workers, len(jobs)), mp_context=context) as pool:
+        with ProcessPoolExecutor(
+            min(self.workers, len(jobs)), mp_context=context, initializer=_die_with_parent
+        ) as pool:
             futures = [pool.submit(fn, job) for job in jobs]
             try:
                 for future in futures:
@@ -68,6 +70,22 @@ class LocalExecutor:
 
     def describe(self) -> str:
         return f"local, {self.workers} process{'es' if self.workers > 1 else ''}"
+
+
+def _die_with_parent() -> None:
+    """A worker ends when the process that spawned it does (Linux: the kernel sends it
+    SIGTERM), so a killed experiment leaves no orphan finishing a long run."""
+    import sys
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # no prctl: the worker outlives a kill
+            pass
 
 
 class RayExecutor:
