@@ -26,7 +26,7 @@ def test_paths_of_the_shipped_weights_load_as_their_models() -> None:
 def test_the_manifest_describes_the_shipped_files() -> None:
     manifest = pretrained.manifest()
     assert manifest["format"] == "safenav.pretrained"
-    for name in ("costmodel", "penn"):
+    for name in pretrained.NAMES:
         entry = manifest["files"][name]
         data = pretrained.path(name).read_bytes()
         assert entry["bytes"] == len(data)

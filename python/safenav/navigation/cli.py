@@ -83,6 +83,9 @@ def _weights_used(method: str, manifest: dict[str, Any]) -> str:
     hours = {
         "costmodel": manifest.get("costmodel", {}).get("dataset", {}).get("driving_hours"),
         "penn": manifest.get("penn", {}).get("driving_hours"),
+        "costmodel_meta": manifest.get("costmodel_meta", {})
+        .get("dataset", {})
+        .get("driving_hours"),
     }
     parts = []
     loads = {"ours": ("costmodel", "penn"), "ours_adapt": ("costmodel_meta", "penn")}
