@@ -70,6 +70,10 @@ pub const MAX_CELLS: usize = 1 << 31;
 /// indices exactly in f32 arithmetic below 2^23.
 pub const MAX_SIDE: usize = 1 << 22;
 const TWO_POW_23: f32 = 8_388_608.0;
+/// The largest layer value in magnitude: bilinear sampling takes differences of
+/// corner values, which overflow to infinity (and NaN after a zero weight) near
+/// `f32::MAX`; a quarter of it leaves room for the differences and their rounding.
+pub const MAX_ABS_VALUE: f32 = f32::MAX / 4.0;
 
 impl Costmap {
     /// Builds a map from `(name, row-major (rows, cols) data)` layers.
@@ -141,6 +145,16 @@ impl Costmap {
                 ));
             }
             ensure_finite(&format!("layers[{name:?}]"), data)?;
+            if let Some(i) = data.iter().position(|v| v.abs() > MAX_ABS_VALUE) {
+                return Err(Error::value(
+                    &format!("layers[{name:?}]"),
+                    format!(
+                        "must be at most {MAX_ABS_VALUE:e} in magnitude, found {:e} at flat \
+                         index {i}",
+                        data[i]
+                    ),
+                ));
+            }
         }
         self.planes.clear();
         self.planes.resize(NUM_LAYERS * cells + 1, 0.0);
@@ -760,6 +774,22 @@ mod tests {
         }
     }
 
+    /// Regression (found by `props::sampler_matches_f64_reference_on_every_path`):
+    /// values near `f32::MAX` were accepted and sampled to -inf between corners of
+    /// opposite sign; they are now refused, and the largest accepted ones sample finite.
+    #[test]
+    fn values_near_f32_max_are_rejected_and_the_largest_accepted_sample_finite() {
+        let huge = [f32::MAX, -f32::MAX, 0.0, 1.0];
+        let err = Costmap::new(&[("stable", &huge)], 2, 2, 1.0, [0.0, 0.0], 0.0).unwrap_err();
+        assert!(matches!(err, Error::Value { ref name, .. } if name == "layers[\"stable\"]"));
+        let big = [MAX_ABS_VALUE, -MAX_ABS_VALUE, -MAX_ABS_VALUE, MAX_ABS_VALUE];
+        let map = Costmap::new(&[("stable", &big)], 2, 2, 1.0, [0.0, 0.0], 0.0).unwrap();
+        for (x, y) in [(0.75, 0.5), (1.0, 1.0), (1.3, 0.6), (0.5, 1.5)] {
+            let s = map.sample(x, y)[STABLE];
+            assert!(s.is_finite() && s.abs() <= MAX_ABS_VALUE * 1.0001, "{s}");
+        }
+    }
+
     #[test]
     fn oversized_maps_are_rejected() {
         let data = vec![0.0; 4];
@@ -770,5 +800,306 @@ mod tests {
         let err =
             Costmap::default().assign(&[("stable", &data)], usize::MAX, 2, 1.0, [0.0, 0.0], 0.0);
         assert!(err.is_err());
+    }
+}
+
+/// Property tests: the batch sampler against an f64 reference of the documented
+/// convention on random maps and points (every CPU path, bit for bit), and
+/// construction from arbitrary input either succeeding or failing with an `Error`.
+#[cfg(test)]
+mod props {
+    use super::*;
+    use crate::simd::{supported_paths, with_path};
+    use proptest::prelude::*;
+
+    /// A layer value: mostly ordinary, sometimes zero, signed zero or huge.
+    fn layer_value() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            6 => -1.0e3f32..1.0e3,
+            1 => Just(0.0f32),
+            1 => Just(-0.0f32),
+            1 => -1.0e30f32..1.0e30,
+            1 => prop_oneof![Just(MAX_ABS_VALUE), Just(-MAX_ABS_VALUE)],
+        ]
+    }
+
+    /// A query coordinate in map units: `(kind, fraction)` becomes a point inside,
+    /// on an edge, just outside, far away or non-finite (`query`).
+    fn query_kind() -> impl Strategy<Value = (u8, f32)> {
+        (0u8..12, -0.3f32..1.3)
+    }
+
+    /// The coordinate of `(kind, fraction)` along an axis from `origin` of `cells`
+    /// cells of `res`.
+    fn query(kind: u8, fraction: f32, origin: f32, cells: usize, res: f32) -> f32 {
+        let size = cells as f32 * res;
+        let centre = |k: usize| origin + (k as f32 + 0.5) * res;
+        match kind {
+            0..=4 => origin + fraction * size,
+            5 => origin,
+            6 => origin + size,
+            7 => (origin + size).next_down(),
+            8 => centre(((fraction.abs() * cells as f32) as usize).min(cells - 1)),
+            9 => f32::NAN,
+            10 => {
+                if fraction < 0.5 {
+                    f32::INFINITY
+                } else {
+                    f32::NEG_INFINITY
+                }
+            }
+            _ => {
+                if fraction < 0.5 {
+                    1.0e30
+                } else {
+                    -f32::MAX
+                }
+            }
+        }
+    }
+
+    /// The documented convention in f64: cell `(i, j)` covers
+    /// `[x0 + j res, x0 + (j + 1) res) x [y0 + i res, y0 + (i + 1) res)`, values sit
+    /// at the centres, bilinear between centres clamped to the edge cells inside,
+    /// `outside_value` outside (NaN is outside). Returns whether the point is inside,
+    /// the clamped bilinear value (what an inside point reads; also defined for a
+    /// point outside, for the edge case) and the continuous cell coordinates
+    /// `(u, v)` (centres at integers).
+    fn reference(
+        layer: &[f32],
+        rows: usize,
+        cols: usize,
+        res: f32,
+        origin: [f32; 2],
+        x: f32,
+        y: f32,
+    ) -> (bool, f64, f64, f64) {
+        let (res, x0, y0) = (f64::from(res), f64::from(origin[0]), f64::from(origin[1]));
+        let u = (f64::from(x) - x0) / res - 0.5;
+        let v = (f64::from(y) - y0) / res - 0.5;
+        let inside = u >= -0.5 && u < cols as f64 - 0.5 && v >= -0.5 && v < rows as f64 - 0.5;
+        // NaN clamps to NaN and floors to cell 0: a value nobody reads.
+        let uc = u.clamp(0.0, cols as f64 - 1.0);
+        let vc = v.clamp(0.0, rows as f64 - 1.0);
+        let (j0, i0) = (uc.floor() as usize, vc.floor() as usize);
+        let (j1, i1) = ((j0 + 1).min(cols - 1), (i0 + 1).min(rows - 1));
+        let (fu, fv) = (uc - j0 as f64, vc - i0 as f64);
+        let at = |i: usize, j: usize| f64::from(layer[i * cols + j]);
+        let value = at(i0, j0) * (1.0 - fu) * (1.0 - fv)
+            + at(i0, j1) * fu * (1.0 - fv)
+            + at(i1, j0) * (1.0 - fu) * fv
+            + at(i1, j1) * fu * fv;
+        (inside, value, u, v)
+    }
+
+    /// The sampler's output on every supported CPU path, which must agree bit for
+    /// bit (`simd`: every path computes the same operations in the same order).
+    fn sample_all_paths(map: &Costmap, xs: &[f32], ys: &[f32]) -> [Vec<f32>; NUM_LAYERS] {
+        let n = xs.len();
+        let run = || {
+            let (mut s, mut d, mut t, mut lethal) =
+                (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![false; n]);
+            map.accumulate(xs, ys, &mut s, &mut d, &mut t, f32::INFINITY, &mut lethal);
+            assert!(
+                lethal.iter().all(|l| !l),
+                "nothing reaches an infinite threshold"
+            );
+            [s, d, t]
+        };
+        let mut results = supported_paths()
+            .into_iter()
+            .map(|p| (p, with_path(p, run).expect("a supported path")));
+        let (first_path, first) = results.next().expect("portable is always supported");
+        for (path, other) in results {
+            for l in 0..NUM_LAYERS {
+                for k in 0..n {
+                    assert_eq!(
+                        first[l][k].to_bits(),
+                        other[l][k].to_bits(),
+                        "layer {l}, point ({}, {}): {first_path} {} vs {path} {}",
+                        xs[k],
+                        ys[k],
+                        first[l][k],
+                        other[l][k],
+                    );
+                }
+            }
+        }
+        first
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        /// Inside points match the f64 reference within an f32 error bound, outside
+        /// (and NaN) points read `outside_value` (0 for absent layers), every CPU
+        /// path gives the same bits and nothing is NaN.
+        #[test]
+        fn sampler_matches_f64_reference_on_every_path(
+            rows in 1usize..10,
+            cols in 1usize..10,
+            res in prop_oneof![0.05f32..5.0, 1.0e-3f32..1.0e-2, 10.0f32..1.0e3],
+            origin in (-1.0e4f32..1.0e4, -1.0e4f32..1.0e4),
+            outside in prop_oneof![-1.0e3f32..1.0e3, Just(f32::MAX), Just(-1.0e30f32)],
+            present in (any::<bool>(), any::<bool>(), any::<bool>()),
+            values in proptest::collection::vec(layer_value(), 3 * 81),
+            points in proptest::collection::vec((query_kind(), query_kind()), 1..80),
+        ) {
+            let origin = [origin.0, origin.1];
+            let cells = rows * cols;
+            let data: Vec<&[f32]> = (0..NUM_LAYERS).map(|l| &values[l * 81..][..cells]).collect();
+            let present = [present.0, present.1, present.2 || !(present.0 || present.1)];
+            let layers: Vec<(&str, &[f32])> = (0..NUM_LAYERS)
+                .filter(|&l| present[l])
+                .map(|l| (LAYER_NAMES[l], data[l]))
+                .collect();
+            let map = Costmap::new(&layers, rows, cols, res, origin, outside).unwrap();
+            let xs: Vec<f32> = points
+                .iter()
+                .map(|&((kind, f), _)| query(kind, f, origin[0], cols, res))
+                .collect();
+            let ys: Vec<f32> = points
+                .iter()
+                .map(|&(_, (kind, f))| query(kind, f, origin[1], rows, res))
+                .collect();
+            let got = sample_all_paths(&map, &xs, &ys);
+            for l in 0..NUM_LAYERS {
+                let max_abs = data[l].iter().fold(0.0f64, |m, v| m.max(f64::from(v.abs())));
+                for k in 0..xs.len() {
+                    let g = got[l][k];
+                    prop_assert!(!g.is_nan(), "NaN at ({}, {}) layer {}", xs[k], ys[k], l);
+                    if !present[l] {
+                        prop_assert_eq!(g.to_bits(), 0.0f32.to_bits());
+                        continue;
+                    }
+                    let (inside, want, u, v) =
+                        reference(data[l], rows, cols, res, origin, xs[k], ys[k]);
+                    // f32 cell coordinates are off by a few ulps of |u| + 1: on the
+                    // map's edge either answer is right; inside, that error times the
+                    // corner spread plus a few roundings of the corner values.
+                    let eps = f64::from(f32::EPSILON);
+                    let du = 4.0 * eps * (u.abs() + 1.0);
+                    let dv = 4.0 * eps * (v.abs() + 1.0);
+                    let near = |c: f64, size: usize, d: f64| {
+                        (c + 0.5).abs() <= d || (c - (size as f64 - 0.5)).abs() <= d
+                    };
+                    let on_edge = near(u, cols, du) || near(v, rows, dv);
+                    let tol = max_abs * (2.0 * (du + dv) + 8.0 * eps);
+                    let reads_inside = (f64::from(g) - want).abs() <= tol;
+                    if on_edge {
+                        prop_assert!(
+                            g == outside || reads_inside,
+                            "edge ({}, {}) layer {}: {} vs {} or {}", xs[k], ys[k], l, g, want,
+                            outside
+                        );
+                    } else if inside {
+                        prop_assert!(
+                            reads_inside,
+                            "({}, {}) layer {}: {} vs {} (tol {})", xs[k], ys[k], l, g, want, tol
+                        );
+                    } else {
+                        prop_assert_eq!(g, outside, "({}, {}) layer {}", xs[k], ys[k], l);
+                    }
+                    let s = map.sample(xs[k], ys[k]);
+                    prop_assert_eq!(s[l].to_bits(), g.to_bits());
+                }
+            }
+        }
+
+        /// Maps at extreme (finite, accepted) scales: whatever the point, a sample
+        /// is never NaN, and is `outside_value` or within the layer's value range.
+        #[test]
+        fn extreme_maps_sample_within_the_value_range(
+            rows in prop_oneof![1usize..4, 200usize..300],
+            cols in prop_oneof![1usize..4, 200usize..300],
+            res in prop_oneof![
+                Just(f32::MIN_POSITIVE), 1.0e-30f32..1.0e-20, 1.0e20f32..1.0e30, Just(f32::MAX)
+            ],
+            origin in prop_oneof![
+                Just([0.0f32, 0.0]), Just([f32::MAX, -f32::MAX]), Just([-1.0e30, 1.0e30])
+            ],
+            fill in layer_value(),
+            spread in layer_value(),
+            points in proptest::collection::vec((query_kind(), query_kind()), 1..40),
+        ) {
+            let cells = rows * cols;
+            let data: Vec<f32> = (0..cells).map(|c| if c % 3 == 0 { spread } else { fill }).collect();
+            let map = Costmap::new(&[("stable", &data)], rows, cols, res, origin, -7.0).unwrap();
+            let (lo, hi) = (fill.min(spread), fill.max(spread));
+            let xs: Vec<f32> =
+                points.iter().map(|&((kind, f), _)| query(kind, f, origin[0], cols, res)).collect();
+            let ys: Vec<f32> =
+                points.iter().map(|&(_, (kind, f))| query(kind, f, origin[1], rows, res)).collect();
+            let got = sample_all_paths(&map, &xs, &ys);
+            for (k, &g) in got[STABLE].iter().enumerate() {
+                let slack = f64::from(f32::EPSILON) * f64::from(lo.abs().max(hi.abs()));
+                prop_assert!(
+                    g == -7.0
+                        || (f64::from(g) >= f64::from(lo) - slack
+                            && f64::from(g) <= f64::from(hi) + slack),
+                    "({}, {}): {} not in [{}, {}]", xs[k], ys[k], g, lo, hi
+                );
+            }
+        }
+
+        /// Any construction input gives `Ok` exactly when it is valid by the
+        /// documented rules, an `Error` otherwise (never a panic), and a failed
+        /// `assign` leaves the map as it was.
+        #[test]
+        fn construction_is_ok_exactly_for_valid_input(
+            rows in prop_oneof![0usize..4, Just(MAX_SIDE), Just(MAX_SIDE + 1), Just(usize::MAX)],
+            cols in prop_oneof![0usize..4, Just(1usize << 9), Just(usize::MAX / 2 + 1)],
+            res in prop_oneof![
+                0.1f32..2.0, Just(0.0f32), Just(-1.0f32), Just(f32::NAN), Just(f32::INFINITY)
+            ],
+            origin_bad in prop_oneof![4 => Just(None), 1 => Just(Some(f32::NAN)),
+                                      1 => Just(Some(f32::NEG_INFINITY))],
+            outside in prop_oneof![4 => Just(1.0f32), 1 => Just(f32::NAN), 1 => Just(f32::INFINITY)],
+            names in proptest::collection::vec(
+                prop_oneof![Just("stable"), Just("stable_std"), Just("track"), Just("bogus"),
+                            Just("")],
+                0..4,
+            ),
+            len_delta in prop_oneof![4 => Just(0isize), 1 => -2isize..3],
+            poison in prop_oneof![4 => Just(None), 1 => Just(Some(f32::NAN)),
+                                  1 => Just(Some(f32::INFINITY)), 1 => Just(Some(-f32::MAX)),
+                                  1 => Just(Some(MAX_ABS_VALUE))],
+        ) {
+            let origin = [origin_bad.unwrap_or(0.5), -3.0];
+            let cells = rows.checked_mul(cols);
+            // Data of the right length only for small maps (huge ones cannot be held).
+            let len = match cells {
+                Some(c) if c <= 16 => (c as isize + len_delta).max(0) as usize,
+                _ => 3,
+            };
+            let mut data = vec![0.25f32; len];
+            if let (Some(v), Some(first)) = (poison, data.first_mut()) {
+                *first = v;
+            }
+            let layers: Vec<(&str, &[f32])> = names.iter().map(|&n| (n, data.as_slice())).collect();
+            let known = names.iter().all(|n| LAYER_NAMES.contains(n));
+            let distinct = (0..names.len()).all(|i| !names[..i].contains(&names[i]));
+            let valid = res.is_finite() && res > 0.0
+                && origin_bad.is_none()
+                && outside.is_finite()
+                && rows > 0 && cols > 0
+                && rows <= MAX_SIDE && cols <= MAX_SIDE
+                && cells.is_some_and(|c| c <= MAX_CELLS && c == len)
+                && !names.is_empty() && known && distinct
+                && (len == 0 || poison.is_none_or(|v| v.abs() <= MAX_ABS_VALUE));
+            let mut map = Costmap::new(&[("track", &[9.0f32])], 1, 1, 1.0, [0.0, 0.0], 2.0).unwrap();
+            let before = map.clone();
+            let result = map.assign(&layers, rows, cols, res, origin, outside);
+            prop_assert_eq!(result.is_ok(), valid, "{:?}", result);
+            prop_assert_eq!(Costmap::new(&layers, rows, cols, res, origin, outside).is_ok(), valid);
+            if valid {
+                prop_assert_eq!((map.rows(), map.cols()), (rows, cols));
+                for (name, values) in &layers {
+                    prop_assert_eq!(&map.layer(layer_index(name).unwrap()), values);
+                }
+            } else {
+                prop_assert_eq!(map, before);
+            }
+        }
     }
 }
