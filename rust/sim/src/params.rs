@@ -277,3 +277,89 @@ mod tests {
         assert!(s.set("gravity", &[1.0]).is_err());
     }
 }
+
+/// Property tests: any name and any numbers give `Ok` or a typed error, never a
+/// panic; a failed set changes nothing, and whatever was set validates or errs.
+#[cfg(test)]
+mod props {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Numbers a scenario file or a dict may carry, adversarial ones included.
+    fn number() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            4 => -10.0f32..1.0e3,
+            1 => (0u32..200).prop_map(|v| v as f32),
+            1 => prop_oneof![
+                Just(0.0f32), Just(-0.0), Just(-1.0), Just(0.5), Just(1.0e6), Just(1.0e7),
+                Just(f32::NAN), Just(f32::INFINITY), Just(f32::NEG_INFINITY), Just(f32::MAX),
+                Just(f32::MIN_POSITIVE), Just(1.0e-45),
+            ],
+        ]
+    }
+
+    /// Sets `(name, value)` on `target`, then validates it: `Ok` only for a
+    /// known name, an unknown one is `Error::Config`, a failed set leaves `T` as it
+    /// was.
+    fn check<T: SetByName + std::fmt::Debug>(
+        mut target: T,
+        name: &str,
+        value: &[f32],
+        validate: impl Fn(&T) -> Result<()>,
+    ) -> std::result::Result<(), TestCaseError> {
+        let before = format!("{target:?}");
+        match target.set(name, value) {
+            Ok(()) => {
+                prop_assert!(T::NAMES.contains(&name));
+                prop_assert!(value.len() == 1 || value.len() == 3);
+                // Range checks happen here; either answer is fine, a panic is not.
+                let _ = validate(&target);
+            }
+            Err(err) => {
+                prop_assert_eq!(format!("{target:?}"), before);
+                if !T::NAMES.contains(&name) {
+                    prop_assert!(matches!(err, Error::Config { .. }), "{:?}", err);
+                } else {
+                    prop_assert!(
+                        matches!(err, Error::Shape { .. } | Error::Value { .. }),
+                        "{:?}",
+                        err
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn any_name(names: &'static [&'static str]) -> impl Strategy<Value = String> {
+        prop_oneof![
+            4 => proptest::sample::select(names).prop_map(str::to_owned),
+            1 => "[a-z_]{0,12}",
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        #[test]
+        fn set_by_name_never_panics(
+            which in 0usize..6,
+            vehicle in any_name(VehicleParams::NAMES),
+            imu in any_name(ImuConfig::NAMES),
+            lidar in any_name(LidarConfig::NAMES),
+            limits in any_name(EpisodeLimits::NAMES),
+            sim in any_name(SimConfig::NAMES),
+            class in any_name(ClassProperties::NAMES),
+            value in proptest::collection::vec(number(), 0..5),
+        ) {
+            match which {
+                0 => check(VehicleParams::default(), &vehicle, &value, VehicleParams::validate)?,
+                1 => check(ImuConfig::default(), &imu, &value, ImuConfig::validate)?,
+                2 => check(LidarConfig::default(), &lidar, &value, LidarConfig::validate)?,
+                3 => check(EpisodeLimits::default(), &limits, &value, |_| Ok(()))?,
+                4 => check(SimConfig::default(), &sim, &value, SimConfig::validate)?,
+                _ => check(ClassProperties::ideal(), &class, &value, ClassProperties::validate)?,
+            }
+        }
+    }
+}
