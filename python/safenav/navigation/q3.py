@@ -5,10 +5,11 @@
 |vertical acceleration| and the peak rotational impact `sqrt(roll_acc^2 +
 pitch_acc^2)` while the car is over it (`encounters.q3_obstacle_encounters`, from the
 simulator's ground truth: evaluation only). Per method and seed, the re-encounter
-change is the mean over obstacles of (peak on laps 2 and 3) - (peak on lap 1), in
-percent of the lap-1 peak; a one-sided paired sign-flip permutation test (exact for
-up to 16 seeds) asks whether it is below zero, and a second one whether it is lower
-with adaptation than without, seed by seed.
+change is the sum over obstacles of (peak on laps 2 and 3) - (peak on lap 1), in
+percent of the lap-1 sum (over the obstacles met on lap 1 and again); a one-sided
+paired sign-flip permutation test (exact for up to 16 seeds) asks whether it is below
+zero, and a second one whether it is lower with adaptation than without, seed by
+seed.
 """
 
 from __future__ import annotations
@@ -81,17 +82,24 @@ def paired_sign_flip_p(differences: Sequence[float], *, seed: int = 0) -> float:
 
 
 def _per_seed_change(rows: Sequence[dict[str, Any]], method: str, impact: str) -> dict[int, float]:
-    """Seed -> mean over obstacles of (laps 2-3 peak - lap 1 peak) / lap 1 peak, %."""
+    """Seed -> the change of the summed peaks, laps 2-3 (mean of the two) against lap
+    1, over the obstacles met on lap 1 and again, in percent of the lap-1 sum (a
+    ratio of sums: an obstacle barely felt on lap 1 cannot dominate it)."""
     by: dict[tuple[int, int], dict[int, float]] = {}
     for row in rows:
         if row["method"] == method:
             by.setdefault((row["seed"], row["obstacle"]), {})[row["lap"]] = row[impact]
-    changes: dict[int, list[float]] = {}
+    sums: dict[int, list[float]] = {}
     for (seed, _), laps in by.items():
-        first, again = laps.get(1), [laps[k] for k in (2, 3) if k in laps]
-        if first is not None and first > 0 and again:
-            changes.setdefault(seed, []).append(100.0 * (float(np.mean(again)) - first) / first)
-    return {seed: float(np.mean(v)) for seed, v in sorted(changes.items())}
+        again = [laps[k] for k in (2, 3) if k in laps]
+        if 1 in laps and again:
+            first_sum, again_sum = sums.setdefault(seed, [0.0, 0.0])
+            sums[seed] = [first_sum + laps[1], again_sum + float(np.mean(again))]
+    return {
+        seed: 100.0 * (again - first) / first
+        for seed, (first, again) in sorted(sums.items())
+        if first > 0
+    }
 
 
 GROUPS = ("all", "unseen")
@@ -183,7 +191,8 @@ def markdown_q3(summary: dict[str, Any], *, command: str = "") -> str:
     text = (
         "Q3, three laps: mean over obstacles and seeds of the peak |vertical acc.| "
         "[m/s^2] / rotational impact [rad/s^2] per lap; the re-encounter change is laps "
-        "2-3 against lap 1 (mean over seeds of the mean over obstacles), with the "
+        "2-3 against lap 1 (per seed, summed over the obstacles met again; the mean "
+        "over seeds), with the "
         "one-sided paired sign-flip p-value of a drop.\n"
     )
     for group in GROUPS:
