@@ -7,7 +7,7 @@ Baseline in the same process: the same cycles with the map fused by the per-cell
 reference of `tests/test_local_map.py` is far too slow to run, so the ratio reported
 is fusion against the predictor (how much the local map adds to perception), and each
 method's cycle against "ours". Run:
-``python benches/bench_navigator.py [--steps 150] [--methods ours elevation slope]``.
+``python benches/bench_navigator.py [--steps 150] [--methods ours ours_adapt elevation slope]``.
 """
 
 from __future__ import annotations
@@ -58,6 +58,13 @@ def main() -> None:
                 + f" ms; loop {sim_secs / wall:4.2f}x real time; p95 {p95 / reference_p95:4.2f}x"
                 f" the first row's"
             )
+            adapt_ms = getattr(navigator.perception, "adapt_ms", None)
+            if adapt_ms:  # "ours_adapt": the inner loop runs in line, inside perception
+                rest = adapt_ms[1:] or adapt_ms
+                print(
+                    f"           {len(adapt_ms)} adaptations: the first {adapt_ms[0]:.1f} ms, "
+                    f"the rest p50 {np.percentile(rest, 50):.1f} max {max(rest):.1f} ms"
+                )
             fused = t["map"][t["perception"] > 0]
             if method == "ours" and len(fused):
                 print(

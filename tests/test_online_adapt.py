@@ -205,3 +205,29 @@ def test_pretrained_ours_adapt_loads_the_shipped_meta_weights_and_their_inner_lo
     assert model.config.horizon_secs == pytest.approx(3.0)
     assert model.predictor.anomaly is not None
     navigator.close()
+
+
+def test_the_warm_up_at_construction_changes_no_weight_and_no_prediction() -> None:
+    """The constructor runs one throw-away inner loop (so the first adaptation in the
+    loop does not pay torch's set-up); the network's parameters and its predictions
+    are those of a plain predictor with the same weights."""
+    model = adaptive()
+    torch.manual_seed(0)
+    plain = CostmapPredictor(
+        CostNetwork(
+            CostNetworkConfig(pillar_channels=2, head_channels=3, num_frequencies=2, unet_depth=1)
+        ),
+        pillar_config=GRID,
+    )
+    for (name, a), (_, b) in zip(
+        model.predictor.network.state_dict().items(),
+        plain.network.state_dict().items(),
+        strict=True,
+    ):
+        assert torch.equal(a, b), name
+    points = ground(np.random.default_rng(3))
+    got = model.predict(points, speed_mps=SPEED, world_from_sensor=pose7(0.0))
+    want = plain.predict(points, speed_mps=SPEED, world_from_sensor=pose7(0.0))
+    for layer in want.layer_names:
+        np.testing.assert_array_equal(got.layer(layer), want.layer(layer), err_msg=layer)
+    assert model.adaptations == 0 and model.adapt_ms == []

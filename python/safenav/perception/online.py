@@ -142,6 +142,24 @@ class AdaptiveCostmapPredictor:
         )
         self._wheels = wheels_about_centre_of_mass()
         self.reset()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One inner loop on a few made-up cells, its result thrown away: the first
+        call pays torch's one-off set-up (about 2 s on 2 cores), which would otherwise
+        stall the first adaptation in the control loop. Nothing is applied."""
+        import torch
+
+        from safenav.perception.meta import adapt
+
+        channels = self.predictor._inference_network().channels
+        cells = SupportSet(torch.zeros(8, channels), torch.full((8,), 5.0), torch.full((8,), 0.5))
+        adapt(
+            self.predictor.network,
+            cells,
+            steps=self.inner.steps,
+            learning_rate=self.inner.learning_rate,
+        )
 
     @classmethod
     def from_checkpoint(
