@@ -156,7 +156,7 @@ def _sim_demo(args: argparse.Namespace) -> int:
 # --- safenav dynamics ---------------------------------------------------------------------
 
 
-def _torch_one_thread(args: argparse.Namespace) -> None:
+def _set_torch_threads(args: argparse.Namespace) -> None:
     import torch
 
     if args.torch_threads is not None:
@@ -225,7 +225,7 @@ def _dynamics_train(args: argparse.Namespace) -> int:
     from safenav.dynamics.training import TrainingConfig, train_penn
 
     check_output_file(args.out, option="--out")
-    _torch_one_thread(args)
+    _set_torch_threads(args)
     episodes = read_episodes(args.data)
     train, held_out = split_episodes(
         episodes, held_out_fraction=args.held_out_fraction, seed=args.seed
@@ -273,7 +273,7 @@ def _dynamics_evaluate(args: argparse.Namespace) -> int:
     from safenav.dynamics.experiments import aggressive_mask
     from safenav.dynamics.training import evaluate_multi_step, evaluate_one_step
 
-    _torch_one_thread(args)
+    _set_torch_threads(args)
     model, _ = load_checkpoint(args.checkpoint)
     episodes = read_episodes(args.data)
     from safenav.dynamics.data import build_transitions
@@ -320,7 +320,7 @@ def _dynamics_experiment(args: argparse.Namespace) -> int:
     from safenav.dynamics.experiments import run_learning_curves
 
     check_output_folder(args.out, option="--out")
-    _torch_one_thread(args)
+    _set_torch_threads(args)
     result = run_learning_curves(
         budget_steps=args.budget_steps,
         rounds=args.rounds,
@@ -351,7 +351,7 @@ def _dynamics_deploy(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         check_output_file(args.out, option="--out")
-    _torch_one_thread(args)
+    _set_torch_threads(args)
     results = []
     # One comparison per (scenario, target speed), all in one table and one CSV.
     for scenario in args.scenario:

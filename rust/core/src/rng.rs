@@ -113,7 +113,9 @@ pub fn key_from_seed(seed: u64) -> [u32; 2] {
     [seed as u32, (seed >> 32) as u32]
 }
 
-/// A stream-independent 64-bit mix (splitmix64 finaliser), for deriving sub-seeds.
+/// A stream-independent 64-bit mix (splitmix64 finaliser, bijective), for deriving
+/// sub-seeds and counter-based draws; the one mixer of the core and the simulator.
+#[inline(always)]
 pub fn mix64(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);

@@ -3,14 +3,7 @@
 //! and LiDAR dropouts are bit-identical for any thread count and stable across crate
 //! versions (never `StdRng`).
 
-/// splitmix64 finaliser: a bijective 64-bit mix.
-#[inline(always)]
-pub fn mix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+pub use safenav_core::rng::mix64;
 
 /// 64 random bits keyed by `(seed, stream, counter)`.
 #[inline(always)]

@@ -53,6 +53,7 @@
 use super::{Dynamics, RolloutChunk, RolloutStart, ACTION_DIM, STATE_DIM, VX, X, Y, YAW};
 use crate::error::{ensure_finite, Error, Result};
 use crate::jrd::{exp_f32, jrd_soa_from_log_std, jrd_soa_scratch_len, SoaGaussians};
+use crate::rng::mix64;
 
 /// Hidden-layer nonlinearity (the output layer is linear).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -894,14 +895,6 @@ fn single_tile<const W: usize>(
     for (k, &a) in acc.iter().enumerate() {
         y[(o0 + k) * y_row] = activate(l.act, a);
     }
-}
-
-/// splitmix64 finaliser: a bijective 64-bit mixer.
-fn mix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// Pure hash of `(seed, iteration, sample[, step])` to a member index in `0..num_members`.
