@@ -49,6 +49,16 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
     return target
 
 
+def atomic_copy(source: str | os.PathLike[str], target: str | os.PathLike[str]) -> Path:
+    """Copies `source` to `target` atomically (`atomic_write`); returns `target`."""
+    import shutil
+
+    def write(tmp: Path) -> None:
+        shutil.copyfile(source, tmp)
+
+    return atomic_write(target, write)
+
+
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Writes `text` (UTF-8) to `path` atomically (`atomic_write`)."""
 

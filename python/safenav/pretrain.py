@@ -31,7 +31,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -42,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from safenav.errors import ConfigError, InvalidValueError
-from safenav.io import atomic_write
+from safenav.io import atomic_copy, atomic_write
 from safenav.sim.courses import FAMILIES, HELD_OUT_SEEDS, TRAINING_SEEDS
 
 __all__ = ["PROFILES", "PretrainProfile", "pretrain"]
@@ -604,8 +603,8 @@ def pretrain(
         target = Path(weights_dir)
         target.mkdir(parents=True, exist_ok=True)
         for entry in files.values():
-            shutil.copyfile(out / entry["file"], target / entry["file"])
-        shutil.copyfile(manifest_path, target / "manifest.json")
+            atomic_copy(out / entry["file"], target / entry["file"])
+        atomic_copy(manifest_path, target / "manifest.json")
         log(f"installed       {', '.join(e['file'] for e in files.values())} -> {target}")
     return manifest
 

@@ -147,30 +147,23 @@ def plot_navigation(log: Any, costmap: Any, path: str | Path) -> Path:
 
 
 def _table2(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
+    from safenav.navigation.runs import run_progress
     from safenav.navigation.table2 import plot_table2, run_table2, write_table2
 
     out = Path(args.out)
-    bar = tqdm(total=args.runs * len(args.methods), unit="run", disable=args.quiet)
-
-    def on_run(log: Any) -> None:
-        bar.set_postfix_str(f"{log.method} seed {log.seed}: {log.outcome}")
-        bar.update(1)
-
-    rows, logs = run_table2(
-        methods=args.methods,
-        runs=args.runs,
-        seed=args.seed,
-        scenario=args.scenario,
-        lidar_columns=args.lidar_columns,
-        num_threads=args.num_threads,
-        max_steps=args.max_steps,
-        workers=args.workers,
-        runs_dir=None if args.fresh else out / "runs",
-        on_run=on_run,
-    )
-    bar.close()
+    with run_progress(args.runs * len(args.methods), quiet=args.quiet) as on_run:
+        rows, logs = run_table2(
+            methods=args.methods,
+            runs=args.runs,
+            seed=args.seed,
+            scenario=args.scenario,
+            lidar_columns=args.lidar_columns,
+            num_threads=args.num_threads,
+            max_steps=args.max_steps,
+            workers=args.workers,
+            runs_dir=None if args.fresh else out / "runs",
+            on_run=on_run,
+        )
     command = "safenav " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     paths = write_table2(rows, logs, out, command=command)
     paths.append(plot_table2(logs, out / "table2_trajectories.png"))
@@ -181,19 +174,11 @@ def _table2(args: argparse.Namespace) -> int:
 
 
 def _q3(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from safenav.executor import make_executor
     from safenav.navigation.q3 import plot_q3, write_q3
-    from safenav.navigation.runs import RunSettings, RunStore, drive_runs
+    from safenav.navigation.runs import RunSettings, RunStore, drive_runs, run_progress
 
     out = Path(args.out)
-    bar = tqdm(total=args.runs * len(args.methods), unit="run", disable=args.quiet)
-
-    def on_run(log: Any) -> None:
-        bar.set_postfix_str(f"{log.method} seed {log.seed}: {log.outcome}")
-        bar.update(1)
-
     executor = make_executor(args.executor, workers=args.workers, address=args.address)
     settings = RunSettings(
         scenario="q3",
@@ -202,17 +187,17 @@ def _q3(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
     )
     try:
-        logs = drive_runs(
-            settings,
-            methods=args.methods,
-            runs=args.runs,
-            seed=args.seed,
-            executor=executor,
-            store=None if args.fresh else RunStore(out / "runs"),
-            on_run=on_run,
-        )
+        with run_progress(args.runs * len(args.methods), quiet=args.quiet) as on_run:
+            logs = drive_runs(
+                settings,
+                methods=args.methods,
+                runs=args.runs,
+                seed=args.seed,
+                executor=executor,
+                store=None if args.fresh else RunStore(out / "runs"),
+                on_run=on_run,
+            )
     finally:
-        bar.close()
         close = getattr(executor, "close", None)
         if close is not None:
             close()

@@ -22,7 +22,8 @@ import dataclasses
 import hashlib
 import json
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,14 @@ from safenav.io import atomic_write
 from safenav.navigation.episode import NavigationLog, run_episode
 from safenav.navigation.navigator import METHODS, Navigator, NavigatorConfig
 
-__all__ = ["RunSettings", "RunStore", "drive_run", "drive_runs", "navigator_config"]
+__all__ = [
+    "RunSettings",
+    "RunStore",
+    "drive_run",
+    "drive_runs",
+    "navigator_config",
+    "run_progress",
+]
 
 _CONTROLLER_KEYS = ("num_samples", "horizon_steps", "temperature")
 _WEIGHT_KEYS = ("track", "stable", "stable_std", "speed", "target_speed_mps", "disagreement")
@@ -158,6 +166,26 @@ def drive_runs(
         if on_run is not None:
             on_run(log)
     return [done[task] for task in tasks]
+
+
+@contextmanager
+def run_progress(
+    total: int, *, desc: str | None = None, quiet: bool = False
+) -> Iterator[Callable[[NavigationLog], None]]:
+    """A progress bar (with ETA) over `total` runs; yields the `on_run` of
+    `drive_runs` that advances it and names the last run's outcome."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, unit="run", desc=desc, disable=quiet)
+
+    def on_run(log: NavigationLog) -> None:
+        bar.set_postfix_str(f"{log.method} seed {log.seed}: {log.outcome}")
+        bar.update(1)
+
+    try:
+        yield on_run
+    finally:
+        bar.close()
 
 
 class RunStore:

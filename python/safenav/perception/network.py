@@ -383,12 +383,7 @@ class InferenceCostNetwork:
             self._pointnet = self._fold_pointnet(network.pillar_net)
             self._unet = _FoldedUNet(network.unet)
             self._fourier = copy.deepcopy(network.fourier)
-            self._speed_in = network.speed_in.weight.detach().clone()
-            self._head_in_weight = network.head_in.weight.detach()[:, :, 0, 0].t().contiguous()
-            assert network.head_in.bias is not None and network.head_out.bias is not None
-            self._head_in_bias = network.head_in.bias.detach().clone()
-            self._head_out_weight = network.head_out.weight.detach()[:, :, 0, 0].t().contiguous()
-            self._head_out_bias = network.head_out.bias.detach().clone()
+        self.load_head(network)
         self.channels = network.pillar_net.channels
         self.last_features: Tensor | None = None
 

@@ -28,12 +28,12 @@ reads Q2 or Q3 for training: the training courses are generated from
 from __future__ import annotations
 
 import dataclasses
-import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from safenav.errors import SafenavError
+from safenav.io import atomic_copy
 from safenav.reproduce.config import ReproduceConfig
 from safenav.reproduce.stages import Stage, StageStore
 
@@ -122,28 +122,22 @@ def reproduce(
 
         return work
 
-    stages["dynamics"] = store.run(
-        "dynamics",
-        settings={
-            "pretrain": _pretrain_settings(config, dynamics=True),
-            "seed": p.seed,
-            "threads": p.train_torch_threads,
-        },
-        inputs={},
-        work=pretrain_work(("dynamics",)),
-        log=log,
-    )
-    stages["costmodel"] = store.run(
-        "costmodel",
-        settings={
-            "pretrain": _pretrain_settings(config, dynamics=False),
-            "seed": p.seed,
-            "threads": p.train_torch_threads,
-        },
-        inputs={},
-        work=pretrain_work(("cost", "evaluate")),
-        log=log,
-    )
+    # The two `safenav pretrain` stages, each keyed by the profile fields it reads.
+    for name, dynamics, pretrain_stages in (
+        ("dynamics", True, ("dynamics",)),
+        ("costmodel", False, ("cost", "evaluate")),
+    ):
+        stages[name] = store.run(
+            name,
+            settings={
+                "pretrain": _pretrain_settings(config, dynamics=dynamics),
+                "seed": p.seed,
+                "threads": p.train_torch_threads,
+            },
+            inputs={},
+            work=pretrain_work(pretrain_stages),
+            log=log,
+        )
     cost = stages["costmodel"].folder
     meta = config.meta
 
@@ -208,10 +202,10 @@ def reproduce(
         }
         for name, source in sources.items():
             file = pretrained.NAMES[name]
-            _copy(source / file, folder / file)
+            atomic_copy(source / file, folder / file)
         # "ours_adapt" drives on Table I's meta model of the pipeline's seed.
         meta_model = stages["table1"].folder / "models" / f"meta-seed{p.seed}.safetensors"
-        _copy(meta_model, folder / pretrained.NAMES["costmodel_meta"])
+        atomic_copy(meta_model, folder / pretrained.NAMES["costmodel_meta"])
         return {"files": sorted(pretrained.NAMES.values())}
 
     stages["weights"] = store.run(
@@ -223,7 +217,7 @@ def reproduce(
     )
 
     def runs_work(section: str, scenario: str) -> Callable[[Path], dict[str, Any]]:
-        from safenav.navigation.runs import RunSettings, RunStore, drive_runs
+        from safenav.navigation.runs import RunSettings, RunStore, drive_runs, run_progress
 
         runs = getattr(config, section)
         settings = RunSettings(
@@ -236,16 +230,8 @@ def reproduce(
         )
 
         def work(folder: Path) -> dict[str, Any]:
-            from tqdm.auto import tqdm
-
             total = runs.runs * len(runs.methods)
-            bar = tqdm(total=total, unit="run", desc=section, disable=quiet)
-
-            def on_run(run: Any) -> None:
-                bar.set_postfix_str(f"{run.method} seed {run.seed}: {run.outcome}")
-                bar.update(1)
-
-            try:
+            with run_progress(total, desc=section, quiet=quiet) as on_run:
                 logs = drive_runs(
                     settings,
                     methods=runs.methods,
@@ -255,8 +241,6 @@ def reproduce(
                     store=RunStore(folder / "runs"),
                     on_run=on_run,
                 )
-            finally:
-                bar.close()
             _experiment_outputs(section, logs, folder, command=command)
             return {"runs": len(logs), "executor": executor.describe()}
 
@@ -277,15 +261,6 @@ def reproduce(
     if close is not None:
         close()
     return write_report(config, out, stages, command=command)
-
-
-def _copy(source: Path, target: Path) -> None:
-    from safenav.io import atomic_write
-
-    def write(tmp: Path) -> None:
-        shutil.copyfile(source, tmp)
-
-    atomic_write(target, write)
 
 
 def _experiment_outputs(section: str, logs: Sequence[Any], folder: Path, *, command: str) -> None:

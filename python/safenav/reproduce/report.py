@@ -10,13 +10,12 @@ import json
 import math
 import os
 import platform
-import shutil
 import subprocess
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from safenav.io import atomic_write, atomic_write_text
+from safenav.io import atomic_copy, atomic_write_text
 from safenav.reproduce.config import PAPER_VALUES, ReproduceConfig, dump_toml
 from safenav.reproduce.stages import Stage
 
@@ -82,13 +81,6 @@ def _git_commit() -> str:
     return "unknown (not run from a git checkout)"
 
 
-def _copy(source: Path, target: Path) -> None:
-    def write(tmp: Path) -> None:
-        shutil.copyfile(source, tmp)
-
-    atomic_write(target, write)
-
-
 def _number(value: Any) -> str:
     """A metric that may be missing (None: undefined, e.g. an AUROC without positives)."""
     return "-" if value is None or not math.isfinite(value) else f"{value:.3f}"
@@ -141,7 +133,7 @@ def write_report(
         for file in files:
             source = stages[name].folder / file
             if source.is_file():
-                _copy(source, out / file)
+                atomic_copy(source, out / file)
     cost = _manifest(stages["costmodel"]).get("costmodel", {}).get("dataset", {})
     penn = _manifest(stages["dynamics"]).get("penn", {})
     evaluation = _manifest(stages["costmodel"]).get("costmodel_evaluation", {})

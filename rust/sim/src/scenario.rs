@@ -568,18 +568,23 @@ mod tests {
         }
     }
 
-    #[test]
-    fn q3_is_drivable_at_30_kmh_over_a_lap_and_its_new_obstacles_jolt_the_car() {
-        let s = q3();
-        let terrain = Arc::new(Terrain::generate(&s.terrain, 3).unwrap());
-        let mut w = SimWorld::new(
+    /// A world on the scenario's terrain (terrain seed `seed`), course and start pose.
+    fn world_on(s: &Scenario, seed: u64) -> SimWorld {
+        let terrain = Arc::new(Terrain::generate(&s.terrain, seed).unwrap());
+        SimWorld::new(
             terrain,
             Some(s.course.clone()),
             s.start,
             SimConfig::default(),
             1,
         )
-        .unwrap();
+        .unwrap()
+    }
+
+    #[test]
+    fn q3_is_drivable_at_30_kmh_over_a_lap_and_its_new_obstacles_jolt_the_car() {
+        let s = q3();
+        let mut w = world_on(&s, 3);
         let line = s.course.centreline_xy_m.clone();
         let lap_m = polyline_length_m(&line) as f32;
         let wheelbase = crate::vehicle::VehicleParams::default().wheelbase_m;
@@ -640,15 +645,7 @@ mod tests {
     #[test]
     fn q2_is_drivable_at_30_kmh_along_its_first_bumps() {
         let s = q2();
-        let terrain = Arc::new(Terrain::generate(&s.terrain, 1).unwrap());
-        let mut w = SimWorld::new(
-            terrain,
-            Some(s.course.clone()),
-            s.start,
-            SimConfig::default(),
-            1,
-        )
-        .unwrap();
+        let mut w = world_on(&s, 1);
         // 8.33 m/s (30 km/h) for 5 s, steering along the S: over the first bump, still
         // upright and on course.
         for _ in 0..1000 {
