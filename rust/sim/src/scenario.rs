@@ -428,7 +428,10 @@ pub fn q3() -> Scenario {
         // The whole start line: a car that passes it off-centre (around the speed
         // bumps beyond it) has finished too.
         goal_radius_m: 5.0,
-        goal_min_travel_m: (f64::from(LAPS) * polyline_length_m(&lap) - 10.0) as f32,
+        // Half a lap short of the laps' centreline length: only the last lap's finish is
+        // within it, and a car on the inside line (2 m inside on each of the six bends
+        // is 38 m shorter over three laps) has finished too.
+        goal_min_travel_m: ((f64::from(LAPS) - 0.5) * polyline_length_m(&lap)) as f32,
     };
     Scenario {
         name: "q3",
@@ -521,6 +524,18 @@ mod tests {
                 "bank at {x}, {y}: {h_bank} vs {h_centre}"
             );
         }
+    }
+
+    #[test]
+    fn q3_goal_counts_on_the_inside_line_of_the_last_lap_only() {
+        let s = q3();
+        let lap_m = polyline_length_m(&s.course.centreline_xy_m);
+        let min_m = f64::from(s.course.goal_min_travel_m);
+        // Past the start line after two laps: not yet the goal.
+        assert!(min_m > 2.0 * lap_m + 0.25 * lap_m, "{min_m} vs lap {lap_m}");
+        // Three laps 2 m inside the centreline on every bend: the goal.
+        let inside_m = 3.0 * (60.0 * 2.0 + 2.0 * PI * 18.0);
+        assert!(inside_m > min_m, "{inside_m} vs {min_m}");
     }
 
     #[test]
