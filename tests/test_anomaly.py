@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from safenav.errors import CheckpointError, ShapeError
+from safenav.errors import CheckpointError, ConfigError, ShapeError
 from safenav.perception.anomaly import (
     FEATURE_NAMES,
     AnomalyConfig,
@@ -143,6 +143,55 @@ def test_checkpoint_round_trip_and_corruption(tmp_path: Path, trained: Trained) 
         AnomalyModel.load(garbage)
     with pytest.raises(FileNotFoundError):
         AnomalyModel.load(tmp_path / "missing.safetensors")
+
+
+def test_calibrated_track_is_the_conformal_p_value_ramp_and_flags_alpha_of_driven_cells(
+    trained: Trained, tmp_path: Path
+) -> None:
+    model, points, _, _ = trained
+    features = cell_features(points, grid=GRID).values
+    # Held apart from the fit: driven cells of another scene.
+    other_points, _, other_driven = synthetic_scene(seed=5)
+    held_apart = cell_features(other_points, grid=GRID).values[other_driven]
+    calibrated = AnomalyModel.load(model.save(tmp_path / "a.safetensors"))
+    calibrated.calibrate(held_apart, false_alarm_rate=0.1)
+    # Brute force: p = share of the held-apart driven cells scoring at most s.
+    reference_scores = model.familiar(held_apart).astype(np.float64)
+    cells = features.reshape(-1, len(FEATURE_NAMES))
+    scores = model.familiar(cells).astype(np.float64)
+    p = (reference_scores[None, :] <= scores[:, None]).mean(axis=1)
+    expected = np.clip(1.0 - p / 0.1, 0.0, 1.0)
+    np.testing.assert_allclose(calibrated.unfamiliar(cells), expected, atol=1e-6)
+    # On the calibration cells themselves at most alpha is flagged (ties aside).
+    flagged = float(np.mean(calibrated.unfamiliar(held_apart) > 0))
+    assert flagged <= 0.1 + 1.0 / len(held_apart)
+    # The ranking is kept: a less familiar cell never reads a lower track.
+    order = np.argsort(scores)
+    assert np.all(np.diff(calibrated.unfamiliar(cells)[order]) <= 1e-7)
+    # The calibration travels with the checkpoint; an old one reads uncalibrated.
+    loaded = AnomalyModel.load(calibrated.save(tmp_path / "b.safetensors"))
+    assert loaded.false_alarm_rate == pytest.approx(0.1)
+    np.testing.assert_array_equal(loaded.unfamiliar(cells), calibrated.unfamiliar(cells))
+    np.testing.assert_allclose(
+        AnomalyModel.load(tmp_path / "a.safetensors").unfamiliar(cells), 1.0 - scores, atol=1e-6
+    )
+    with pytest.raises(ConfigError, match="false_alarm_rate"):
+        calibrated.calibrate(held_apart, false_alarm_rate=1.0)
+    with pytest.raises(ShapeError):
+        calibrated.calibrate(np.zeros((0, len(FEATURE_NAMES))))
+
+
+def test_a_corrupt_calibration_is_a_checkpoint_error(trained: Trained, tmp_path: Path) -> None:
+    model, points, _, driven = trained
+    calibrated = AnomalyModel.load(model.save(tmp_path / "a.safetensors"))
+    calibrated.calibrate(cell_features(points, grid=GRID).values[driven])
+    tensors = calibrated.tensors()
+    unsorted = dict(tensors, **{"calibration.scores": tensors["calibration.scores"][::-1].copy()})
+    with pytest.raises(CheckpointError, match="calibration"):
+        AnomalyModel.from_tensors(unsorted, model.config, path=tmp_path / "x")
+    lone = {k: v for k, v in tensors.items() if k != "calibration.false_alarm_rate"}
+    with pytest.raises(CheckpointError, match="together"):
+        AnomalyModel.from_tensors(lone, model.config, path=tmp_path / "x")
 
 
 def test_bad_features_raise() -> None:

@@ -1,5 +1,5 @@
-"""`safenav costmap build-dataset | train | evaluate | plot-drive` end to end in quick
-mode, the metrics it writes against a direct recomputation, and bad input."""
+"""`safenav costmap build-dataset | train | evaluate | calibrate-anomaly | plot-drive` end
+to end in quick mode, the metrics it writes against a direct recomputation, and bad input."""
 
 from __future__ import annotations
 
@@ -12,8 +12,9 @@ import pytest
 
 from safenav.cli import main
 from safenav.errors import CheckpointError, InvalidValueError
+from safenav.io import load_safetensors
 from safenav.perception.dataset import load_cost_dataset, save_cost_dataset
-from safenav.perception.predictor import CostmapPredictor
+from safenav.perception.predictor import FORMAT_VERSION, KIND, CostmapPredictor
 from safenav.perception.training import split_samples, train_cost_model
 
 
@@ -88,6 +89,27 @@ def test_reported_network_metrics_match_a_direct_recomputation(pipeline: dict[st
     assert row["mse"]["network"] == pytest.approx(np.mean(error**2), rel=1e-4)
     assert row["within_1_sigma"] == pytest.approx(np.mean(np.abs(error) <= sigma), abs=1e-6)
     assert row["within_2_sigma"] == pytest.approx(np.mean(np.abs(error) <= 2 * sigma), abs=1e-6)
+
+
+def test_calibrate_anomaly_flags_the_false_alarm_rate_of_validation_driven_cells(
+    pipeline: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "calibrated.safetensors"
+    args = ["costmap", "calibrate-anomaly", "--checkpoint", str(pipeline["model"])]
+    assert main([*args, "--out", str(out), "--false-alarm-rate", "0.1"]) == 0
+    assert "flagged" in capsys.readouterr().out
+    anomaly = CostmapPredictor.from_checkpoint(out).anomaly
+    assert anomaly is not None and anomaly.false_alarm_rate == pytest.approx(0.1)
+    _, metadata, _ = load_safetensors(out, kind=KIND, format_version=FORMAT_VERSION)
+    report = json.loads(metadata["extra"])["anomaly_calibration"]
+    assert report["driven_cells"] > 0 and report["flagged_driven"] <= 0.1 + 1e-3
+    # The training command calibrates too, on the same validation drives.
+    trained = CostmapPredictor.from_checkpoint(pipeline["model"]).anomaly
+    assert trained is not None and trained.false_alarm_rate == pytest.approx(0.05)
+    assert main([*args, "--false-alarm-rate", "1.5"]) == 2
+    assert "--false-alarm-rate" in capsys.readouterr().err
+    assert main([*args, "--gap-secs", "1.0"]) == 2
+    assert "give all three" in capsys.readouterr().err
 
 
 def test_plot_drive(tmp_path: Path) -> None:

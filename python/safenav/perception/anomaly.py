@@ -1,8 +1,8 @@
 """Unfamiliar-terrain detection by positive-unlabeled learning (Seo et al., ScaTE-like;
 REFERENCE §5): cells the vehicle drove over are positive, every other observed cell is
 unlabeled; a small classifier on per-cell geometry, trained with the non-negative PU
-risk (nnPU, Kiryo et al. 2017), scores how much a cell looks like driven terrain. The
-`track` layer is `1 - p(familiar)`; cells with no points read 1 (nothing seen).
+risk (nnPU, Kiryo et al. 2017), scores how much a cell looks like driven terrain.
+Cells with no points read 1 in the `track` layer (nothing seen).
 
 Per-cell features (`FEATURE_NAMES`) from one sweep, in the sweep's own (sensor) grid:
 the cell's mean, std and `max - min` of point z, the slope and plane-residual
@@ -14,7 +14,20 @@ The nnPU risk with the sigmoid loss `l(z, y) = sigmoid(-y z)` and class prior `p
 `R = pi E_p[l(g, +1)] + max(0, E_u[l(g, -1)] - pi E_p[l(g, -1)])`; when the negative
 part drops below `-beta` the step instead descends `-gamma` times it (Kiryo et al.'s
 Algorithm 1), which stops the flexible model from overfitting the positives. The score
-`sigmoid(g)` ranks cells; it is not a calibrated probability.
+`s = sigmoid(g)` ranks cells; it is not a calibrated probability.
+
+**Calibration (the `track` layer).** Uncalibrated, `track = 1 - s`. On the shipped
+model that put `track` near 0.5 on much ordinary ground: half of the driven cells of
+the validation drives score above 0.9998, but 5 % score below 0.68 and 1 % below
+0.03 (`results/pretrain/manifest.json`), so a controller
+weighing `track` steered around terrain like what it had driven, towards banks.
+`calibrate` keeps the sorted scores of driven cells held apart from the fit (the
+validation drives) and turns a cell's score into a conformal p-value, `p` = the share
+of those cells that score at most `s`; `track = clip(1 - p / alpha, 0, 1)`. A cell as
+familiar as the driven cells' `alpha` quantile or more reads 0, so at most a share
+`alpha` (`false_alarm_rate`, default 0.05) of terrain like the driven terrain is
+flagged at all, and a cell less familiar than every driven cell reads 1. More than
+4096 scores are kept as 4096 quantiles.
 
 Checkpoints: one safetensors file (float32 tensors, JSON metadata, a sha256 of the
 tensors), written atomically; `AnomalyModel.load` raises `CheckpointError` for a
@@ -26,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -66,6 +80,8 @@ FEATURE_NAMES: tuple[str, ...] = (
 NUM_CELL_FEATURES = len(FEATURE_NAMES)
 KIND = "safenav.anomaly"
 FORMAT_VERSION = "1"
+_SCORES, _ALPHA = "calibration.scores", "calibration.false_alarm_rate"
+_CALIBRATION_SCORES = 4096
 
 _F32 = npt.NDArray[np.float32]
 _F64 = npt.NDArray[np.float64]
@@ -285,6 +301,10 @@ class AnomalyModel:
         self._classifier = _Classifier(self.config.hidden_units).eval()
         self.history: list[float] = []
         """The nnPU risk at each training step."""
+        self.calibration: _F32 | None = None
+        """Sorted `p(familiar)` of held-apart driven cells (module docs), or None."""
+        self.false_alarm_rate: float | None = None
+        """`alpha` of the calibration, or None."""
 
     @classmethod
     def fit(
@@ -347,9 +367,28 @@ class AnomalyModel:
         with torch.no_grad():
             return torch.sigmoid(self._classifier(x)).numpy().astype(np.float32)
 
+    def calibrate(self, positive: Any, *, false_alarm_rate: float = 0.05) -> None:
+        """Calibrates `unfamiliar` on the features `(P, 7)` of driven cells that the
+        model was not fitted on (module docs)."""
+        if not (isinstance(false_alarm_rate, int | float) and 0.0 < false_alarm_rate < 1.0):
+            raise ConfigError(f"false_alarm_rate: must be in (0, 1), got {false_alarm_rate!r}")
+        scores = np.sort(self.familiar(positive))
+        if scores.size == 0:
+            raise ShapeError("positive: need at least one driven cell to calibrate on")
+        if scores.size > _CALIBRATION_SCORES:
+            scores = np.quantile(scores, np.linspace(0.0, 1.0, _CALIBRATION_SCORES))
+        self.calibration = np.ascontiguousarray(scores, dtype=np.float32)
+        # float32 as the checkpoint stores it, so a loaded model reads the same.
+        self.false_alarm_rate = float(np.float32(false_alarm_rate))
+
     def unfamiliar(self, features: Any) -> _F32:
-        """`1 - p(familiar)` `(N,)` float32."""
-        return np.asarray(1.0 - self.familiar(features), dtype=np.float32)
+        """The `track` value `(N,)` float32 of cell features `(N, 7)`: calibrated
+        (module docs), else `1 - p(familiar)`."""
+        familiar = self.familiar(features)
+        if self.calibration is None or self.false_alarm_rate is None:
+            return np.asarray(1.0 - familiar, dtype=np.float32)
+        p = np.searchsorted(self.calibration, familiar, side="right") / self.calibration.size
+        return np.clip(1.0 - p / self.false_alarm_rate, 0.0, 1.0).astype(np.float32)
 
     def track_layer(
         self, points: Any, *, grid: PillarConfig | None = None
@@ -377,17 +416,42 @@ class AnomalyModel:
     # Checkpoints ------------------------------------------------------------------
 
     def tensors(self) -> dict[str, npt.NDArray[np.float32]]:
-        """The classifier's state dict as float32 numpy arrays."""
-        return {
+        """The classifier's state dict as float32 numpy arrays, and the calibration
+        (`calibration.scores`, `calibration.false_alarm_rate`) where there is one."""
+        out = {
             name: np.ascontiguousarray(value.detach().cpu().numpy(), dtype=np.float32)
             for name, value in self._classifier.state_dict().items()
         }
+        if self.calibration is not None and self.false_alarm_rate is not None:
+            out[_SCORES] = self.calibration.copy()
+            out[_ALPHA] = np.array([self.false_alarm_rate], np.float32)
+        return out
 
     @classmethod
     def from_tensors(
         cls, tensors: Mapping[str, npt.NDArray[Any]], config: AnomalyConfig, *, path: Path
     ) -> AnomalyModel:
         model = cls(config)
+        tensors = dict(tensors)
+        # Absent from checkpoints written before calibration: those read uncalibrated.
+        scores, alpha = tensors.pop(_SCORES, None), tensors.pop(_ALPHA, None)
+        if (scores is None) != (alpha is None):
+            raise CheckpointError(f"{path}: {_SCORES} and {_ALPHA} come together")
+        if scores is not None and alpha is not None:
+            scores = np.asarray(scores, np.float32)
+            rate = float(np.asarray(alpha).reshape(-1)[0]) if np.size(alpha) == 1 else math.nan
+            if (
+                scores.ndim != 1
+                or scores.size == 0
+                or not np.isfinite(scores).all()
+                or np.any(np.diff(scores) < 0)
+                or not 0.0 < rate < 1.0
+            ):
+                raise CheckpointError(
+                    f"{path}: invalid anomaly calibration (sorted finite scores and a "
+                    "false-alarm rate in (0, 1) expected)"
+                )
+            model.calibration, model.false_alarm_rate = scores, rate
         state = model._classifier.state_dict()
         if set(tensors) != set(state) or any(
             tuple(tensors[name].shape) != tuple(state[name].shape) for name in state

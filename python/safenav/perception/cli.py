@@ -397,6 +397,88 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- calibrate-anomaly ----------------------------------------------------------------
+
+
+def _calibrate_anomaly(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from safenav.io import decoded_field, load_safetensors
+    from safenav.perception.dataset import load_cost_dataset
+    from safenav.perception.predictor import FORMAT_VERSION, KIND, CostmapPredictor
+    from safenav.perception.training import driven_and_other_cells
+
+    if not 0.0 < args.false_alarm_rate < 1.0:
+        raise ConfigError(f"--false-alarm-rate: must be in (0, 1), got {args.false_alarm_rate}")
+    start = time.perf_counter()
+    predictor = CostmapPredictor.from_checkpoint(args.checkpoint)
+    if predictor.anomaly is None:
+        raise ConfigError(f"--checkpoint: {args.checkpoint} holds no anomaly model")
+    _, metadata, where = load_safetensors(args.checkpoint, kind=KIND, format_version=FORMAT_VERSION)
+    extra = dict(decoded_field(metadata, "extra", path=where) or {})
+    settings = extra.get("split")
+    given = {
+        "validation_fraction": args.validation_fraction,
+        "held_out_fraction": args.held_out_fraction,
+        "gap_secs": args.gap_secs,
+    }
+    if any(v is not None for v in given.values()):
+        if any(v is None for v in given.values()):
+            raise ConfigError(
+                "--validation-fraction, --held-out-fraction, --gap-secs: give all three or none"
+            )
+        settings = given
+    if not isinstance(settings, dict):
+        raise ConfigError(
+            f"--checkpoint: {where} stores no split; give --validation-fraction, "
+            "--held-out-fraction and --gap-secs (the split it was trained with)"
+        )
+    data = Path(args.data) if args.data is not None else Path(str(extra.get("dataset", "")))
+    samples, config = load_cost_dataset(data)
+    if config != predictor.pillar_config:
+        raise ConfigError(
+            f"--data: the dataset grid {config} is not the checkpoint's {predictor.pillar_config}"
+        )
+    validation = [samples[i] for i in _split(samples, settings).validation]
+    anomaly = predictor.anomaly
+    driven, other = driven_and_other_cells(
+        validation, pillar_config=config, window_cells=anomaly.config.window_cells
+    )
+    if len(driven) == 0:
+        raise InvalidValueError(f"--data: the validation block of {data} has no driven cell")
+    raw_other = anomaly.unfamiliar(other) if anomaly.calibration is None else None
+    anomaly.calibrate(driven, false_alarm_rate=args.false_alarm_rate)
+    track_driven, track_other = anomaly.unfamiliar(driven), anomaly.unfamiliar(other)
+    report = {
+        "false_alarm_rate": args.false_alarm_rate,
+        "dataset": str(data.resolve()),
+        "split": settings,
+        "validation_sweeps": len(validation),
+        "driven_cells": len(driven),
+        "familiar_quantiles": {
+            str(q): float(np.quantile(anomaly.familiar(driven), q)) for q in (0.01, 0.05, 0.25, 0.5)
+        },
+        "flagged_driven": float(np.mean(track_driven > 0)),
+        "mean_track_undriven": float(np.mean(track_other)) if len(other) else None,
+        "mean_track_undriven_uncalibrated": (
+            None if raw_other is None or not len(other) else float(np.mean(raw_other))
+        ),
+    }
+    extra["anomaly_calibration"] = report
+    out = predictor.save(args.out or args.checkpoint, extra=extra)
+    print(
+        f"calibration     {len(driven)} driven cells of {len(validation)} validation sweeps, "
+        f"false-alarm rate {args.false_alarm_rate}"
+    )
+    print(f"flagged         {report['flagged_driven']:.3f} of the driven cells (track > 0)")
+    if report["mean_track_undriven"] is not None:
+        before = report["mean_track_undriven_uncalibrated"]
+        was = "" if before is None else f" (uncalibrated {before:.3f})"
+        print(f"undriven cells  mean track {report['mean_track_undriven']:.3f}{was}")
+    print(f"checkpoint      {out} ({time.perf_counter() - start:.1f} s)")
+    return 0
+
+
 # --- plot-drive -----------------------------------------------------------------------
 
 
@@ -539,6 +621,25 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
     evaluate.add_argument("--quick", action="store_true", help="6 held-out sweeps (tests)")
     evaluate.set_defaults(run=_evaluate)
+
+    calibrate = sub.add_parser(
+        "calibrate-anomaly",
+        help="calibrate a checkpoint's anomaly layer on its validation drives' driven cells",
+    )
+    calibrate.add_argument("--checkpoint", required=True)
+    calibrate.add_argument("--data", default=None, help="default: the dataset it was trained on")
+    calibrate.add_argument("--out", default=None, help="checkpoint to write (default: in place)")
+    calibrate.add_argument(
+        "--false-alarm-rate",
+        type=float,
+        default=0.05,
+        help="share of driven-like terrain the track layer may flag (default: %(default)s)",
+    )
+    for name in ("--validation-fraction", "--held-out-fraction", "--gap-secs"):
+        calibrate.add_argument(
+            name, type=float, default=None, help="the training split (default: the stored one)"
+        )
+    calibrate.set_defaults(run=_calibrate_anomaly)
 
     plot = sub.add_parser("plot-drive", help="figure of one labelled drive")
     plot.add_argument("--out", required=True, help="PNG to write")

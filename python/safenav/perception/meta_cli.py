@@ -96,6 +96,11 @@ def _meta_extra(
     from safenav.perception.meta import ADAPTED_PARAMETERS
 
     return {
+        "split": {
+            "validation_fraction": args.validation_fraction,
+            "held_out_fraction": 0.0,
+            "gap_secs": horizon,
+        },
         "meta": {
             "inner": dataclasses.asdict(config.inner),
             "adapted_parameters": list(ADAPTED_PARAMETERS),
@@ -143,6 +148,7 @@ def _meta_train(args: argparse.Namespace) -> int:
         pillar_config=pillar_config,
         config=AnomalyConfig(num_steps=args.anomaly_steps, seed=args.seed),
         seed=args.seed,
+        calibration=validation,
     )
     predictor = CostmapPredictor(result.network, pillar_config=pillar_config, anomaly=anomaly)
     path = predictor.save(args.out, extra=_meta_extra(args, config, result, horizon))

@@ -24,7 +24,8 @@ already covers more than 68%.
 
 Anomaly model: positives are the observed (>= 1 point) labelled cells of the
 training samples; unlabeled are up to `anomaly_unlabeled_per_sample` other observed
-cells of each training sample, drawn with the seed.
+cells of each training sample, drawn with the seed. Its `track` layer is calibrated
+on the driven cells of the validation samples (`AnomalyModel.calibrate`).
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ __all__ = [
     "CostTrainingResult",
     "SampleSplit",
     "describe",
+    "driven_and_other_cells",
     "fit_sigma_scale",
     "predict_batch",
     "split_samples",
@@ -131,6 +133,8 @@ class CostTrainingConfig:
         network: the `CostNetwork` settings (its own `seed` is replaced by `seed`).
         anomaly: the PU model's settings (its `seed` too).
         anomaly_unlabeled_per_sample: unlabeled cells drawn per training sweep.
+        anomaly_false_alarm_rate: `alpha` of the anomaly model's calibration on the
+            validation drives (`AnomalyModel.calibrate`).
         calibrate_sigma: fit the predictor's `sigma_scale` on `validation` (module
             docs; 1 without validation cells).
         progress: a tqdm bar over epochs.
@@ -145,6 +149,7 @@ class CostTrainingConfig:
     network: CostNetworkConfig = field(default_factory=CostNetworkConfig)
     anomaly: AnomalyConfig = field(default_factory=AnomalyConfig)
     anomaly_unlabeled_per_sample: int = 300
+    anomaly_false_alarm_rate: float = 0.05
     calibrate_sigma: bool = True
     progress: bool = True
 
@@ -159,6 +164,10 @@ class CostTrainingConfig:
             raise ConfigError(f"patience: must be >= 1 or None, got {self.patience}")
         if self.anomaly_unlabeled_per_sample < 1:
             raise ConfigError("anomaly_unlabeled_per_sample: must be >= 1")
+        if not 0.0 < self.anomaly_false_alarm_rate < 1.0:
+            raise ConfigError(
+                f"anomaly_false_alarm_rate: must be in (0, 1), got {self.anomaly_false_alarm_rate}"
+            )
 
 
 @dataclass
@@ -255,21 +264,21 @@ def _check_samples(samples: Sequence[CostDatasetSample], config: PillarConfig, n
             )
 
 
-def train_anomaly(
+def driven_and_other_cells(
     samples: Sequence[CostDatasetSample],
     *,
     pillar_config: PillarConfig,
-    config: AnomalyConfig,
+    window_cells: int,
     unlabeled_per_sample: int = 300,
     seed: int = 0,
-) -> AnomalyModel:
-    """The PU anomaly model on the samples' cells (module docs)."""
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """The cell features `(P, 7)` of every observed driven (labelled) cell of
+    `samples`, and `(U, 7)` of up to `unlabeled_per_sample` other observed cells per
+    sample, drawn with `seed`."""
     rng = np.random.default_rng(seed)
     positive, unlabeled = [], []
     for sample in samples:
-        features = cell_features(
-            sample.points, grid=pillar_config, window_cells=config.window_cells
-        )
+        features = cell_features(sample.points, grid=pillar_config, window_cells=window_cells)
         values = features.values.reshape(-1, features.values.shape[-1])
         observed = features.observed.reshape(-1)
         labelled = np.isfinite(sample.label_cost).reshape(-1)
@@ -280,12 +289,42 @@ def train_anomaly(
             unlabeled.append(values[pick])
     pos = np.concatenate(positive) if positive else np.zeros((0, 7), np.float32)
     unl = np.concatenate(unlabeled) if unlabeled else np.zeros((0, 7), np.float32)
+    return pos, unl
+
+
+def train_anomaly(
+    samples: Sequence[CostDatasetSample],
+    *,
+    pillar_config: PillarConfig,
+    config: AnomalyConfig,
+    unlabeled_per_sample: int = 300,
+    seed: int = 0,
+    calibration: Sequence[CostDatasetSample] = (),
+    false_alarm_rate: float = 0.05,
+) -> AnomalyModel:
+    """The PU anomaly model on the samples' cells (module docs), calibrated
+    (`AnomalyModel.calibrate`) on the driven cells of `calibration` (the validation
+    drives), or of `samples` when `calibration` has none: the fitted cells score
+    more familiar than new ones, so that flags more than `false_alarm_rate` of
+    terrain like the driven terrain (the safe side)."""
+    pos, unl = driven_and_other_cells(
+        samples,
+        pillar_config=pillar_config,
+        window_cells=config.window_cells,
+        unlabeled_per_sample=unlabeled_per_sample,
+        seed=seed,
+    )
     if pos.shape[0] == 0 or unl.shape[0] == 0:
         raise InvalidValueError(
             "samples: the anomaly model needs observed driven and undriven cells; got "
             f"{pos.shape[0]} positive and {unl.shape[0]} unlabeled"
         )
-    return AnomalyModel.fit(pos, unl, config=config)
+    model = AnomalyModel.fit(pos, unl, config=config)
+    held_apart, _ = driven_and_other_cells(
+        calibration, pillar_config=pillar_config, window_cells=config.window_cells
+    )
+    model.calibrate(held_apart if len(held_apart) else pos, false_alarm_rate=false_alarm_rate)
+    return model
 
 
 def train_cost_model(
@@ -379,6 +418,8 @@ def train_cost_model(
         config=dataclasses.replace(config.anomaly, seed=config.seed),
         unlabeled_per_sample=config.anomaly_unlabeled_per_sample,
         seed=config.seed,
+        calibration=validation,
+        false_alarm_rate=config.anomaly_false_alarm_rate,
     )
     anomaly_secs = time.perf_counter() - start
     predictor = CostmapPredictor(
