@@ -108,17 +108,23 @@ def test_encounters_check_their_input() -> None:
 
 
 def test_a_closed_loop_drive_of_q3_crosses_every_unseen_obstacle_on_every_lap() -> None:
-    # The kinematic MPPI drive at its cruise speed: the log, kerb, ledges and ruts
-    # jolt the car (1 m/s^2 and more) but none stops it; it finishes three laps.
-    # (Seed 7 gets stuck on the first bend's outer bank on lap 2, as it did before
-    # these obstacles: a weakness of the kinematic drive, not of the obstacles.)
-    from safenav.sim import drive
+    # The PRIVILEGED ground-truth drive (kinematic MPPI) at its cruise speed: it meets
+    # every unseen obstacle on every lap, none stops it, and it finishes three laps.
+    # The log, kerb and ledges lie across the track and jolt the car (1 m/s^2 and
+    # more) every time; the ruts lie along it, and a driver that sees them in its map
+    # can straddle them (on lap 1 of seed 0 the wheels passed either side, 0.4 m/s^2),
+    # so they must jolt it on some lap, not on each.
+    # (Seed 7 finishes too: 899 steps. The former sim.drive loop, whose window read
+    # every cell beyond 20 m as a wall, got it stuck on the first bend's outer bank.)
+    from safenav.navigation.ground_truth import drive_on_ground_truth
 
-    log = drive("q3", seed=0)
+    log, _ = drive_on_ground_truth("q3", safenav.KinematicBicycle(wheelbase_m=2.7), seed=0)
     assert log.reached_goal, (log.termination, log.states[-1])
     rows = [r for r in q3_obstacle_encounters("q3", log.truth) if r.unseen]
     assert {(r.shape, r.lap) for r in rows} == {
         (s, lap) for s in UNSEEN_SHAPES for lap in (1, 2, 3)
     }
+    assert all(r.met for r in rows)
     for r in rows:
-        assert r.met and r.peak_vertical_accel_mps2 > 1.0, r
+        assert r.shape == "ruts" or r.peak_vertical_accel_mps2 > 1.0, r
+    assert max(r.peak_vertical_accel_mps2 for r in rows if r.shape == "ruts") > 1.0

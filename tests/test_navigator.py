@@ -39,9 +39,9 @@ def test_the_navigator_reaches_the_goal_from_its_lidar_alone(
         raise AssertionError("the navigator read the simulator's terrain")
 
     # The simulator keeps its terrain in Rust; every way Python reads it raises.
-    drive_module = importlib.import_module("safenav.sim.drive")
-    monkeypatch.setattr(drive_module, "geometry_costmap", forbidden)
-    monkeypatch.setattr(safenav.sim, "geometry_costmap", forbidden)
+    ground_truth = importlib.import_module("safenav.perception.ground_truth")
+    monkeypatch.setattr(ground_truth, "geometry_costmap", forbidden)
+    monkeypatch.setattr(safenav.perception, "geometry_costmap", forbidden)
     for name in ("heights_m", "height_at", "class_ids", "classes"):
         monkeypatch.setattr(safenav._core.Terrain, name, property(forbidden))
     navigator = small()
@@ -282,3 +282,63 @@ def test_table2_keeps_finished_runs_and_reuses_only_matching_ones(
     monkeypatch.setattr(runs, "drive_run", lambda job: driven.append(job[2]) or first[job[2]])
     table2.run_table2(**{**kwargs, "max_steps": 7}, runs_dir=tmp_path)  # type: ignore[arg-type]
     assert driven == [0, 1]
+
+
+# --- the PRIVILEGED ground-truth drive ------------------------------------------------
+
+
+def test_ground_truth_costmap_marks_the_banks_and_serves_windows_of_them() -> None:
+    from safenav.perception import GroundTruthCostmap
+
+    terrain = safenav._core.Terrain(safenav.sim.get_scenario("q2").terrain_dict(), seed=2)
+    perception = GroundTruthCostmap(terrain)
+    costmap = perception.costmap
+    centreline_y = 6.0 * math.sin(2 * math.pi * 100 / 120)
+    track = costmap.sample(np.float32([[100.0, centreline_y + 9.0], [100.0, centreline_y]]))
+    assert track[0, costmap.layer_names.index("track")] > 0.5  # the bank (bilinear)
+    assert track[1, costmap.layer_names.index("track")] == 0.0  # the centreline
+    # A sweep's prediction is the 40 m square of the same map around the sensor,
+    # on the map's cells (what the local map fuses cell to cell); the points unread.
+    pose = np.float32([100.0, 0.0, 1.5, 0.0, 0.0, 0.0, 1.0])
+    window = perception.predict(np.zeros((0, 4), np.float32), speed_mps=5.0, world_from_sensor=pose)
+    x0, x1, y0, y1 = window.extent
+    tol = 1e-3
+    assert x0 <= 80.0 + tol and x1 >= 120.0 - tol and y0 <= -20.0 + tol and y1 >= 20.0 - tol
+    assert x1 - x0 < 40.6 and y1 - y0 < 40.6
+    probes = np.float32([[100.0, centreline_y + 9.0], [110.0, centreline_y - 3.0]])
+    np.testing.assert_allclose(window.sample(probes), costmap.sample(probes), atol=1e-6)
+    # Clipped to the map at its edges (Q2's is 50 m wide).
+    _, _, low, high = perception.window((100.0, 0.0), half_m=40.0).extent
+    assert (low, high) == pytest.approx(costmap.extent[2:])
+    with pytest.raises(ConfigError, match="window_m"):
+        GroundTruthCostmap(terrain, window_m=0.0)
+
+
+def test_the_ground_truth_drive_runs_the_navigator_on_the_flat_plane() -> None:
+    from safenav.navigation.ground_truth import drive_on_ground_truth
+    from safenav.perception import GroundTruthCostmap
+
+    log, navigator = drive_on_ground_truth(
+        "flat", safenav.KinematicBicycle(wheelbase_m=2.7), seed=0, max_steps=40
+    )
+    assert isinstance(navigator.perception, GroundTruthCostmap)
+    assert log.method == "ground_truth" and log.outcome == "max_steps"
+    assert len(log.commands) == 40 and all(fault is None for fault in log.faults)
+    # Within 3 m of the centreline: since 86d1f90's sampling the kinematic MPPI weaves
+    # about +-2.5 m on the flat plane over its first 60 steps (seeds 0-2).
+    assert log.states[-1, 3] > 4.0 and abs(log.states[-1, 1]) < 3.0
+
+
+@pytest.mark.parametrize("seed", [2, 7])
+def test_the_ground_truth_drive_of_q3_passes_the_first_bend(seed: int) -> None:
+    # Before the costmap's `track` covered the chassis overhang, MPPI (which samples
+    # the costmap under the wheels) put the bumper into the outer bank at the first
+    # bend on these seeds and the car was stuck there.
+    from safenav.navigation.ground_truth import drive_on_ground_truth
+
+    log, _ = drive_on_ground_truth(
+        "q3", safenav.KinematicBicycle(wheelbase_m=2.7), seed=seed, max_steps=200
+    )
+    assert log.termination is None, log.termination
+    x, y = log.states[:, 0], log.states[:, 1]
+    assert np.any((y > 15.0) & (x < 25.0)), log.states[-1]  # out of the bend, on the top

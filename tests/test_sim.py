@@ -481,42 +481,6 @@ def test_bad_inputs_raise_the_right_errors() -> None:
         )
 
 
-def test_drive_runs_mppi_closed_loop_on_ground_truth_costmaps() -> None:
-    from safenav.sim import drive, geometry_costmap
-
-    terrain = _core.Terrain(get_scenario("q2").terrain_dict(), seed=2)
-    costmap = geometry_costmap(terrain)
-    track = costmap.sample(
-        np.float32(
-            [
-                [100.0, 6.0 * math.sin(2 * math.pi * 100 / 120) + 9.0],
-                [100.0, 6.0 * math.sin(2 * math.pi * 100 / 120)],
-            ]
-        )
-    )
-    assert track[0, costmap.layer_names.index("track")] > 0.5  # the bank (bilinear)
-    assert track[1, costmap.layer_names.index("track")] == 0.0  # the centreline
-    log = drive("flat", seed=0, max_steps=40)
-    assert log.termination is None and len(log.commands) == 40
-    # Within 3 m of the centreline: since 86d1f90's sampling the kinematic MPPI weaves
-    # about +-2.5 m on the flat plane over its first 60 steps (seeds 0-2).
-    assert log.states[-1, 3] > 4.0 and abs(log.states[-1, 1]) < 3.0
-    assert log.imu.shape == (40 * 20, len(IMU_COLUMNS))
-
-
-@pytest.mark.parametrize("seed", [2, 7])
-def test_q3_closed_loop_drive_passes_the_first_bend(seed: int) -> None:
-    # Before the costmap's `track` covered the chassis overhang, MPPI (which samples
-    # the costmap under the wheels) put the bumper into the outer bank at the first
-    # bend on these seeds and the car was stuck there.
-    from safenav.sim import drive
-
-    log = drive("q3", seed=seed, max_steps=300)
-    assert log.termination is None, log.termination
-    x, y = log.states[-1, :2]
-    assert y > 15.0 and x < 25.0, (x, y)  # out of the bend, along the top straight
-
-
 def test_imu_rate_is_configurable_and_recorded(tmp_path: Path) -> None:
     config = SimConfig(lidar_columns=None, imu_rate_hz=100.0, imu=NO_LIDAR_IDEAL.imu)
     env = OffroadEnv("flat", config=config)

@@ -39,7 +39,7 @@ def _count(minimum: int) -> Callable[[str], int]:
 def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
     """The demos' MPPI: kinematic bicycle, sampling the costmap under the four wheels,
     with the demo drives' cost weights."""
-    from safenav.sim.drive import DRIVE_WEIGHTS
+    from safenav.navigation.ground_truth import DRIVE_WEIGHTS
 
     config = safenav.ControllerConfig(
         num_samples=1024 if args.num_samples is None else args.num_samples,
@@ -56,12 +56,10 @@ def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
 
 def _demo(args: argparse.Namespace) -> int:
     check_output_file(args.out, option="--out")
-    if args.scenario != "wall_course" and args.method != "ground_truth":
+    if args.scenario != "wall_course":
         from safenav.navigation.cli import navigator_demo
 
         return navigator_demo(args)
-    if args.scenario != "wall_course":
-        return _sim_demo(args)
     from safenav.control.closed_loop import run_closed_loop
     from safenav.scenarios import SCENARIOS
     from safenav.viz import plot_drive
@@ -101,56 +99,6 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"command time    median {np.median(ms):.2f} ms, p95 {np.percentile(ms, 95):.2f} ms")
     print(f"figure          {out}")
     return 0 if log.reached_goal and log.track.max() < 0.5 else 1
-
-
-def _motion_summary(truth: np.ndarray) -> dict[str, tuple[float, float]]:
-    """Table II's quantities: mean and max of |vertical velocity|, |vertical
-    acceleration|, |roll acceleration|, |pitch acceleration|."""
-    from safenav.sim.env import TRUTH_COLUMNS
-
-    column = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
-    out = {}
-    for name in (
-        "vertical_velocity_mps",
-        "vertical_accel_mps2",
-        "roll_accel_radps2",
-        "pitch_accel_radps2",
-    ):
-        values = np.abs(truth[:, column[name]]) if len(truth) else np.zeros(1)
-        out[name] = (float(values.mean()), float(values.max()))
-    return out
-
-
-def _sim_demo(args: argparse.Namespace) -> int:
-    from safenav.sim import drive
-    from safenav.viz import plot_sim_drive
-
-    controller = _demo_controller(args)
-    config = controller.config
-    log = drive(args.scenario, controller, seed=args.seed, max_steps=args.max_steps)
-    out = plot_sim_drive(log, args.out)
-    states = log.states
-    ms = log.command_secs * 1e3
-    steps = len(log.commands)
-    print(f"scenario        {args.scenario} in the rapier3d simulator (seed {args.seed})")
-    print(
-        f"controller      MPPI, kinematic bicycle, {config.num_samples} samples x "
-        f"{config.horizon_steps} steps, {controller.num_threads} threads; PRIVILEGED "
-        "ground-truth costmap (the terrain's true heights): a reference, not the paper's method"
-    )
-    print(
-        f"outcome         {log.termination or 'time limit'} after {steps} steps "
-        f"({steps * config.dt_secs:.1f} s)"
-    )
-    print(
-        f"mean speed      {states[1:, 3].mean():.2f} m/s "
-        f"(target {config.weights.target_speed_mps} m/s)"
-    )
-    for name, (mean, peak) in _motion_summary(log.truth).items():
-        print(f"{name:22s} mean {mean:7.3f}  max {peak:8.3f}")
-    print(f"command time    median {np.median(ms):.2f} ms, p95 {np.percentile(ms, 95):.2f} ms")
-    print(f"figure          {out}")
-    return 0 if log.reached_goal else 1
 
 
 # --- safenav dynamics ---------------------------------------------------------------------

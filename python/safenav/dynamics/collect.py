@@ -2,7 +2,7 @@
 and MPPI active exploration on the ensemble's disagreement) and episode collection.
 
 State convention: every ``Episode`` this module returns holds the state of the **rear
-axle**, the controller's reference (``safenav.sim.drive``): ``x_m, y_m`` of the rear
+axle**, the controller's reference (``safenav.vehicle``): ``x_m, y_m`` of the rear
 axle, ``vx_mps`` (the same at every point of the rigid body), ``vy_mps`` of the rear
 axle (``vy_cg - REAR_AXLE_TO_CG_M * yaw_rate``) and ``yaw_rate_radps``. A PENN trained
 on these episodes therefore predicts exactly what ``Controller`` feeds it.
@@ -27,9 +27,9 @@ from safenav.vehicle import rear_axle_states
 
 if TYPE_CHECKING:
     from safenav.control import Controller
-    from safenav.costmap import Costmap
     from safenav.dynamics.ensemble import EnsembleDynamics
     from safenav.dynamics.kinematic import KinematicBicycle
+    from safenav.perception.ground_truth import GroundTruthCostmap
     from safenav.sim.env import OffroadEnv
     from safenav.sim.scenarios import SimScenario
 
@@ -228,9 +228,11 @@ class ActiveExplorationPolicy(CollectionPolicy):
     along the env's reference path than the car, up to 60 % of the corridor's half
     width to either side, so exploration stays on the course. A waypoint counts as reached within
     ``reach_radius_m``; a new one (and a new target speed from ``speed_range_mps``)
-    follows. The costmap is the ground-truth geometry map (``sim.drive.geometry_costmap``)
-    so the car keeps off the banks. A fresh controller per waypoint carries the new
-    target speed (the history refills in ``history_steps`` steps).
+    follows. The costmap is PRIVILEGED, the simulator's true terrain
+    (``perception.GroundTruthCostmap``'s window around the car), so the car keeps off
+    the banks: fine for collecting data, never a result. A fresh controller per
+    waypoint carries the new target speed (the history refills in ``history_steps``
+    steps).
 
     Args:
         dynamics: the ensemble trained so far (``propagation="mean"`` is typical); a
@@ -291,14 +293,13 @@ class ActiveExplorationPolicy(CollectionPolicy):
         self._dt_secs = 0.1
         self._centre = np.zeros(2)
         self._half_extent = np.full(2, self.arena_half_m)
-        self._map: Costmap | None = None
-        self._layers: dict[str, Any] = {}
+        self._map: GroundTruthCostmap | None = None
         self._controller: Controller | None = None
         self._waypoint: _Waypoint | None = None
         self.waypoints_reached = 0
 
     def reset(self, env: OffroadEnv, *, seed: int) -> None:
-        from safenav.sim.drive import geometry_costmap
+        from safenav.perception.ground_truth import GroundTruthCostmap
 
         self._rng = np.random.default_rng(seed)
         self._seed = int(seed)
@@ -309,8 +310,7 @@ class ActiveExplorationPolicy(CollectionPolicy):
         # Waypoints stay clear of the map edges (banks) on narrow maps too.
         self._half_extent = np.maximum(np.minimum(self.arena_half_m, size / 2 - 10.0), 1.0)
         if self.use_costmap:
-            self._map = geometry_costmap(env.terrain)
-            self._layers = {name: self._map.layer(name) for name in self._map.layer_names}
+            self._map = GroundTruthCostmap(env.terrain, window_m=40.0)
         self._controller = None
         self._waypoint = None
         self._segment = 0
@@ -365,8 +365,6 @@ class ActiveExplorationPolicy(CollectionPolicy):
         return Controller(self.dynamics, config=config)
 
     def act(self, state: Array) -> Array:
-        from safenav.sim.drive import _window
-
         xy = np.asarray(state[:2], np.float64)
         if self._waypoint is None or np.hypot(*(self._waypoint.xy_m - xy)) < self.reach_radius_m:
             if self._waypoint is not None:
@@ -377,9 +375,7 @@ class ActiveExplorationPolicy(CollectionPolicy):
             self._controller.set_reference_path(np.stack([xy, self._waypoint.xy_m]))
         assert self._controller is not None
         if self._map is not None:
-            self._controller.set_costmap(
-                _window(self._map, self._layers, xy.astype(np.float32), 20.0)
-            )
+            self._controller.set_costmap(self._map.window(xy))
         command = self._controller.command(np.asarray(state, np.float32))
         return np.asarray(command, np.float64)
 

@@ -127,7 +127,7 @@ def held_out_episodes(
     (8-12 m/s, full-lock steps held 0.3-1.5 s) and ``waypoints`` (MPPI on the kinematic
     bicycle to random waypoints at 8-12 m/s: the task-like manoeuvres)."""
     from safenav.dynamics.kinematic import KinematicBicycle
-    from safenav.sim.drive import WHEELBASE_M
+    from safenav.vehicle import WHEELBASE_M
 
     policies: dict[str, CollectionPolicy] = {
         "random": RandomPolicy(),
@@ -850,23 +850,23 @@ def run_deployment_comparison(
     reject_percentile: float | None = None,
     log: Any = None,
 ) -> list[DeploymentResult]:
-    """Drives ``scenario`` closed loop (``safenav.sim.drive``: ground-truth geometry
-    costmap, reference path) with the checkpoint's PENN in the controller, in
-    ``"deploy"`` mode: w_D = 0 against each of ``disagreement_weights`` (and, when
-    ``disagreement_reject`` is given, the first weight plus that reject threshold),
-    over ``num_runs`` seeds from ``seed`` (the same seeds for every setting).
-    ``target_speed_mps``: the Speed cost's target (None: the core's default, 8.33 m/s);
-    above what the training data covers it pushes the car out of the model's support,
-    where the comparison is tested; ``speed_weight``: that cost's weight (None: the
-    core's 1.0). ``reject_percentile``: one more setting, the first
-    weight with a reject threshold at that percentile of the per-step JRD along the
-    w_D = 0 runs' paths (a threshold the unpenalised car itself rarely exceeds).
-    ``log`` gets one line per run."""
-    from safenav.control import WHEEL_FOOTPRINT_M, Controller, ControllerConfig
+    """Drives ``scenario`` closed loop (``navigation.ground_truth``: the navigator on the
+    PRIVILEGED ground-truth costmap, reference path) with the checkpoint's PENN in the
+    controller, in ``"deploy"`` mode: w_D = 0 against each of ``disagreement_weights``
+    (and, when ``disagreement_reject`` is given, the first weight plus that reject
+    threshold), over ``num_runs`` seeds from ``seed`` (the same seeds for every
+    setting). ``target_speed_mps``: the Speed cost's target (None: the core's default,
+    8.33 m/s); above what the training data covers it pushes the car out of the model's
+    support, where the comparison is tested; ``speed_weight``: that cost's weight (None:
+    the core's 1.0). ``reject_percentile``: one more setting, the first weight with a
+    reject threshold at that percentile of the per-step JRD along the w_D = 0 runs'
+    paths (a threshold the unpenalised car itself rarely exceeds). ``log`` gets one line
+    per run."""
+    from safenav.control import WHEEL_FOOTPRINT_M, ControllerConfig
     from safenav.control.config import CostWeights
     from safenav.dynamics.checkpoint import load_checkpoint
     from safenav.dynamics.ensemble import EnsembleDynamics
-    from safenav.sim.drive import drive
+    from safenav.navigation.ground_truth import drive_on_ground_truth
 
     weights = [float(w) for w in disagreement_weights]
     if not weights or any(not math.isfinite(w) or w <= 0 for w in weights):
@@ -922,12 +922,10 @@ def run_deployment_comparison(
                 footprint_m=WHEEL_FOOTPRINT_M,
                 weights=replace(base_weights, disagreement=weight, disagreement_reject=reject),
             )
-            drive_log = drive(
-                scenario, Controller(dynamics, config=config), seed=run_seed, max_steps=max_steps
+            drive_log, _ = drive_on_ground_truth(
+                scenario, dynamics, controller=config, seed=run_seed, max_steps=max_steps
             )
-            termination = drive_log.termination or (
-                "time_limit" if drive_log.truncated else "max_steps"
-            )
+            termination = drive_log.outcome
             terminations.append(termination)
             states = rear_axle_states(drive_log.states)
             speeds.append(float(np.mean(states[1:, 3])) if len(states) > 1 else 0.0)

@@ -6,28 +6,44 @@ import argparse
 import shlex
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from safenav.control import ControllerConfig
 
 __all__ = ["add_experiment_commands", "navigator_demo", "plot_navigation"]
 
 
-def _navigator(method: str, *, seed: int, num_samples: int | None, num_threads: int | None) -> Any:
-    from safenav.navigation import Navigator, NavigatorConfig
+def _controller_config(args: argparse.Namespace) -> ControllerConfig:
+    """The demo's MPPI settings: the navigator's (`NavigatorConfig`), or for the
+    PRIVILEGED ground-truth drive `DRIVE_CONTROLLER` with `--horizon-steps`. The core
+    checks them here, on a kinematic controller, so a refused setting (e.g. buffers
+    over its limit) fails before seconds of loading weights or building terrain."""
+    from safenav.control import Controller
+    from safenav.dynamics import KinematicBicycle
+    from safenav.navigation import NavigatorConfig
+    from safenav.navigation.ground_truth import DRIVE_CONTROLLER
 
-    base = NavigatorConfig()
-    controller = base.controller.replace(seed=seed, num_threads=num_threads)
-    if num_samples is not None:
-        controller = controller.replace(num_samples=num_samples)
-    config = NavigatorConfig(controller=controller, local_map=base.local_map)
-    return Navigator.pretrained(method, config=config)  # type: ignore[arg-type]
+    if args.method == "ground_truth":
+        config = DRIVE_CONTROLLER.replace(horizon_steps=args.horizon_steps)
+    else:
+        config = NavigatorConfig().controller
+    config = config.replace(seed=args.seed, num_threads=args.num_threads)
+    if args.num_samples is not None:
+        config = config.replace(num_samples=args.num_samples)
+    Controller(KinematicBicycle(), config=config)
+    return config
 
 
 def navigator_demo(args: argparse.Namespace) -> int:
     """Drives a simulator scenario with `Navigator.pretrained(args.method)` from its
-    LiDAR alone, prints the outcome and writes a figure."""
+    LiDAR alone, or for `ground_truth` with the PRIVILEGED `GroundTruthCostmap` and
+    the kinematic bicycle (`navigation.ground_truth`); prints the outcome and writes
+    a figure."""
     from safenav import pretrained
+    from safenav.navigation import Navigator, NavigatorConfig
     from safenav.navigation.episode import motion_summary, run_episode
     from safenav.sim.env import OffroadEnv, SimConfig
 
@@ -36,23 +52,47 @@ def navigator_demo(args: argparse.Namespace) -> int:
         from safenav.errors import ConfigError
 
         raise ConfigError(f"--out: {out} is a directory; expected a PNG file path")
-    navigator = _navigator(
-        args.method, seed=args.seed, num_samples=args.num_samples, num_threads=args.num_threads
-    )
-    env = OffroadEnv(args.scenario, config=SimConfig(lidar_columns=args.lidar_columns))
-    log = run_episode(env, navigator, seed=args.seed, max_steps=args.max_steps)
-    manifest = pretrained.manifest()
-    config = navigator.config.controller
+    config = _controller_config(args)
+    print(f"scenario        {args.scenario} in the rapier3d simulator (seed {args.seed})")
+    if args.method == "ground_truth":
+        from safenav.dynamics import KinematicBicycle
+        from safenav.navigation.ground_truth import drive_on_ground_truth
+        from safenav.perception.ground_truth import GroundTruthCostmap
+        from safenav.vehicle import WHEELBASE_M
+
+        log, navigator = drive_on_ground_truth(
+            args.scenario,
+            KinematicBicycle(wheelbase_m=WHEELBASE_M),
+            controller=config,
+            seed=args.seed,
+            max_steps=args.max_steps,
+        )
+        assert isinstance(navigator.perception, GroundTruthCostmap)
+        costmap, map_name = navigator.perception.costmap, "PRIVILEGED ground-truth map"
+        print(
+            "method          ground_truth: PRIVILEGED GroundTruthCostmap (the terrain's true "
+            "heights, not the LiDAR): a reference, not the paper's method"
+        )
+        model = "the kinematic bicycle"
+    else:
+        from safenav.dynamics import EnsembleDynamics
+
+        navigator = Navigator.pretrained(args.method, config=NavigatorConfig(controller=config))
+        env = OffroadEnv(args.scenario, config=SimConfig(lidar_columns=args.lidar_columns))
+        log = run_episode(env, navigator, seed=args.seed, max_steps=args.max_steps)
+        costmap, map_name = navigator.costmap, "final local map"
+        print(
+            f"method          {args.method}: {type(navigator.perception).__name__} from the "
+            "LiDAR alone, no prior map"
+        )
+        print(f"weights         {_weights_used(args.method, pretrained.manifest())}")
+        dynamics = navigator.controller.dynamics
+        assert isinstance(dynamics, EnsembleDynamics)
+        model = f"the PENN ({dynamics.num_members} members)"
     steps = len(log.commands)
     total = log.timings_ms["total"]
-    print(f"scenario        {args.scenario} in the rapier3d simulator (seed {args.seed})")
     print(
-        f"method          {args.method}: {type(navigator.perception).__name__} from the LiDAR "
-        "alone, no prior map"
-    )
-    print(f"weights         {_weights_used(args.method, manifest)}")
-    print(
-        f"controller      MPPI on the PENN ({navigator.controller.dynamics.num_members} members), "
+        f"controller      MPPI on {model}, "
         f"{config.num_samples} samples x {config.horizon_steps} steps, "
         f"{navigator.controller.num_threads} threads"
     )
@@ -72,7 +112,7 @@ def navigator_demo(args: argparse.Namespace) -> int:
             f"cycle time      p50 {np.percentile(total, 50):.1f} ms, "
             f"p95 {np.percentile(total, 95):.1f} ms ({parts} ms median)"
         )
-    figure = plot_navigation(log, navigator.costmap, out)
+    figure = plot_navigation(log, costmap, out, map_name=map_name)
     print(f"figure          {figure}")
     return 0 if log.reached_goal else 1
 
@@ -96,9 +136,12 @@ def _weights_used(method: str, manifest: dict[str, Any]) -> str:
     return "safenav.pretrained: " + " + ".join(parts)
 
 
-def plot_navigation(log: Any, costmap: Any, path: str | Path) -> Path:
-    """The drive's path over the final fused local map (`stable`), coloured by
-    |vertical accel|, and the vertical acceleration over time."""
+def plot_navigation(
+    log: Any, costmap: Any, path: str | Path, *, map_name: str = "final local map"
+) -> Path:
+    """The drive's path over `costmap`'s `stable` layer (the final fused local map,
+    or the map `map_name` says), coloured by |vertical accel|, and the vertical
+    acceleration over time."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -135,7 +178,7 @@ def plot_navigation(log: Any, costmap: Any, path: str | Path) -> Path:
         bottom.plot(truth[:, col["time_secs"]], truth[:, col["vertical_accel_mps2"]], lw=0.6)
     top.set_title(
         f"{log.method} on {log.scenario} (seed {log.seed}): {log.outcome}; "
-        "final local map's stable layer",
+        f"{map_name}'s stable layer",
         fontsize=9,
     )
     top.set_xlabel("x [m]")

@@ -8,6 +8,8 @@
 - `anomaly`: PU-learned unfamiliar-terrain probability (the `track` layer).
 - `predictor`: `CostmapPredictor`, a sweep to a world-frame `Costmap`.
 - `baselines`: elevation-map and slope costmaps behind the same `predict` call.
+- `ground_truth`: PRIVILEGED costmaps from the simulator's true terrain (references
+  and data collection, never a result), behind the same call.
 
 Names load lazily (PEP 562): importing `safenav.perception` (e.g. for the CLI's
 `safenav costmap` commands) does not import torch; the first access to a name
@@ -40,6 +42,7 @@ if TYPE_CHECKING:
         load_cost_dataset,
         save_cost_dataset,
     )
+    from safenav.perception.ground_truth import GroundTruthCostmap, geometry_costmap
     from safenav.perception.labels import (
         CellLabels,
         CwtCost,
@@ -73,6 +76,7 @@ _MODULE_OF: dict[str, str] = {
     "ElevationCostmap": "safenav.perception.baselines",
     "ElevationMap": "safenav.perception.baselines",
     "FEATURE_NAMES": "safenav.perception.pillars",
+    "GroundTruthCostmap": "safenav.perception.ground_truth",
     "LabelGrid": "safenav.perception.labels",
     "NUM_FEATURES": "safenav.perception.pillars",
     "PillarConfig": "safenav.perception.pillars",
@@ -86,6 +90,7 @@ _MODULE_OF: dict[str, str] = {
     "build_cost_dataset": "safenav.perception.dataset",
     "cell_features": "safenav.perception.anomaly",
     "cwt_power": "safenav.perception.labels",
+    "geometry_costmap": "safenav.perception.ground_truth",
     "label_cells": "safenav.perception.labels",
     "load_cost_dataset": "safenav.perception.dataset",
     "pillarize": "safenav.perception.pillars",
@@ -123,6 +128,7 @@ __all__ = [
     "ElevationConfig",
     "ElevationCostmap",
     "ElevationMap",
+    "GroundTruthCostmap",
     "LabelGrid",
     "PillarConfig",
     "Pillars",
@@ -135,6 +141,7 @@ __all__ = [
     "build_cost_dataset",
     "cell_features",
     "cwt_power",
+    "geometry_costmap",
     "label_cells",
     "load_cost_dataset",
     "pillarize",

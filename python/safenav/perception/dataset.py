@@ -14,9 +14,9 @@ pitch dropped; the predictor places its grid the same way). Sweeps with no label
 cell are skipped.
 
 Each sample also carries `never_driven`: the cells of the same grid whose ground-truth
-terrain is too steep to drive (`safenav.sim.geometry_costmap`'s `track`: slope of the
-~1 m-smoothed surface above 0.8, i.e. banks and walls), from the episode's scenario and
-terrain seed. No controller drives there, so these are the "terrain never driven"
+terrain is too steep to drive (`safenav.perception.geometry_costmap`'s `track`: slope of
+the ~1 m-smoothed surface above 0.8, i.e. banks and walls), from the episode's scenario
+and terrain seed. No controller drives there, so these are the "terrain never driven"
 negatives of the anomaly evaluation; they come from the simulator's heights, not from
 the sweep, so they are independent of the features the anomaly model sees.
 
@@ -55,12 +55,13 @@ from safenav.costmap import Costmap
 from safenav.errors import ConfigError, InvalidValueError, RecordingError
 from safenav.io import atomic_write
 from safenav.perception.baselines import planar_pose
+from safenav.perception.ground_truth import geometry_costmap
 from safenav.perception.labels import CwtCost, LabelGrid, WelchCost, label_cells, traverse_cost
 from safenav.perception.pillars import PillarConfig
-from safenav.sim.drive import REAR_AXLE_TO_CG_M, WHEELBASE_M, geometry_costmap
 from safenav.sim.env import IMU_COLUMNS, TRUTH_COLUMNS, OffroadEnv, SimConfig
 from safenav.sim.recorder import EpisodeRecorder, RecordedEpisode, read_episode
 from safenav.sim.scenarios import SimScenario
+from safenav.vehicle import REAR_AXLE_TO_CG_M, WHEELBASE_M
 
 __all__ = [
     "DATASET_FORMAT",

@@ -2,7 +2,6 @@
 scenarios, the `OffroadEnv` Gymnasium environment, and an episode recorder."""
 
 from safenav.errors import RecordingError
-from safenav.sim.drive import SimDriveLog, drive, geometry_costmap
 from safenav.sim.env import IMU_COLUMNS, TRUTH_COLUMNS, OffroadEnv, RewardConfig, SimConfig
 from safenav.sim.recorder import EpisodeRecorder, RecordedEpisode, read_episode
 from safenav.sim.scenarios import (
@@ -29,12 +28,9 @@ __all__ = [
     "RecordingError",
     "RewardConfig",
     "SimConfig",
-    "SimDriveLog",
     "SimScenario",
     "StartPose",
     "TerrainSpec",
-    "drive",
-    "geometry_costmap",
     "get_scenario",
     "load_scenario",
     "read_episode",
