@@ -22,7 +22,6 @@ import numpy as np
 
 import safenav
 from machine import print_machine
-from safenav.scenarios import wall_course
 
 
 def median_secs(function: Callable[[], object], *, repeats: int, warmup: int = 3) -> float:
@@ -54,13 +53,37 @@ def boundary_overhead_us(repeats: int) -> tuple[float, float]:
     return statistics.median(overheads) * 1e6, statistics.median(totals) * 1e6
 
 
+def course() -> tuple[safenav.Costmap, np.ndarray]:
+    """What the timing needs of a course: a 120 m x 40 m map at 0.2 m (`stable` a
+    smooth 0..1 texture, `track` banks beyond |y| > 15 m) and a 201-point curving
+    reference path through it."""
+    xs = -10.0 + (np.arange(600) + 0.5) * 0.2
+    ys = -20.0 + (np.arange(200) + 0.5) * 0.2
+    grid_x, grid_y = np.meshgrid(xs, ys)
+    layers = {
+        "stable": 0.5 + 0.5 * np.sin(grid_x / 3.0) * np.cos(grid_y / 2.0),
+        "track": np.abs(grid_y) > 15.0,
+    }
+    costmap = safenav.Costmap(
+        {name: a.astype(np.float32) for name, a in layers.items()},
+        resolution_m=0.2,
+        origin_m=(-10.0, -20.0),
+        outside_value=1.0,
+    )
+    path_x = np.linspace(0.0, 100.0, 201)
+    path = np.stack([path_x, 3.0 * np.sin(2.0 * np.pi * path_x / 100.0)], axis=1)
+    return costmap, path.astype(np.float32)
+
+
 class NumpyMPPI:
     """The reference iteration in vectorised numpy (the 'naive version' baseline)."""
 
-    def __init__(self, config: safenav.ControllerConfig, scenario) -> None:
+    def __init__(
+        self, config: safenav.ControllerConfig, costmap: safenav.Costmap, path: np.ndarray
+    ) -> None:
         self.c = config
-        self.map = scenario.costmap
-        self.path = scenario.reference_path.astype(np.float64)
+        self.map = costmap
+        self.path = path.astype(np.float64)
         self.nominal = np.zeros((config.horizon_steps, 2))
         self.nominal[:, 1] = 5.0
         self.rng = np.random.default_rng(0)
@@ -130,7 +153,7 @@ def main() -> None:
         f"boundary overhead per command: {overhead_us:.1f} us (whole tiny call {total_us:.1f} us)"
     )
 
-    scenario = wall_course(seed=0)
+    costmap, path = course()
     state = np.array([30.0, 3.0, 0.0, 7.0, 0.0, 0.0], np.float32)
     rows = []
     for threads in (1, None):
@@ -138,14 +161,16 @@ def main() -> None:
             num_samples=args.samples, horizon_steps=args.horizon, num_threads=threads
         )
         ctrl = safenav.Controller(safenav.KinematicBicycle(), config=config)
-        ctrl.set_costmap(scenario.costmap)
-        ctrl.set_reference_path(scenario.reference_path)
+        ctrl.set_costmap(costmap)
+        ctrl.set_reference_path(path)
         # A command is a millisecond or two: many repeats cost little and steady
         # the median on a noisy host (20 alone moved it by a quarter).
         secs = median_secs(lambda ctrl=ctrl: ctrl.command(state), repeats=args.repeats * 10)
         rows.append((f"safenav, {ctrl.num_threads} thread(s)", secs))
     baseline = NumpyMPPI(
-        safenav.ControllerConfig(num_samples=args.samples, horizon_steps=args.horizon), scenario
+        safenav.ControllerConfig(num_samples=args.samples, horizon_steps=args.horizon),
+        costmap,
+        path,
     )
     numpy_secs = median_secs(
         lambda: baseline.command(state), repeats=max(3, args.repeats // 5), warmup=1

@@ -15,20 +15,6 @@ from safenav.cli import main
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
-def test_costmap_demo_writes_a_png_and_reports(tmp_path, capsys) -> None:
-    out = tmp_path / "drive.png"
-    args = ["demo", "--scenario", "wall_course", "--out", str(out), "--num-samples", "512"]
-    # Which side of the wall to pass is a bifurcation: across seeds the goal takes
-    # 184-275 steps, and the rounding of the arithmetic alone can move one seed
-    # across that range.
-    code = main([*args, "--max-steps", "350"])
-    text = capsys.readouterr().out
-    assert code == 0, text
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "reached goal    yes" in text
-    assert not list(tmp_path.glob(".*.tmp")), "the atomic write left a temporary file"
-
-
 def test_simulator_demo_reaches_the_goal_and_reports_table_ii_motion(tmp_path, capsys) -> None:
     out = tmp_path / "sim.png"
     code = main(["demo", "--out", str(out), "--num-samples", "512"])

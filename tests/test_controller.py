@@ -11,8 +11,6 @@ import numpy as np
 import pytest
 
 import safenav
-from safenav.control.closed_loop import run_closed_loop
-from safenav.scenarios import wall_course
 
 STATE = np.array([0.0, 0.0, 0.0, 5.0, 0.0, 0.0], np.float32)
 
@@ -123,9 +121,73 @@ def test_thread_count_from_environment(monkeypatch) -> None:
         make()
 
 
+def wall_course() -> tuple[safenav.Costmap, np.ndarray]:
+    """A 100 m gently curving course, 30 m wide, with a 12 m wall of `track` across
+    the centreline at x = 45 m (a gap on either side), banks of `track` beyond
+    |y| > 15 m and 40 random rough patches (Gaussian mounds of `stable`, 0..1), at
+    0.2 m. Returns the costmap and the reference path `(201, 2)`."""
+    rng = np.random.default_rng(0)
+    res, x0, y0 = 0.2, -10.0, -20.0
+    xs = x0 + (np.arange(600) + 0.5) * res
+    ys = y0 + (np.arange(200) + 0.5) * res
+    grid_x, grid_y = np.meshgrid(xs, ys)
+
+    def centreline(x: np.ndarray) -> np.ndarray:
+        return 3.0 * np.sin(2.0 * np.pi * x / 100.0)
+
+    offset = grid_y - centreline(grid_x)
+    track = (np.abs(offset) > 15.0) | ((np.abs(grid_x - 45.0) < 1.0) & (np.abs(offset) < 6.0))
+    stable = np.zeros(grid_x.shape)
+    for _ in range(40):
+        cx, cy = rng.uniform(5.0, 100.0), rng.uniform(-12.0, 12.0)
+        radius, height = rng.uniform(1.5, 4.0), rng.uniform(0.3, 1.0)
+        stable += height * np.exp(
+            -((grid_x - cx) ** 2 + (grid_y - centreline(cx) - cy) ** 2) / (2 * radius**2)
+        )
+    layers = {"stable": np.clip(stable, 0.0, 1.0), "track": track}
+    costmap = safenav.Costmap(
+        {name: a.astype(np.float32) for name, a in layers.items()},
+        resolution_m=res,
+        origin_m=(x0, y0),
+        outside_value=1.0,
+    )
+    path_x = np.linspace(0.0, 100.0, 201)
+    return costmap, np.stack([path_x, centreline(path_x)], axis=1).astype(np.float32)
+
+
+def drive_against_a_plant(
+    ctrl: safenav.Controller, costmap: safenav.Costmap, path: np.ndarray, *, max_steps: int
+) -> tuple[np.ndarray, int]:
+    """Closed loop against a plant that is not the controller's model (another bicycle:
+    steer limit 0.55 rad, speed lag 0.7 s) with process noise on yaw and speed, from
+    the path's start at rest until within 3 m of its end. Returns the states
+    `(steps + 1, 6)` and the steps no rollout was feasible."""
+    plant = safenav.KinematicBicycle(
+        wheelbase_m=2.7, max_steer_rad=0.55, speed_time_constant_secs=0.7
+    )
+    rng = np.random.default_rng(0)
+    ctrl.set_costmap(costmap)
+    ctrl.set_reference_path(path)
+    heading = float(np.arctan2(path[1, 1] - path[0, 1], path[1, 0] - path[0, 0]))
+    state = np.array([0.0, 0.0, heading, 0.0, 0.0, 0.0], np.float32)
+    states, infeasible = [state], 0
+    for _ in range(max_steps):
+        command = ctrl.command(state)
+        assert ctrl.last_info is not None
+        infeasible += not ctrl.last_info.feasible
+        next_states, _ = plant.rollout(state, command[None, None, :], dt_secs=ctrl.config.dt_secs)
+        state = next_states[0, 1].copy()
+        state[2] += rng.normal(0.0, 0.02)
+        state[3] = max(0.0, state[3] + rng.normal(0.0, 0.05))
+        states.append(state)
+        if np.hypot(*(state[:2] - path[-1])) < 3.0 or state[0] > path[-1, 0] - 3.0:
+            break
+    return np.asarray(states), infeasible
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_drives_around_a_wall_and_holds_the_target_speed(seed: int) -> None:
-    scenario = wall_course(seed=0)
+    costmap, path = wall_course()
     config = safenav.ControllerConfig(
         num_samples=1024,
         horizon_steps=40,
@@ -134,29 +196,28 @@ def test_drives_around_a_wall_and_holds_the_target_speed(seed: int) -> None:
         footprint_m=safenav.WHEEL_FOOTPRINT_M,
     )
     ctrl = safenav.Controller(safenav.KinematicBicycle(wheelbase_m=2.7), config=config)
-    log = run_closed_loop(ctrl, scenario, max_steps=300, seed=0)
-    assert log.reached_goal
+    states, infeasible = drive_against_a_plant(ctrl, costmap, path, max_steps=300)
+    assert states[-1, 0] > path[-1, 0] - 3.0  # reached the end of the course
     # The wall of track cost lies across the reference path: no wheel ever enters it
     # (0.5 is the bilinear value on the wall's boundary). With the default weights
     # the detour hugs the wall: the quadratic path term (0.2 d^2, ~10 per step at
     # the 7 m needed) balances the track term of a wheel on the wall's one-cell
     # blurred edge, and the plant is not the model, so a wheel may graze that edge
     # (up to ~0.08 over seeds 0-7) depending on the noise stream.
-    states = log.states
     cos, sin = np.cos(states[:, 2]), np.sin(states[:, 2])
     for px, py in safenav.WHEEL_FOOTPRINT_M:
         wheels = np.stack(
             [states[:, 0] + cos * px - sin * py, states[:, 1] + sin * px + cos * py], 1
         )
-        track = scenario.costmap.sample(wheels)[:, scenario.costmap.layer_names.index("track")]
+        track = costmap.sample(wheels)[:, costmap.layer_names.index("track")]
         assert track.max() < 0.5
     path_y_at_wall = 3.0 * np.sin(2 * np.pi * 45.0 / 100.0)
     near_wall = np.abs(states[:, 0] - 45.0) < 1.0
     assert near_wall.any()
     assert np.all(np.abs(states[near_wall, 1] - path_y_at_wall) > 6.0)
-    cruise = log.states[30:, 3]  # after 3 s of acceleration
+    cruise = states[30:, 3]  # after 3 s of acceleration
     assert abs(float(cruise.mean()) - 8.33) < 0.15 * 8.33
-    assert log.infeasible_steps == 0
+    assert infeasible == 0
 
 
 def test_no_feasible_rollout_gives_the_safe_fallback() -> None:

@@ -54,7 +54,7 @@ def test_jrd_refuses_a_zero_width_array_before_sizing_its_output() -> None:
 
 def test_demo_refuses_an_oversized_controller_before_driving(capsys) -> None:
     begin = time.perf_counter()
-    assert main(["demo", "--scenario", "wall_course", "--num-samples", "2147483648"]) == 2
+    assert main(["demo", "--scenario", "q2", "--num-samples", "2147483648"]) == 2
     assert "num_samples" in capsys.readouterr().err
     assert time.perf_counter() - begin < 10.0
 
@@ -236,7 +236,7 @@ def test_counts_below_one_are_refused_by_name(args: list[str], capsys) -> None:
 
 def test_demo_out_at_a_folder_fails_before_driving(tmp_path: Path, capsys) -> None:
     begin = time.perf_counter()
-    assert main(["demo", "--scenario", "wall_course", "--out", str(tmp_path)]) == 2
+    assert main(["demo", "--scenario", "q2", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "--out" in err and "folder" in err and "Traceback" not in err
     assert time.perf_counter() - begin < 5.0
@@ -250,7 +250,7 @@ def test_demo_out_in_a_read_only_folder_fails_before_driving(tmp_path: Path, cap
     locked.mkdir()
     locked.chmod(0o500)
     try:
-        assert main(["demo", "--scenario", "wall_course", "--out", str(locked / "a.png")]) == 2
+        assert main(["demo", "--scenario", "q2", "--out", str(locked / "a.png")]) == 2
         assert "not writable" in capsys.readouterr().err
     finally:
         locked.chmod(0o700)

@@ -36,69 +36,11 @@ def _count(minimum: int) -> Callable[[str], int]:
     return parse
 
 
-def _demo_controller(args: argparse.Namespace) -> safenav.Controller:
-    """The demos' MPPI: kinematic bicycle, sampling the costmap under the four wheels,
-    with the demo drives' cost weights."""
-    from safenav.navigation.ground_truth import DRIVE_WEIGHTS
-
-    config = safenav.ControllerConfig(
-        num_samples=1024 if args.num_samples is None else args.num_samples,
-        horizon_steps=args.horizon_steps,
-        dt_secs=0.1,
-        seed=args.seed,
-        num_threads=args.num_threads,
-        smoothing=True,
-        footprint_m=safenav.WHEEL_FOOTPRINT_M,
-        weights=DRIVE_WEIGHTS,
-    )
-    return safenav.Controller(safenav.KinematicBicycle(wheelbase_m=2.7), config=config)
-
-
 def _demo(args: argparse.Namespace) -> int:
+    from safenav.navigation.cli import navigator_demo
+
     check_output_file(args.out, option="--out")
-    if args.scenario != "wall_course":
-        from safenav.navigation.cli import navigator_demo
-
-        return navigator_demo(args)
-    from safenav.control.closed_loop import run_closed_loop
-    from safenav.scenarios import SCENARIOS
-    from safenav.viz import plot_drive
-
-    scenario = SCENARIOS[args.scenario](seed=args.seed)
-    controller = _demo_controller(args)
-    config = controller.config
-    log = run_closed_loop(
-        controller,
-        scenario,
-        max_steps=600 if args.max_steps is None else args.max_steps,
-        seed=args.seed,
-        snapshot_every=args.snapshot_every,
-    )
-    out = plot_drive(scenario, log, args.out)
-    states = log.states
-    distance = float(np.sum(np.hypot(*np.diff(states[:, :2], axis=0).T)))
-    ms = log.command_secs * 1e3
-    print(f"scenario        {scenario.name} (seed {args.seed})")
-    print(
-        f"controller      MPPI, kinematic bicycle, {config.num_samples} samples x "
-        f"{config.horizon_steps} steps, {controller.num_threads} threads"
-    )
-    print(
-        f"reached goal    {'yes' if log.reached_goal else 'no'} after {len(log.commands)} steps "
-        f"({len(log.commands) * config.dt_secs:.1f} s)"
-    )
-    print(
-        f"distance        {distance:.1f} m, mean speed {states[1:, 3].mean():.2f} m/s "
-        f"(target {config.weights.target_speed_mps} m/s)"
-    )
-    print(
-        f"track contact   max {log.track.max():.2f} (1 = wall / bank), "
-        f"mean stable cost {log.stable.mean():.3f}"
-    )
-    print(f"infeasible      {log.infeasible_steps} steps")
-    print(f"command time    median {np.median(ms):.2f} ms, p95 {np.percentile(ms, 95):.2f} ms")
-    print(f"figure          {out}")
-    return 0 if log.reached_goal and log.track.max() < 0.5 else 1
+    return navigator_demo(args)
 
 
 # --- safenav dynamics ---------------------------------------------------------------------
@@ -508,8 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--scenario",
         default="q2",
-        choices=["q2", "q3", "open_ground", "flat", "wall_course"],
-        help="a simulator scenario, or wall_course: a costmap-only course (default: %(default)s)",
+        choices=["q2", "q3", "open_ground", "flat"],
+        help="a simulator scenario (default: %(default)s)",
     )
     demo.add_argument(
         "--out", default="safenav_demo.png", help="PNG to write (default: %(default)s)"
@@ -519,24 +461,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--num-samples",
         type=_count(1),
         default=None,
-        help="MPPI samples (default: the navigator's 512; 1024 for ground_truth and wall_course)",
+        help="MPPI samples (default: the navigator's 512; 1024 for ground_truth)",
     )
     demo.add_argument(
-        "--horizon-steps", type=_count(1), default=40, help="ground_truth/wall_course"
+        "--horizon-steps", type=_count(1), default=40, help="MPPI steps, ground_truth only"
     )
     demo.add_argument(
         "--max-steps",
         type=_count(1),
         default=None,
-        help="control steps (default: until the episode ends in the simulator, 600 on wall_course)",
+        help="control steps (default: until the episode ends)",
     )
     demo.add_argument("--num-threads", type=_count(1), default=None)
-    demo.add_argument(
-        "--snapshot-every",
-        type=_count(1),
-        default=25,
-        help="draw sampled rollouts every N steps (default: %(default)s)",
-    )
     add_demo_arguments(demo)
     demo.set_defaults(run=_demo)
     _add_dynamics(commands)
