@@ -3,6 +3,7 @@ sensor checks against independent numbers, the recorder, and bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import textwrap
 from pathlib import Path
@@ -479,6 +480,28 @@ def test_bad_inputs_raise_the_right_errors() -> None:
         SimScenario(
             name="empty", terrain=TerrainSpec(), course=Course(centreline_xy_m=((0.0, 0.0),))
         )
+
+
+def test_config_dicts_name_the_key_of_an_unknown_field_or_a_wrong_type() -> None:
+    # The configs cross through their serde derives: every refusal names the key's path.
+    for config, key in [
+        (SimConfig(imu={"accel_noise": 0.0}), r"config\.world\.imu\.accel_noise: unknown field"),
+        (SimConfig(limits={"max_tilt_rad": "steep"}), r"config\.world\.limits\.max_tilt_rad"),
+        (SimConfig(lidar={"position_in_body_m": [0.0, 1.0]}), r"config\.lidar\.position_in_body_m"),
+        (SimConfig(lidar={"channels": "many"}), r"config\.lidar\.channels"),
+    ]:
+        with pytest.raises(safenav.ConfigError, match=key):
+            OffroadEnv("flat", config=config)
+    with pytest.raises(safenav.ConfigError, match=r"lidar\.rate_hz"):
+        _core.Lidar({"rate_hz": "fast"}, seed=0)
+    with pytest.raises(safenav.ConfigError, match=r"vehicle\.mass: unknown field .*mass_kg"):
+        dataclasses.replace(small_flat(), vehicle={"mass": 1500.0})
+    with pytest.raises(safenav.ConfigError, match=r"vehicle\.mass_kg"):
+        dataclasses.replace(small_flat(), vehicle={"mass_kg": "heavy"})
+    flat = small_flat()
+    for cls, key in [({"gripp": 1.0}, "gripp"), ({"grip": [1.0]}, "grip")]:
+        with pytest.raises(safenav.ConfigError, match=rf"terrain\.classes\[0\]\.{key}"):
+            dataclasses.replace(flat, terrain=dataclasses.replace(flat.terrain, classes=(cls,)))
 
 
 def test_drive_runs_mppi_closed_loop_on_ground_truth_costmaps() -> None:

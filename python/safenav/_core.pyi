@@ -1,5 +1,5 @@
 # Hand-written stubs of the Rust extension (checked by mypy.stubtest in CI).
-from typing import Any, Self, final
+from typing import Any, Self, TypedDict, final
 
 import numpy as np
 import numpy.typing as npt
@@ -26,6 +26,8 @@ __all__ = [
     "builtin_scenario",
     "bump_half_extents_m",
     "default_config",
+    "default_sim_config",
+    "ideal_class",
     "jensen_renyi_divergence",
     "pillarize",
     "simd_path",
@@ -138,6 +140,76 @@ def default_config() -> dict[str, Any]: ...
 def simd_path() -> str: ...
 
 _Sweep = tuple[_F32, _F32, int, int]  # (padded points, pose, index, count)
+_Vec3 = tuple[float, float, float]
+
+# The simulator's configs in their serde form (the Rust structs of the same names).
+# Inputs may leave keys out (they keep the defaults); outputs carry every key.
+class _VehicleParams(TypedDict):
+    mass_kg: float
+    inertia_kgm2: _Vec3
+    wheelbase_m: float
+    track_m: float
+    cg_to_front_axle_m: float
+    wheel_radius_m: float
+    suspension_rest_length_m: float
+    suspension_travel_m: float
+    suspension_frequency_hz: float
+    suspension_damping_ratio_compression: float
+    suspension_damping_ratio_rebound: float
+    max_suspension_force_n: float
+    rest_cg_height_m: float
+    chassis_half_extents_m: _Vec3
+    chassis_center_in_body_m: _Vec3
+    max_steer_rad: float
+    steer_rate_radps: float
+    max_forward_speed_mps: float
+    max_reverse_speed_mps: float
+    max_drive_accel_mps2: float
+    max_brake_accel_mps2: float
+    speed_kp_per_s: float
+    speed_ki_per_s2: float
+    roll_influence: float
+
+class _ImuConfig(TypedDict):
+    accel_noise_std_mps2: float
+    gyro_noise_std_radps: float
+    accel_bias_std_mps2: float
+    gyro_bias_std_radps: float
+    position_in_body_m: _Vec3
+
+class _EpisodeLimits(TypedDict):
+    max_tilt_rad: float
+    stuck_speed_mps: float
+    stuck_time_secs: float
+
+class _SimConfig(TypedDict):
+    physics_rate_hz: float
+    imu_rate_hz: float
+    vehicle: _VehicleParams
+    imu: _ImuConfig
+    limits: _EpisodeLimits
+    solver_iterations: int
+
+class _LidarConfig(TypedDict):
+    channels: int
+    columns: int
+    vertical_fov_rad: float
+    min_range_m: float
+    max_range_m: float
+    range_noise_std_m: float
+    dropout_probability: float
+    rate_hz: float
+    position_in_body_m: _Vec3
+
+class _SimulatorConfig(TypedDict):
+    world: _SimConfig
+    lidar: _LidarConfig | None
+    control_period_secs: float
+
+def default_sim_config() -> _SimulatorConfig: ...
+
+# `ClassProperties` (all floats, so a plain dict type fits it exactly).
+def ideal_class() -> dict[str, float]: ...
 
 @final
 class Terrain:

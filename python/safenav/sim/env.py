@@ -92,19 +92,23 @@ class SimConfig:
     limits: Mapping[str, Any] = field(default_factory=dict)
 
     def to_dict(self, vehicle: Mapping[str, Any]) -> dict[str, Any]:
+        """The form `_core.Simulator` takes (the Rust `SimulatorConfig`'s serde form)."""
         lidar = (
             None
             if self.lidar_columns is None
             else {"columns": self.lidar_columns, "rate_hz": self.lidar_rate_hz, **self.lidar}
         )
+        imu_rate_hz = self.physics_rate_hz if self.imu_rate_hz is None else self.imu_rate_hz
         return {
-            "physics_rate_hz": self.physics_rate_hz,
-            "imu_rate_hz": self.physics_rate_hz if self.imu_rate_hz is None else self.imu_rate_hz,
             "control_period_secs": self.control_period_secs,
-            "vehicle": dict(vehicle),
-            "imu": dict(self.imu),
-            "limits": dict(self.limits),
             "lidar": lidar,
+            "world": {
+                "physics_rate_hz": self.physics_rate_hz,
+                "imu_rate_hz": imu_rate_hz,
+                "vehicle": dict(vehicle),
+                "imu": dict(self.imu),
+                "limits": dict(self.limits),
+            },
         }
 
 

@@ -1,16 +1,15 @@
 //! Bindings of safenav-sim: `Terrain`, `Simulator` and `Lidar`. Specs cross as dicts of
-//! numbers (the Python dataclasses' `to_dict()`), arrays come back as numpy; every
-//! method that simulates or casts rays releases the GIL.
+//! numbers (the Python dataclasses' `to_dict()`; configs through their serde derives),
+//! arrays come back as numpy; every method that simulates or casts rays releases the GIL.
 
 use std::sync::{Arc, OnceLock};
 
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::{PyDict, PyFloat, PyList, PyTuple};
 use safenav_sim::imu::ImuSample;
 use safenav_sim::lidar::{Lidar, LidarConfig, LidarSweep};
 use safenav_sim::math::{Pose, Rotation, Vector};
-use safenav_sim::params::SetByName;
 use safenav_sim::raycast::TerrainRayCaster;
 use safenav_sim::scenario;
 use safenav_sim::sim::{Simulator, SimulatorConfig};
@@ -19,6 +18,8 @@ use safenav_sim::terrain::{
     Terrain, TerrainSpec,
 };
 use safenav_sim::world::{Course, StartPose, Termination, VehicleState};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
 
 use crate::conv::f32_shaped;
 use crate::errors::{config_error, shape_error, IntoPyResult};
@@ -132,14 +133,60 @@ fn key_str(key: &Bound<'_, PyAny>, name: &str) -> PyResult<String> {
         .map_err(|_| config_error(format!("{name}: keys must be str")))
 }
 
-/// Applies a dict of `name -> number(s)` through `SetByName`.
-fn set_from_dict<T: SetByName>(target: &mut T, d: &Bound<'_, PyDict>, name: &str) -> PyResult<()> {
-    for (k, v) in d.iter() {
-        let key = key_str(&k, name)?;
-        let value = numbers(&v, &format!("{name}.{key}"))?;
-        target.set(&key, &value).into_py_result()?;
+/// A config from its dict form through its serde derive: missing fields keep the
+/// defaults; an unknown field, a wrong type or a wrong length is a `ConfigError` that
+/// names the field's path under `what` (`config.world.vehicle.mass_kg`).
+fn from_py<T: DeserializeOwned>(value: &Bound<'_, PyAny>, what: &str) -> PyResult<T> {
+    let mut de = pythonize::Depythonizer::from_object(value);
+    serde_path_to_error::deserialize(&mut de).map_err(|error| {
+        let path = error.path().to_string();
+        let name = match path.as_str() {
+            "." => what.to_owned(),
+            p if p.starts_with('[') => format!("{what}{p}"),
+            p => format!("{what}.{p}"),
+        };
+        let message = error.into_inner().to_string();
+        crate::errors::to_py(safenav_sim::Error::config(&name, message))
+    })
+}
+
+/// A config as Python data through its serde derive, each float as the f64 of its
+/// f32's shortest decimal form (the simulator's configs hold f32 only), so `0.1f32`
+/// reads `0.1` in Python, not `0.10000000149011612`.
+fn to_py_data<'py, T: Serialize + ?Sized>(
+    py: Python<'py>,
+    value: &T,
+) -> PyResult<Bound<'py, PyAny>> {
+    shortest_floats(&pythonize::pythonize(py, value)?)
+}
+
+fn shortest_floats<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let py = obj.py();
+    if let Ok(f) = obj.cast::<PyFloat>() {
+        return Ok(PyFloat::new(py, clean(f.value() as f32)).into_any());
     }
-    Ok(())
+    if let Ok(d) = obj.cast::<PyDict>() {
+        let out = PyDict::new(py);
+        for (k, v) in d.iter() {
+            out.set_item(k, shortest_floats(&v)?)?;
+        }
+        return Ok(out.into_any());
+    }
+    if let Ok(l) = obj.cast::<PyList>() {
+        let items = l
+            .iter()
+            .map(|v| shortest_floats(&v))
+            .collect::<PyResult<Vec<_>>>()?;
+        return Ok(PyList::new(py, items)?.into_any());
+    }
+    if let Ok(t) = obj.cast::<PyTuple>() {
+        let items = t
+            .iter()
+            .map(|v| shortest_floats(&v))
+            .collect::<PyResult<Vec<_>>>()?;
+        return Ok(PyTuple::new(py, items)?.into_any());
+    }
+    Ok(obj.clone())
 }
 
 fn unknown_key(what: &str, key: &str, known: &[&str]) -> PyErr {
@@ -352,12 +399,11 @@ pub fn parse_terrain_spec(d: &Bound<'_, PyDict>) -> PyResult<TerrainSpec> {
                     .try_iter()
                     .map_err(|_| config_error(format!("{n}: expected a list of dicts")))?
                     .collect::<PyResult<_>>()?;
-                let mut classes = Vec::with_capacity(items.len());
-                for (i, item) in items.iter().enumerate() {
-                    let mut c = ClassProperties::ideal();
-                    set_from_dict(&mut c, &dict(item, &format!("{n}[{i}]"))?, &n)?;
-                    classes.push(c);
-                }
+                let classes = items
+                    .iter()
+                    .enumerate()
+                    .map(|(i, item)| from_py::<ClassProperties>(item, &format!("{n}[{i}]")))
+                    .collect::<PyResult<_>>()?;
                 spec.class_override = Some(classes);
                 classes_given = true;
             }
@@ -446,50 +492,32 @@ fn parse_start(d: &Bound<'_, PyDict>) -> PyResult<StartPose> {
 }
 
 fn parse_lidar(d: &Bound<'_, PyDict>) -> PyResult<LidarConfig> {
-    let mut l = LidarConfig::default();
-    set_from_dict(&mut l, d, "lidar")?;
+    let l: LidarConfig = from_py(d, "lidar")?;
     l.validate().into_py_result()?;
     Ok(l)
 }
 
-/// `SimulatorConfig` from `{physics_rate_hz, imu_rate_hz, solver_iterations, control_period_secs,
-/// vehicle: {...}, imu: {...}, limits: {...}, lidar: {...} | None}`; missing keys keep
-/// the defaults (the LiDAR is on unless `lidar` is None).
+/// `SimulatorConfig` from its serde form, `{control_period_secs, lidar: {...} | None,
+/// world: {physics_rate_hz, imu_rate_hz, solver_iterations, vehicle: {...}, imu: {...},
+/// limits: {...}}}`; missing keys keep the defaults (the LiDAR is on unless `lidar`
+/// is None).
 fn parse_sim_config(d: &Bound<'_, PyDict>) -> PyResult<SimulatorConfig> {
-    let mut c = SimulatorConfig::default();
-    for (k, v) in d.iter() {
-        let key = key_str(&k, "config")?;
-        let n = format!("config.{key}");
-        match key.as_str() {
-            "control_period_secs" => c.control_period_secs = number(&v, &n)?,
-            "physics_rate_hz" | "imu_rate_hz" | "solver_iterations" => {
-                c.world.set(&key, &numbers(&v, &n)?).into_py_result()?
-            }
-            "vehicle" => set_from_dict(&mut c.world.vehicle, &dict(&v, &n)?, "vehicle")?,
-            "imu" => set_from_dict(&mut c.world.imu, &dict(&v, &n)?, "imu")?,
-            "limits" => set_from_dict(&mut c.world.limits, &dict(&v, &n)?, "limits")?,
-            "lidar" if v.is_none() => c.lidar = None,
-            "lidar" => c.lidar = Some(parse_lidar(&dict(&v, &n)?)?),
-            _ => {
-                return Err(unknown_key(
-                    "config",
-                    &key,
-                    &[
-                        "control_period_secs",
-                        "physics_rate_hz",
-                        "imu_rate_hz",
-                        "solver_iterations",
-                        "vehicle",
-                        "imu",
-                        "limits",
-                        "lidar",
-                    ],
-                ))
-            }
-        }
-    }
+    let c: SimulatorConfig = from_py(d, "config")?;
     c.validate().into_py_result()?;
     Ok(c)
+}
+
+/// `SimulatorConfig::default()` in the form `Simulator(config=...)` takes: the one
+/// definition of the simulator's defaults, which `safenav.sim.SimConfig` reads.
+#[pyfunction]
+pub fn default_sim_config(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
+    to_py_data(py, &SimulatorConfig::default())
+}
+
+/// `ClassProperties::ideal()` as a dict: the flat plane's rigid, grippy, smooth class.
+#[pyfunction]
+pub fn ideal_class(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
+    to_py_data(py, &ClassProperties::ideal())
 }
 
 // ---- conversions back -------------------------------------------------------------
@@ -586,21 +614,6 @@ fn points_list(points: &[[f32; 2]]) -> Vec<[f64; 2]> {
     points.iter().map(|p| clean2(*p)).collect()
 }
 
-fn classes_list<'py>(py: Python<'py>, classes: &[ClassProperties]) -> PyResult<Bound<'py, PyList>> {
-    let list = PyList::empty(py);
-    for c in classes {
-        let d = PyDict::new(py);
-        d.set_item("grip", clean(c.grip))?;
-        d.set_item("side_friction_stiffness", clean(c.side_friction_stiffness))?;
-        d.set_item("micro_roughness_m", clean(c.micro_roughness_m))?;
-        d.set_item("micro_wavelength_m", clean(c.micro_wavelength_m))?;
-        d.set_item("compliance", clean(c.compliance))?;
-        d.set_item("reflectivity", clean(c.reflectivity))?;
-        list.append(d)?;
-    }
-    Ok(list)
-}
-
 /// A `TerrainSpec` as `parse_terrain_spec` reads it, without its corridor (a
 /// scenario's corridor is its course's banks).
 fn terrain_spec_dict<'py>(py: Python<'py>, spec: &TerrainSpec) -> PyResult<Bound<'py, PyDict>> {
@@ -651,7 +664,7 @@ fn terrain_spec_dict<'py>(py: Python<'py>, spec: &TerrainSpec) -> PyResult<Bound
     d.set_item("num_classes", spec.num_classes)?;
     match &spec.class_override {
         None => d.set_item("classes", py.None())?,
-        Some(c) => d.set_item("classes", classes_list(py, c)?)?,
+        Some(c) => d.set_item("classes", to_py_data(py, c)?)?,
     }
     d.set_item("class_region_size_m", clean(spec.class_region_size_m))?;
     Ok(d)
@@ -754,8 +767,8 @@ impl PyTerrain {
     }
 
     /// The hidden class properties, one dict per class.
-    fn classes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
-        classes_list(py, self.terrain.classes())
+    fn classes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_py_data(py, self.terrain.classes())
     }
 
     /// Bilinear heights at world points `(N, 2)` -> `(N,)`.
@@ -1051,8 +1064,7 @@ pub fn validate_sim_spec(
     course: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<()> {
     parse_terrain_spec(terrain)?.validate().into_py_result()?;
-    let mut v = safenav_sim::vehicle::VehicleParams::default();
-    set_from_dict(&mut v, vehicle, "vehicle")?;
+    let v: safenav_sim::vehicle::VehicleParams = from_py(vehicle, "vehicle")?;
     v.validate().into_py_result()?;
     if let Some(c) = course {
         parse_course(c)?;
@@ -1080,5 +1092,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(validate_sim_spec, m)?)?;
     m.add_function(wrap_pyfunction!(builtin_scenario, m)?)?;
     m.add_function(wrap_pyfunction!(bump_half_extents_m, m)?)?;
+    m.add_function(wrap_pyfunction!(default_sim_config, m)?)?;
+    m.add_function(wrap_pyfunction!(ideal_class, m)?)?;
     Ok(())
 }

@@ -3,11 +3,14 @@
 //! from finite differences of the chassis state, plus seeded white noise and a
 //! constant per-episode bias.
 
+use serde::{Deserialize, Serialize};
+
 use crate::error::{ensure_finite, ensure_non_negative, Result};
 use crate::rng;
 
-/// Noise model and mounting of the IMU.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Noise model and mounting of the IMU. Missing fields deserialize to the defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ImuConfig {
     /// Standard deviation of the white noise on each specific-force axis, m/s^2.
     pub accel_noise_std_mps2: f32,

@@ -10,7 +10,9 @@
 //! - [`lidar`]: an Ouster OS1-128-like ray-cast LiDAR, parallel over columns.
 //! - [`scenario`]: built-in terrains, courses and start poses.
 //! - [`sim`]: the control-rate loop (physics steps, IMU, LiDAR per control period).
-//! - [`params`]: configuration fields set by name (scenario files, bindings).
+//!
+//! Configs derive serde (`#[serde(default, deny_unknown_fields)]`): missing fields
+//! keep the defaults, unknown ones are errors; each has one `validate`.
 //!
 //! Frames: world z-up (ENU), body x forward / y left / z up; SI units throughout.
 
@@ -18,7 +20,6 @@ pub mod collider;
 pub mod error;
 pub mod imu;
 pub mod lidar;
-pub mod params;
 pub mod raycast;
 pub mod rng;
 pub mod scenario;

@@ -18,13 +18,17 @@ use rayon::prelude::*;
 
 use rapier3d::math::{Pose, Vector};
 
+use serde::{Deserialize, Serialize};
+
 use crate::collider::TerrainShape;
 use crate::error::{ensure_in_range, ensure_non_negative, ensure_positive, Error, Result};
 use crate::raycast::TerrainRayCaster;
 use crate::rng;
 use crate::terrain::Terrain;
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// An Ouster OS1-like LiDAR. Missing fields deserialize to the defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct LidarConfig {
     pub channels: usize,
     /// 512, 1024 or 2048.

@@ -6,6 +6,7 @@
 use std::sync::Arc;
 
 use rapier3d::math::Pose;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{ensure_finite, ensure_positive, Error, Result};
 use crate::imu::ImuSample;
@@ -16,8 +17,10 @@ use crate::world::{
     Course, SimConfig, SimWorld, StartPose, Termination, TerrainShapes, VehicleState,
 };
 
-/// Rates of the loop around the world.
-#[derive(Debug, Clone, PartialEq)]
+/// Rates of the loop around the world. Missing fields deserialize to the defaults
+/// (the LiDAR is on unless `lidar` is `None`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SimulatorConfig {
     pub world: SimConfig,
     /// `None` runs without a LiDAR (physics and IMU only).

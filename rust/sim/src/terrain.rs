@@ -6,6 +6,7 @@
 //! `(iy, ix)` sits at `origin_xy_m + (ix, iy) * resolution_m`.
 
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{ensure_finite, ensure_non_negative, ensure_positive, Error, Result};
 use crate::rng::{self, Stream};
@@ -121,8 +122,10 @@ impl EnvironmentFamily {
     }
 }
 
-/// Hidden per-class properties, applied per wheel per physics step.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Hidden per-class properties, applied per wheel per physics step. Missing fields
+/// deserialize to [`ClassProperties::ideal`]'s.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default = "ClassProperties::ideal", deny_unknown_fields)]
 pub struct ClassProperties {
     /// Tyre-ground friction coefficient (rapier's `friction_slip`).
     pub grip: f32,

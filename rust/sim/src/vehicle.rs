@@ -5,10 +5,14 @@
 //! Rapier's ray-cast suspension multiplies stiffness and damping by the chassis mass;
 //! the conversions from natural frequency and damping ratio live here.
 
+use serde::{Deserialize, Serialize};
+
 use crate::error::{ensure_finite, ensure_non_negative, ensure_positive, Error, Result};
 
 /// A mid-size off-road car (defaults: ~1800 kg, wheelbase 2.7 m, track 1.6 m).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Missing fields deserialize to the defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct VehicleParams {
     pub mass_kg: f32,
     /// Principal inertia about body x (roll), y (pitch), z (yaw), kg m^2.

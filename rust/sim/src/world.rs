@@ -10,6 +10,7 @@ use std::sync::Arc;
 use rapier3d::control::{DynamicRayCastVehicleController, WheelTuning};
 use rapier3d::glamx::EulerRot;
 use rapier3d::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::collider::TerrainShape;
 use crate::error::{ensure_finite, ensure_non_negative, ensure_positive, Error, Result};
@@ -46,8 +47,9 @@ impl Course {
     }
 }
 
-/// Thresholds of the episode events.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Thresholds of the episode events. Missing fields deserialize to the defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct EpisodeLimits {
     /// Rollover when |roll| or |pitch| exceeds this.
     pub max_tilt_rad: f32,
@@ -55,6 +57,14 @@ pub struct EpisodeLimits {
     /// the command asks for more than twice that.
     pub stuck_speed_mps: f32,
     pub stuck_time_secs: f32,
+}
+
+impl EpisodeLimits {
+    pub fn validate(&self) -> Result<()> {
+        ensure_positive("limits.max_tilt_rad", self.max_tilt_rad)?;
+        ensure_non_negative("limits.stuck_speed_mps", self.stuck_speed_mps)?;
+        ensure_positive("limits.stuck_time_secs", self.stuck_time_secs)
+    }
 }
 
 impl Default for EpisodeLimits {
@@ -67,7 +77,10 @@ impl Default for EpisodeLimits {
     }
 }
 
-#[derive(Debug, Clone, PartialEq)]
+/// The physics world's rates and its car, IMU and episode limits. Missing fields
+/// deserialize to the defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     /// Physics rate; at least 100 Hz.
     pub physics_rate_hz: f32,
@@ -112,9 +125,7 @@ impl SimConfig {
         }
         self.vehicle.validate()?;
         self.imu.validate()?;
-        ensure_positive("limits.max_tilt_rad", self.limits.max_tilt_rad)?;
-        ensure_non_negative("limits.stuck_speed_mps", self.limits.stuck_speed_mps)?;
-        ensure_positive("limits.stuck_time_secs", self.limits.stuck_time_secs)
+        self.limits.validate()
     }
 
     pub fn dt_secs(&self) -> f32 {

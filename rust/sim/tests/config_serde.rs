@@ -1,0 +1,146 @@
+//! The serde form of the simulator's configs: missing fields keep the defaults,
+//! unknown fields and wrong types are errors naming the field, and any map of
+//! numbers deserializes or errs (never panics), then validates or errs.
+
+use proptest::prelude::*;
+use safenav_sim::imu::ImuConfig;
+use safenav_sim::lidar::LidarConfig;
+use safenav_sim::sim::SimulatorConfig;
+use safenav_sim::terrain::ClassProperties;
+use safenav_sim::vehicle::VehicleParams;
+use safenav_sim::world::{EpisodeLimits, SimConfig};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use serde_json::{json, Value};
+
+fn from_json<T: DeserializeOwned>(value: Value) -> Result<T, serde_json::Error> {
+    serde_json::from_value(value)
+}
+
+/// The field names of `T`, read from its serialized default.
+fn names<T: Serialize>(value: &T) -> Vec<String> {
+    match serde_json::to_value(value).unwrap() {
+        Value::Object(map) => map.keys().cloned().collect(),
+        other => panic!("not a struct: {other}"),
+    }
+}
+
+#[test]
+fn missing_fields_keep_the_defaults_and_defaults_round_trip() {
+    assert_eq!(
+        from_json::<SimulatorConfig>(json!({})).unwrap(),
+        SimulatorConfig::default()
+    );
+    assert_eq!(
+        from_json::<ClassProperties>(json!({})).unwrap(),
+        ClassProperties::ideal()
+    );
+    let config = SimulatorConfig::default();
+    let back: SimulatorConfig = from_json(serde_json::to_value(&config).unwrap()).unwrap();
+    assert_eq!(back, config);
+    let p: VehicleParams = from_json(json!({"mass_kg": 1500, "inertia_kgm2": [1, 2, 3]})).unwrap();
+    assert_eq!(p.mass_kg, 1500.0);
+    assert_eq!(p.inertia_kgm2, [1.0, 2.0, 3.0]);
+    assert_eq!(p.wheelbase_m, VehicleParams::default().wheelbase_m);
+    let c: SimulatorConfig =
+        from_json(json!({"lidar": null, "world": {"limits": {"max_tilt_rad": 0.5}}})).unwrap();
+    assert_eq!(c.lidar, None);
+    assert_eq!(c.world.limits.max_tilt_rad, 0.5);
+    assert_eq!(c.world.limits.stuck_time_secs, 5.0);
+}
+
+#[test]
+fn unknown_fields_wrong_types_and_arities_are_errors_naming_the_field() {
+    let err = from_json::<VehicleParams>(json!({"mass": 1.0})).unwrap_err();
+    assert!(err.to_string().contains("`mass`"), "{err}");
+    assert!(err.to_string().contains("mass_kg"), "{err}");
+    let err = from_json::<SimulatorConfig>(json!({"gravity": 1.0})).unwrap_err();
+    assert!(err.to_string().contains("gravity"), "{err}");
+    assert!(from_json::<VehicleParams>(json!({"mass_kg": "heavy"})).is_err());
+    assert!(from_json::<VehicleParams>(json!({"inertia_kgm2": [1.0, 2.0]})).is_err());
+    assert!(from_json::<LidarConfig>(json!({"columns": 512.5})).is_err());
+    assert!(from_json::<LidarConfig>(json!({"columns": -1})).is_err());
+    let l: LidarConfig = from_json(json!({"columns": 512})).unwrap();
+    assert_eq!(l.columns, 512);
+}
+
+/// Numbers a dict or a scenario file may carry, adversarial ones included (JSON has
+/// no NaN or infinities; the binding's path, pythonize, carries them and `validate`
+/// refuses them, tested from Python).
+fn number() -> impl Strategy<Value = Value> {
+    prop_oneof![
+        4 => (-10.0f64..1.0e3).prop_map(Value::from),
+        1 => (0u32..200).prop_map(Value::from),
+        1 => prop_oneof![
+            Just(json!(0.0)), Just(json!(-0.0)), Just(json!(-1.0)), Just(json!(0.5)),
+            Just(json!(1.0e6)), Just(json!(1.0e7)), Just(json!(f32::MAX)), Just(json!(1.0e39)),
+            Just(json!(f32::MIN_POSITIVE)), Just(json!(1.0e-45)), Just(json!([1.0, 2.0, 3.0])),
+            Just(json!("x")), Just(json!(null)),
+        ],
+    ]
+}
+
+/// Deserializes `{name: value}` and validates it: `Ok` only for a known name, and
+/// neither step panics.
+fn check<T: DeserializeOwned + Serialize + Default>(
+    name: &str,
+    value: Value,
+    validate: impl Fn(&T) -> safenav_sim::Result<()>,
+) -> Result<(), TestCaseError> {
+    let known = names(&T::default()).contains(&name.to_owned());
+    match from_json::<T>(json!({ name: value })) {
+        Ok(target) => {
+            prop_assert!(known, "{name} accepted");
+            let _ = validate(&target);
+        }
+        Err(err) => {
+            if !known {
+                prop_assert!(err.to_string().contains("unknown field"), "{}", err);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn any_name<T: Serialize + Default>() -> impl Strategy<Value = String> {
+    prop_oneof![
+        4 => proptest::sample::select(names(&T::default())),
+        1 => "[a-z_]{0,12}",
+    ]
+}
+
+/// `ClassProperties` defaults to `ideal()`, which `Default` does not name.
+#[derive(Serialize, serde::Deserialize)]
+#[serde(transparent)]
+struct Class(ClassProperties);
+
+impl Default for Class {
+    fn default() -> Self {
+        Class(ClassProperties::ideal())
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn deserializing_any_field_never_panics(
+        which in 0usize..6,
+        vehicle in any_name::<VehicleParams>(),
+        imu in any_name::<ImuConfig>(),
+        lidar in any_name::<LidarConfig>(),
+        limits in any_name::<EpisodeLimits>(),
+        sim in any_name::<SimConfig>(),
+        class in any_name::<Class>(),
+        value in number(),
+    ) {
+        match which {
+            0 => check(&vehicle, value, VehicleParams::validate)?,
+            1 => check(&imu, value, ImuConfig::validate)?,
+            2 => check(&lidar, value, LidarConfig::validate)?,
+            3 => check(&limits, value, EpisodeLimits::validate)?,
+            4 => check(&sim, value, SimConfig::validate)?,
+            _ => check(&class, value, |c: &Class| c.0.validate())?,
+        }
+    }
+}
