@@ -504,6 +504,23 @@ def test_config_dicts_name_the_key_of_an_unknown_field_or_a_wrong_type() -> None
             dataclasses.replace(flat, terrain=dataclasses.replace(flat.terrain, classes=(cls,)))
 
 
+def test_the_sim_defaults_are_the_cores() -> None:
+    # Read once from the Rust core; these are the values they have always had.
+    assert SimConfig() == SimConfig(
+        physics_rate_hz=200.0, control_period_secs=0.1, lidar_columns=1024, lidar_rate_hz=10.0
+    )
+    lidar = _core.default_sim_config()["lidar"]
+    assert lidar is not None and lidar["channels"] == 128 and lidar["dropout_probability"] == 0.01
+    assert IDEAL_CLASS == {
+        "grip": 1.0,
+        "side_friction_stiffness": 1.0,
+        "micro_roughness_m": 0.0,
+        "micro_wavelength_m": 0.5,
+        "compliance": 0.0,
+        "reflectivity": 0.3,
+    }
+
+
 def test_drive_runs_mppi_closed_loop_on_ground_truth_costmaps() -> None:
     from safenav.sim import drive, geometry_costmap
 

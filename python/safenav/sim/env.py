@@ -72,6 +72,10 @@ GRAVITY_MPS2 = 9.81
 BOUND = 1.0e6
 """Finite bound of the observation boxes (Gymnasium warns on infinite ones)."""
 
+# The defaults live in the Rust core (`SimulatorConfig::default()`); read them once.
+_DEFAULTS = _core.default_sim_config()
+_DEFAULT_LIDAR: Mapping[str, Any] = _DEFAULTS["lidar"] or {}  # never None there
+
 
 @dataclass(frozen=True)
 class SimConfig:
@@ -80,13 +84,14 @@ class SimConfig:
     physics rate a whole number of times (each sample is then the mean over its physics
     steps; `InvalidValueError` / `ConfigError` naming `imu_rate_hz` otherwise); `imu`,
     `lidar`, `limits` are overrides of the Rust configs' fields by name (e.g. `imu={
-    "accel_noise_std_mps2": 0.0}`, `lidar={"dropout_probability": 0.0}`)."""
+    "accel_noise_std_mps2": 0.0}`, `lidar={"dropout_probability": 0.0}`). The defaults
+    are the Rust core's (`_core.default_sim_config()`)."""
 
-    physics_rate_hz: float = 200.0
+    physics_rate_hz: float = _DEFAULTS["world"]["physics_rate_hz"]
     imu_rate_hz: float | None = None
-    control_period_secs: float = 0.1
-    lidar_columns: int | None = 1024
-    lidar_rate_hz: float = 10.0
+    control_period_secs: float = _DEFAULTS["control_period_secs"]
+    lidar_columns: int | None = _DEFAULT_LIDAR["columns"]
+    lidar_rate_hz: float = _DEFAULT_LIDAR["rate_hz"]
     imu: Mapping[str, Any] = field(default_factory=dict)
     lidar: Mapping[str, Any] = field(default_factory=dict)
     limits: Mapping[str, Any] = field(default_factory=dict)

@@ -104,15 +104,9 @@ __all__ = [
     "load_scenario",
 ]
 
-IDEAL_CLASS: Mapping[str, float] = {
-    "grip": 1.0,
-    "side_friction_stiffness": 1.0,
-    "micro_roughness_m": 0.0,
-    "micro_wavelength_m": 0.5,
-    "compliance": 0.0,
-    "reflectivity": 0.3,
-}
-"""A rigid, grippy, smooth terrain class (the flat plane's)."""
+IDEAL_CLASS: Mapping[str, float] = _core.ideal_class()
+"""A rigid, grippy, smooth terrain class (the flat plane's; `ClassProperties::ideal()`
+in the Rust core)."""
 
 
 def _pair(name: str, value: Any) -> tuple[float, float]:
