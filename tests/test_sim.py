@@ -498,6 +498,13 @@ def test_config_dicts_name_the_key_of_an_unknown_field_or_a_wrong_type() -> None
         dataclasses.replace(small_flat(), vehicle={"mass": 1500.0})
     with pytest.raises(safenav.ConfigError, match=r"vehicle\.mass_kg"):
         dataclasses.replace(small_flat(), vehicle={"mass_kg": "heavy"})
+    with pytest.raises(safenav.ConfigError, match=r"terrain\.rough_patches\.amplitude: unknown"):
+        small_flat(rough_patches={"count": 2, "amplitude": 0.1})
+    with pytest.raises(safenav.ConfigError, match=r"terrain\.bank\.width_m"):
+        small_flat(bank={"width_m": "wide"})
+    terrain = _core.Terrain({"size_xy_m": [20.0, 20.0]}, seed=0)
+    with pytest.raises(safenav.ConfigError, match=r"start\.yaw: unknown field"):
+        _core.Simulator(terrain, course=None, start={"yaw": 1.0}, config={}, seed=0)
     flat = small_flat()
     for cls, key in [({"gripp": 1.0}, "gripp"), ({"grip": [1.0]}, "grip")]:
         with pytest.raises(safenav.ConfigError, match=rf"terrain\.classes\[0\]\.{key}"):

@@ -140,7 +140,7 @@ def default_config() -> dict[str, Any]: ...
 def simd_path() -> str: ...
 
 _Sweep = tuple[_F32, _F32, int, int]  # (padded points, pose, index, count)
-_Vec3 = tuple[float, float, float]
+_Vec3 = list[float]  # 3 numbers
 
 # The simulator's configs in their serde form (the Rust structs of the same names).
 # Inputs may leave keys out (they keep the defaults); outputs carry every key.

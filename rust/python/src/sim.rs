@@ -14,8 +14,7 @@ use safenav_sim::raycast::TerrainRayCaster;
 use safenav_sim::scenario;
 use safenav_sim::sim::{Simulator, SimulatorConfig};
 use safenav_sim::terrain::{
-    BankSpec, Bump, BumpShape, ClassProperties, CorridorSpec, EnvironmentFamily, RoughPatchSpec,
-    Terrain, TerrainSpec,
+    Bump, BumpShape, ClassProperties, EnvironmentFamily, Terrain, TerrainSpec,
 };
 use safenav_sim::world::{Course, StartPose, Termination, VehicleState};
 use serde::de::DeserializeOwned;
@@ -150,9 +149,10 @@ fn from_py<T: DeserializeOwned>(value: &Bound<'_, PyAny>, what: &str) -> PyResul
     })
 }
 
-/// A config as Python data through its serde derive, each float as the f64 of its
-/// f32's shortest decimal form (the simulator's configs hold f32 only), so `0.1f32`
-/// reads `0.1` in Python, not `0.10000000149011612`.
+/// A config as Python data through its serde derive: arrays as lists (as TOML and JSON
+/// read them), each float as the f64 of its f32's shortest decimal form (the
+/// simulator's configs hold f32 only), so `0.1f32` reads `0.1` in Python, not
+/// `0.10000000149011612`.
 fn to_py_data<'py, T: Serialize + ?Sized>(
     py: Python<'py>,
     value: &T,
@@ -172,19 +172,12 @@ fn shortest_floats<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> 
         }
         return Ok(out.into_any());
     }
-    if let Ok(l) = obj.cast::<PyList>() {
-        let items = l
-            .iter()
-            .map(|v| shortest_floats(&v))
+    if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
+        let items = obj
+            .try_iter()?
+            .map(|v| shortest_floats(&v?))
             .collect::<PyResult<Vec<_>>>()?;
         return Ok(PyList::new(py, items)?.into_any());
-    }
-    if let Ok(t) = obj.cast::<PyTuple>() {
-        let items = t
-            .iter()
-            .map(|v| shortest_floats(&v))
-            .collect::<PyResult<Vec<_>>>()?;
-        return Ok(PyTuple::new(py, items)?.into_any());
     }
     Ok(obj.clone())
 }
@@ -291,94 +284,9 @@ pub fn parse_terrain_spec(d: &Bound<'_, PyDict>) -> PyResult<TerrainSpec> {
                     .map(|(i, b)| parse_bump(b, &format!("terrain.bumps[{i}]")))
                     .collect::<PyResult<_>>()?;
             }
-            "rough_patches" if v.is_none() => spec.rough_patches = None,
-            "rough_patches" => {
-                let p = dict(&v, &n)?;
-                let mut r = RoughPatchSpec {
-                    count: 0,
-                    amplitude_range_m: [0.02, 0.05],
-                    wavelength_range_m: [0.5, 2.0],
-                    radius_range_m: [2.0, 5.0],
-                };
-                for (k, v) in p.iter() {
-                    let key = key_str(&k, &n)?;
-                    let m = format!("{n}.{key}");
-                    match key.as_str() {
-                        "count" => {
-                            r.count = v.extract().map_err(|_| {
-                                config_error(format!("{m}: expected a non-negative integer"))
-                            })?
-                        }
-                        "amplitude_range_m" => r.amplitude_range_m = pair(&v, &m)?,
-                        "wavelength_range_m" => r.wavelength_range_m = pair(&v, &m)?,
-                        "radius_range_m" => r.radius_range_m = pair(&v, &m)?,
-                        _ => {
-                            return Err(unknown_key(
-                                &n,
-                                &key,
-                                &[
-                                    "count",
-                                    "amplitude_range_m",
-                                    "wavelength_range_m",
-                                    "radius_range_m",
-                                ],
-                            ))
-                        }
-                    }
-                }
-                spec.rough_patches = Some(r);
-            }
-            "bank" if v.is_none() => spec.bank = None,
-            "bank" => {
-                let p = dict(&v, &n)?;
-                let mut b = BankSpec {
-                    width_m: 3.0,
-                    height_m: 3.0,
-                };
-                for (k, v) in p.iter() {
-                    let key = key_str(&k, &n)?;
-                    let m = format!("{n}.{key}");
-                    match key.as_str() {
-                        "width_m" => b.width_m = number(&v, &m)?,
-                        "height_m" => b.height_m = number(&v, &m)?,
-                        _ => return Err(unknown_key(&n, &key, &["width_m", "height_m"])),
-                    }
-                }
-                spec.bank = Some(b);
-            }
-            "corridor" if v.is_none() => spec.corridor = None,
-            "corridor" => {
-                let p = dict(&v, &n)?;
-                let mut c = CorridorSpec {
-                    centreline_xy_m: Vec::new(),
-                    half_width_m: 10.0,
-                    bank_width_m: 3.0,
-                    bank_height_m: 3.0,
-                };
-                for (k, v) in p.iter() {
-                    let key = key_str(&k, &n)?;
-                    let m = format!("{n}.{key}");
-                    match key.as_str() {
-                        "centreline_xy_m" => c.centreline_xy_m = points(&v, &m)?,
-                        "half_width_m" => c.half_width_m = number(&v, &m)?,
-                        "bank_width_m" => c.bank_width_m = number(&v, &m)?,
-                        "bank_height_m" => c.bank_height_m = number(&v, &m)?,
-                        _ => {
-                            return Err(unknown_key(
-                                &n,
-                                &key,
-                                &[
-                                    "centreline_xy_m",
-                                    "half_width_m",
-                                    "bank_width_m",
-                                    "bank_height_m",
-                                ],
-                            ))
-                        }
-                    }
-                }
-                spec.corridor = Some(c);
-            }
+            "rough_patches" => spec.rough_patches = from_py(&v, &n)?,
+            "bank" => spec.bank = from_py(&v, &n)?,
+            "corridor" => spec.corridor = from_py(&v, &n)?,
             "family" => {
                 let name: String = v
                     .extract()
@@ -464,31 +372,6 @@ fn parse_course(d: &Bound<'_, PyDict>) -> PyResult<Course> {
     }
     c.validate().into_py_result()?;
     Ok(c)
-}
-
-fn parse_start(d: &Bound<'_, PyDict>) -> PyResult<StartPose> {
-    let mut s = StartPose {
-        xy_m: [0.0, 0.0],
-        yaw_rad: 0.0,
-        speed_mps: 0.0,
-    };
-    for (k, v) in d.iter() {
-        let key = key_str(&k, "start")?;
-        let n = format!("start.{key}");
-        match key.as_str() {
-            "xy_m" => s.xy_m = pair(&v, &n)?,
-            "yaw_rad" => s.yaw_rad = number(&v, &n)?,
-            "speed_mps" => s.speed_mps = number(&v, &n)?,
-            _ => {
-                return Err(unknown_key(
-                    "start",
-                    &key,
-                    &["xy_m", "yaw_rad", "speed_mps"],
-                ))
-            }
-        }
-    }
-    Ok(s)
 }
 
 fn parse_lidar(d: &Bound<'_, PyDict>) -> PyResult<LidarConfig> {
@@ -640,32 +523,11 @@ fn terrain_spec_dict<'py>(py: Python<'py>, spec: &TerrainSpec) -> PyResult<Bound
         bumps.append(bd)?;
     }
     d.set_item("bumps", bumps)?;
-    match &spec.rough_patches {
-        None => d.set_item("rough_patches", py.None())?,
-        Some(r) => {
-            let rd = PyDict::new(py);
-            rd.set_item("count", r.count)?;
-            rd.set_item("amplitude_range_m", clean2(r.amplitude_range_m))?;
-            rd.set_item("wavelength_range_m", clean2(r.wavelength_range_m))?;
-            rd.set_item("radius_range_m", clean2(r.radius_range_m))?;
-            d.set_item("rough_patches", rd)?;
-        }
-    }
-    match &spec.bank {
-        None => d.set_item("bank", py.None())?,
-        Some(b) => {
-            let bd = PyDict::new(py);
-            bd.set_item("width_m", clean(b.width_m))?;
-            bd.set_item("height_m", clean(b.height_m))?;
-            d.set_item("bank", bd)?;
-        }
-    }
+    d.set_item("rough_patches", to_py_data(py, &spec.rough_patches)?)?;
+    d.set_item("bank", to_py_data(py, &spec.bank)?)?;
     d.set_item("family", spec.family.name())?;
     d.set_item("num_classes", spec.num_classes)?;
-    match &spec.class_override {
-        None => d.set_item("classes", py.None())?,
-        Some(c) => d.set_item("classes", to_py_data(py, c)?)?,
-    }
+    d.set_item("classes", to_py_data(py, &spec.class_override)?)?;
     d.set_item("class_region_size_m", clean(spec.class_region_size_m))?;
     Ok(d)
 }
@@ -697,11 +559,7 @@ pub fn builtin_scenario<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py,
     c.set_item("bank_width_m", banks.map(|b| clean(b.0)))?;
     c.set_item("bank_height_m", clean(banks.map_or(3.0, |b| b.1)))?;
     d.set_item("course", c)?;
-    let st = PyDict::new(py);
-    st.set_item("xy_m", clean2(s.start.xy_m))?;
-    st.set_item("yaw_rad", clean(s.start.yaw_rad))?;
-    st.set_item("speed_mps", clean(s.start.speed_mps))?;
-    d.set_item("start", st)?;
+    d.set_item("start", to_py_data(py, &s.start)?)?;
     d.set_item("vehicle", PyDict::new(py))?;
     Ok(d)
 }
@@ -815,7 +673,7 @@ impl PySimulator {
         seed: u64,
     ) -> PyResult<Self> {
         let course = course.map(parse_course).transpose()?;
-        let start = parse_start(start)?;
+        let start: StartPose = from_py(start, "start")?;
         let config = parse_sim_config(config)?;
         let terrain = terrain.get().terrain.clone();
         let inner = py

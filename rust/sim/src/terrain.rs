@@ -765,8 +765,10 @@ impl Bump {
 }
 
 /// Random rough patches: each is a disc of random radius filled with a sum of random
-/// sinusoids whose standard deviation is the patch amplitude.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// sinusoids whose standard deviation is the patch amplitude. Missing fields
+/// deserialize to the defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct RoughPatchSpec {
     pub count: u32,
     pub amplitude_range_m: [f32; 2],
@@ -774,23 +776,58 @@ pub struct RoughPatchSpec {
     pub radius_range_m: [f32; 2],
 }
 
+impl Default for RoughPatchSpec {
+    fn default() -> Self {
+        Self {
+            count: 0,
+            amplitude_range_m: [0.02, 0.05],
+            wavelength_range_m: [0.5, 2.0],
+            radius_range_m: [2.0, 5.0],
+        }
+    }
+}
+
 /// Steep banks along the map's four edges: the height rises by `height_m` over
-/// `width_m` (a non-traversable boundary when `height_m / width_m` is large).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// `width_m` (a non-traversable boundary when `height_m / width_m` is large). Missing
+/// fields deserialize to the defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct BankSpec {
     pub width_m: f32,
     pub height_m: f32,
 }
 
+impl Default for BankSpec {
+    fn default() -> Self {
+        Self {
+            width_m: 3.0,
+            height_m: 3.0,
+        }
+    }
+}
+
 /// Banks along a course: outside `half_width_m` of the centreline polyline the ground
 /// rises by `bank_height_m` over `bank_width_m` and stays there (a non-traversable
 /// boundary that follows a curved or looped track, unlike [`BankSpec`]'s map edges).
-#[derive(Debug, Clone, PartialEq)]
+/// Missing fields deserialize to the defaults (no centreline: `validate` refuses it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct CorridorSpec {
     pub centreline_xy_m: Vec<[f32; 2]>,
     pub half_width_m: f32,
     pub bank_width_m: f32,
     pub bank_height_m: f32,
+}
+
+impl Default for CorridorSpec {
+    fn default() -> Self {
+        Self {
+            centreline_xy_m: Vec::new(),
+            half_width_m: 10.0,
+            bank_width_m: 3.0,
+            bank_height_m: 3.0,
+        }
+    }
 }
 
 /// A centreline: at least 2 points, all finite; errors name `name[i]`.

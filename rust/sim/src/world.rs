@@ -157,8 +157,10 @@ impl SimConfig {
     }
 }
 
-/// Where the car starts: position on the ground and heading.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Where the car starts: position on the ground and heading (default: at rest at the
+/// origin, facing +x).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct StartPose {
     pub xy_m: [f32; 2],
     pub yaw_rad: f32,

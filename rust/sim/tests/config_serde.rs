@@ -6,9 +6,9 @@ use proptest::prelude::*;
 use safenav_sim::imu::ImuConfig;
 use safenav_sim::lidar::LidarConfig;
 use safenav_sim::sim::SimulatorConfig;
-use safenav_sim::terrain::ClassProperties;
+use safenav_sim::terrain::{BankSpec, ClassProperties, CorridorSpec, RoughPatchSpec};
 use safenav_sim::vehicle::VehicleParams;
-use safenav_sim::world::{EpisodeLimits, SimConfig};
+use safenav_sim::world::{EpisodeLimits, SimConfig, StartPose};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 use serde_json::{json, Value};
@@ -34,6 +34,28 @@ fn missing_fields_keep_the_defaults_and_defaults_round_trip() {
     assert_eq!(
         from_json::<ClassProperties>(json!({})).unwrap(),
         ClassProperties::ideal()
+    );
+    let rough: RoughPatchSpec = from_json(json!({"count": 3})).unwrap();
+    assert_eq!(
+        rough,
+        RoughPatchSpec {
+            count: 3,
+            ..RoughPatchSpec::default()
+        }
+    );
+    assert_eq!(
+        from_json::<BankSpec>(json!({})).unwrap(),
+        BankSpec::default()
+    );
+    let corridor: CorridorSpec = from_json(json!({"centreline_xy_m": [[0, 0], [1, 0]]})).unwrap();
+    assert_eq!(corridor.centreline_xy_m, vec![[0.0, 0.0], [1.0, 0.0]]);
+    assert_eq!(corridor.half_width_m, CorridorSpec::default().half_width_m);
+    assert_eq!(
+        from_json::<StartPose>(json!({"yaw_rad": 1.5})).unwrap(),
+        StartPose {
+            yaw_rad: 1.5,
+            ..StartPose::default()
+        }
     );
     let config = SimulatorConfig::default();
     let back: SimulatorConfig = from_json(serde_json::to_value(&config).unwrap()).unwrap();
