@@ -23,46 +23,6 @@ use serde::Serialize;
 use crate::conv::f32_shaped;
 use crate::errors::{config_error, shape_error, IntoPyResult};
 
-/// Columns of the `(n, 10)` IMU array.
-pub const IMU_COLUMNS: [&str; 10] = [
-    "time_secs",
-    "specific_force_x_mps2",
-    "specific_force_y_mps2",
-    "specific_force_z_mps2",
-    "angular_velocity_x_radps",
-    "angular_velocity_y_radps",
-    "angular_velocity_z_radps",
-    "angular_accel_x_radps2",
-    "angular_accel_y_radps2",
-    "angular_accel_z_radps2",
-];
-
-/// Columns of the `(n, 22)` ground-truth array.
-pub const TRUTH_COLUMNS: [&str; 22] = [
-    "time_secs",
-    "x_m",
-    "y_m",
-    "z_m",
-    "qx",
-    "qy",
-    "qz",
-    "qw",
-    "roll_rad",
-    "pitch_rad",
-    "yaw_rad",
-    "vx_mps",
-    "vy_mps",
-    "vz_mps",
-    "roll_rate_radps",
-    "pitch_rate_radps",
-    "yaw_rate_radps",
-    "vertical_velocity_mps",
-    "vertical_accel_mps2",
-    "roll_accel_radps2",
-    "pitch_accel_radps2",
-    "wheels_in_contact",
-];
-
 fn array2<'py>(py: Python<'py>, data: Vec<f32>, cols: usize) -> PyResult<Bound<'py, PyAny>> {
     let rows = data.len().checked_div(cols).unwrap_or(0);
     Ok(PyArray1::from_vec(py, data)
@@ -411,29 +371,6 @@ fn pose7(p: &Pose) -> [f32; 7] {
     [t.x, t.y, t.z, q.x, q.y, q.z, q.w]
 }
 
-fn imu_row(s: &ImuSample, out: &mut Vec<f32>) {
-    out.push(s.time_secs);
-    out.extend(s.specific_force_in_body_mps2);
-    out.extend(s.angular_velocity_in_body_radps);
-    out.extend(s.angular_accel_in_body_radps2);
-}
-
-fn truth_row(s: &VehicleState, out: &mut Vec<f32>) {
-    out.push(s.time_secs);
-    out.extend(s.position_m);
-    out.extend(s.orientation_xyzw);
-    out.extend([s.roll_rad, s.pitch_rad, s.yaw_rad]);
-    out.extend(s.linvel_in_body_mps);
-    out.extend(s.angvel_in_body_radps);
-    out.extend([
-        s.vertical_velocity_mps,
-        s.vertical_accel_mps2,
-        s.roll_accel_radps2,
-        s.pitch_accel_radps2,
-        s.wheels_in_contact as f32,
-    ]);
-}
-
 fn termination_name(t: Option<Termination>) -> Option<&'static str> {
     t.map(|t| match t {
         Termination::Rollover => "rollover",
@@ -690,8 +627,8 @@ impl PySimulator {
 
     /// One control period under `action` `(2,)` `[steer_rad, speed_cmd_mps]`.
     ///
-    /// Returns a dict: `state` (6,), `imu` (n, 10) (`IMU_COLUMNS`), `truth` (m, 22)
-    /// (`TRUTH_COLUMNS`), `sweeps` (list of `(points (channels * columns, 4) zero past
+    /// Returns a dict: `state` (6,), `imu` (n, 10) (`ImuSample::COLUMNS`), `truth` (m, 22)
+    /// (`VehicleState::COLUMNS`), `sweeps` (list of `(points (channels * columns, 4) zero past
     /// count, pose (7,), index, count)`),
     /// `termination` (str or None), `applied_action` (2,), `clamped` (bool),
     /// `time_secs`, `travel_m`.
@@ -712,10 +649,11 @@ impl PySimulator {
         let (out, imu, truth, flat_sweeps) = py
             .detach(|| {
                 inner.step(action).map(|mut out| {
-                    let mut imu = Vec::with_capacity(out.imu.len() * IMU_COLUMNS.len());
-                    out.imu.iter().for_each(|s| imu_row(s, &mut imu));
-                    let mut truth = Vec::with_capacity(out.states.len() * TRUTH_COLUMNS.len());
-                    out.states.iter().for_each(|s| truth_row(s, &mut truth));
+                    let mut imu = Vec::with_capacity(out.imu.len() * ImuSample::COLUMNS.len());
+                    out.imu.iter().for_each(|s| s.write_row(&mut imu));
+                    let mut truth =
+                        Vec::with_capacity(out.states.len() * VehicleState::COLUMNS.len());
+                    out.states.iter().for_each(|s| s.write_row(&mut truth));
                     let sweeps: Vec<FlatSweep> = std::mem::take(&mut out.sweeps)
                         .into_iter()
                         .map(|s| flatten_sweep(s, rows))
@@ -729,8 +667,8 @@ impl PySimulator {
             "state",
             PyArray1::from_vec(py, self.inner.world().state().planar().to_vec()),
         )?;
-        d.set_item("imu", array2(py, imu, IMU_COLUMNS.len())?)?;
-        d.set_item("truth", array2(py, truth, TRUTH_COLUMNS.len())?)?;
+        d.set_item("imu", array2(py, imu, ImuSample::COLUMNS.len())?)?;
+        d.set_item("truth", array2(py, truth, VehicleState::COLUMNS.len())?)?;
         let sweeps = PyList::empty(py);
         for s in flat_sweeps {
             sweeps.append(sweep_tuple(py, s)?)?;
@@ -763,10 +701,10 @@ impl PySimulator {
         PyArray1::from_vec(py, self.inner.world().state().planar().to_vec())
     }
 
-    /// Ground truth now, `(22,)` (`TRUTH_COLUMNS`).
+    /// Ground truth now, `(22,)` (`VehicleState::COLUMNS`).
     fn truth<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
-        let mut row = Vec::with_capacity(TRUTH_COLUMNS.len());
-        truth_row(self.inner.world().state(), &mut row);
+        let mut row = Vec::with_capacity(VehicleState::COLUMNS.len());
+        self.inner.world().state().write_row(&mut row);
         PyArray1::from_vec(py, row)
     }
 
@@ -940,8 +878,8 @@ pub fn bump_half_extents_m(bump: &Bound<'_, PyAny>) -> PyResult<(f32, f32)> {
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add("IMU_COLUMNS", IMU_COLUMNS.to_vec())?;
-    m.add("TRUTH_COLUMNS", TRUTH_COLUMNS.to_vec())?;
+    m.add("IMU_COLUMNS", ImuSample::COLUMNS.to_vec())?;
+    m.add("TRUTH_COLUMNS", VehicleState::COLUMNS.to_vec())?;
     m.add("BUMP_SHAPES", BumpShape::NAMES.to_vec())?;
     m.add("SCENARIO_NAMES", scenario::NAMES.to_vec())?;
     m.add_class::<PyTerrain>()?;

@@ -68,6 +68,31 @@ pub struct ImuSample {
     pub angular_accel_in_body_radps2: [f32; 3],
 }
 
+impl ImuSample {
+    /// Names of the numbers [`ImuSample::write_row`] writes, in order (the Python
+    /// binding's `IMU_COLUMNS`).
+    pub const COLUMNS: [&'static str; 10] = [
+        "time_secs",
+        "specific_force_x_mps2",
+        "specific_force_y_mps2",
+        "specific_force_z_mps2",
+        "angular_velocity_x_radps",
+        "angular_velocity_y_radps",
+        "angular_velocity_z_radps",
+        "angular_accel_x_radps2",
+        "angular_accel_y_radps2",
+        "angular_accel_z_radps2",
+    ];
+
+    /// Appends the sample as one row of `COLUMNS.len()` numbers.
+    pub fn write_row(&self, out: &mut Vec<f32>) {
+        out.push(self.time_secs);
+        out.extend(self.specific_force_in_body_mps2);
+        out.extend(self.angular_velocity_in_body_radps);
+        out.extend(self.angular_accel_in_body_radps2);
+    }
+}
+
 /// Adds the configured noise and bias to true samples; a pure function of
 /// `(seed, step)` so episodes replay bit for bit.
 #[derive(Debug, Clone)]
@@ -115,6 +140,23 @@ impl ImuNoise {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_row_has_one_number_per_column_in_order() {
+        let s = ImuSample {
+            time_secs: 1.0,
+            specific_force_in_body_mps2: [2.0, 3.0, 4.0],
+            angular_velocity_in_body_radps: [5.0, 6.0, 7.0],
+            angular_accel_in_body_radps2: [8.0, 9.0, 10.0],
+        };
+        let mut row = Vec::new();
+        s.write_row(&mut row);
+        assert_eq!(row.len(), ImuSample::COLUMNS.len());
+        let at = |name: &str| row[ImuSample::COLUMNS.iter().position(|c| *c == name).unwrap()];
+        assert_eq!(at("specific_force_z_mps2"), 4.0);
+        assert_eq!(at("angular_velocity_x_radps"), 5.0);
+        assert_eq!(at("angular_accel_z_radps2"), 10.0);
+    }
 
     #[test]
     fn ideal_noise_is_identity_and_noise_is_seeded() {

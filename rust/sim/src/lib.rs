@@ -11,8 +11,9 @@
 //! - [`scenario`]: built-in terrains, courses and start poses.
 //! - [`sim`]: the control-rate loop (physics steps, IMU, LiDAR per control period).
 //!
-//! Configs derive serde (`#[serde(default, deny_unknown_fields)]`): missing fields
-//! keep the defaults, unknown ones are errors; each has one `validate`.
+//! Configs and specs derive serde (`#[serde(default, deny_unknown_fields)]`): missing
+//! fields keep the defaults, unknown ones are errors; ranges are checked by `validate`
+//! (a config's own, or for a part of a spec, its spec's).
 //!
 //! Frames: world z-up (ENU), body x forward / y left / z up; SI units throughout.
 

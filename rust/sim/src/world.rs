@@ -201,6 +201,50 @@ pub struct VehicleState {
 }
 
 impl VehicleState {
+    /// Names of the numbers [`VehicleState::write_row`] writes, in order (the Python
+    /// binding's `TRUTH_COLUMNS`).
+    pub const COLUMNS: [&'static str; 22] = [
+        "time_secs",
+        "x_m",
+        "y_m",
+        "z_m",
+        "qx",
+        "qy",
+        "qz",
+        "qw",
+        "roll_rad",
+        "pitch_rad",
+        "yaw_rad",
+        "vx_mps",
+        "vy_mps",
+        "vz_mps",
+        "roll_rate_radps",
+        "pitch_rate_radps",
+        "yaw_rate_radps",
+        "vertical_velocity_mps",
+        "vertical_accel_mps2",
+        "roll_accel_radps2",
+        "pitch_accel_radps2",
+        "wheels_in_contact",
+    ];
+
+    /// Appends the state as one row of `COLUMNS.len()` numbers.
+    pub fn write_row(&self, out: &mut Vec<f32>) {
+        out.push(self.time_secs);
+        out.extend(self.position_m);
+        out.extend(self.orientation_xyzw);
+        out.extend([self.roll_rad, self.pitch_rad, self.yaw_rad]);
+        out.extend(self.linvel_in_body_mps);
+        out.extend(self.angvel_in_body_radps);
+        out.extend([
+            self.vertical_velocity_mps,
+            self.vertical_accel_mps2,
+            self.roll_accel_radps2,
+            self.pitch_accel_radps2,
+            f32::from(self.wheels_in_contact),
+        ]);
+    }
+
     /// The controller's 6-state `[x_m, y_m, yaw_rad, vx_mps, vy_mps, yaw_rate_radps]`.
     pub fn planar(&self) -> [f32; 6] {
         [
@@ -812,6 +856,37 @@ mod tests {
     use crate::terrain::{
         Bump, BumpShape, ClassProperties, EnvironmentFamily, RoughPatchSpec, TerrainSpec,
     };
+
+    #[test]
+    fn a_truth_row_has_one_number_per_column_in_order() {
+        let s = VehicleState {
+            time_secs: 1.0,
+            position_m: [2.0, 3.0, 4.0],
+            orientation_xyzw: [0.0, 0.0, 0.6, 0.8],
+            yaw_rad: 5.0,
+            linvel_in_body_mps: [6.0, 7.0, 8.0],
+            angvel_in_body_radps: [9.0, 10.0, 11.0],
+            pitch_accel_radps2: 12.0,
+            wheels_in_contact: 3,
+            ..VehicleState::default()
+        };
+        let mut row = Vec::new();
+        s.write_row(&mut row);
+        assert_eq!(row.len(), VehicleState::COLUMNS.len());
+        let at = |name: &str| {
+            row[VehicleState::COLUMNS
+                .iter()
+                .position(|c| *c == name)
+                .unwrap()]
+        };
+        assert_eq!(at("z_m"), 4.0);
+        assert_eq!(at("qw"), 0.8);
+        assert_eq!(at("yaw_rad"), 5.0);
+        assert_eq!(at("vz_mps"), 8.0);
+        assert_eq!(at("yaw_rate_radps"), 11.0);
+        assert_eq!(at("pitch_accel_radps2"), 12.0);
+        assert_eq!(at("wheels_in_contact"), 3.0);
+    }
 
     fn flat_terrain(size_x: f32, size_y: f32) -> Arc<Terrain> {
         let spec = TerrainSpec {
