@@ -3,6 +3,7 @@ sensor checks against independent numbers, the recorder, and bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import textwrap
 from pathlib import Path
@@ -479,6 +480,52 @@ def test_bad_inputs_raise_the_right_errors() -> None:
         SimScenario(
             name="empty", terrain=TerrainSpec(), course=Course(centreline_xy_m=((0.0, 0.0),))
         )
+
+
+def test_config_dicts_name_the_key_of_an_unknown_field_or_a_wrong_type() -> None:
+    # The configs cross through their serde derives: every refusal names the key's path.
+    for config, key in [
+        (SimConfig(imu={"accel_noise": 0.0}), r"config\.world\.imu\.accel_noise: unknown field"),
+        (SimConfig(limits={"max_tilt_rad": "steep"}), r"config\.world\.limits\.max_tilt_rad"),
+        (SimConfig(lidar={"position_in_body_m": [0.0, 1.0]}), r"config\.lidar\.position_in_body_m"),
+        (SimConfig(lidar={"channels": "many"}), r"config\.lidar\.channels"),
+    ]:
+        with pytest.raises(safenav.ConfigError, match=key):
+            OffroadEnv("flat", config=config)
+    with pytest.raises(safenav.ConfigError, match=r"lidar\.rate_hz"):
+        _core.Lidar({"rate_hz": "fast"}, seed=0)
+    with pytest.raises(safenav.ConfigError, match=r"vehicle\.mass: unknown field .*mass_kg"):
+        dataclasses.replace(small_flat(), vehicle={"mass": 1500.0})
+    with pytest.raises(safenav.ConfigError, match=r"vehicle\.mass_kg"):
+        dataclasses.replace(small_flat(), vehicle={"mass_kg": "heavy"})
+    with pytest.raises(safenav.ConfigError, match=r"terrain\.rough_patches\.amplitude: unknown"):
+        small_flat(rough_patches={"count": 2, "amplitude": 0.1})
+    with pytest.raises(safenav.ConfigError, match=r"terrain\.bank\.width_m"):
+        small_flat(bank={"width_m": "wide"})
+    terrain = _core.Terrain({"size_xy_m": [20.0, 20.0]}, seed=0)
+    with pytest.raises(safenav.ConfigError, match=r"start\.yaw: unknown field"):
+        _core.Simulator(terrain, course=None, start={"yaw": 1.0}, config={}, seed=0)
+    flat = small_flat()
+    for cls, key in [({"gripp": 1.0}, "gripp"), ({"grip": [1.0]}, "grip")]:
+        with pytest.raises(safenav.ConfigError, match=rf"terrain\.classes\[0\]\.{key}"):
+            dataclasses.replace(flat, terrain=dataclasses.replace(flat.terrain, classes=(cls,)))
+
+
+def test_the_sim_defaults_are_the_cores() -> None:
+    # Read once from the Rust core; these are the values they have always had.
+    assert SimConfig() == SimConfig(
+        physics_rate_hz=200.0, control_period_secs=0.1, lidar_columns=1024, lidar_rate_hz=10.0
+    )
+    lidar = _core.default_sim_config()["lidar"]
+    assert lidar is not None and lidar["channels"] == 128 and lidar["dropout_probability"] == 0.01
+    assert IDEAL_CLASS == {
+        "grip": 1.0,
+        "side_friction_stiffness": 1.0,
+        "micro_roughness_m": 0.0,
+        "micro_wavelength_m": 0.5,
+        "compliance": 0.0,
+        "reflectivity": 0.3,
+    }
 
 
 def test_imu_rate_is_configurable_and_recorded(tmp_path: Path) -> None:

@@ -1,67 +1,27 @@
 //! Bindings of safenav-sim: `Terrain`, `Simulator` and `Lidar`. Specs cross as dicts of
-//! numbers (the Python dataclasses' `to_dict()`), arrays come back as numpy; every
-//! method that simulates or casts rays releases the GIL.
+//! numbers (the Python dataclasses' `to_dict()`; configs through their serde derives),
+//! arrays come back as numpy; every method that simulates or casts rays releases the GIL.
 
 use std::sync::{Arc, OnceLock};
 
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::{PyDict, PyFloat, PyList, PyTuple};
 use safenav_sim::imu::ImuSample;
 use safenav_sim::lidar::{Lidar, LidarConfig, LidarSweep};
 use safenav_sim::math::{Pose, Rotation, Vector};
-use safenav_sim::params::SetByName;
 use safenav_sim::raycast::TerrainRayCaster;
 use safenav_sim::scenario;
 use safenav_sim::sim::{Simulator, SimulatorConfig};
 use safenav_sim::terrain::{
-    BankSpec, Bump, BumpShape, ClassProperties, CorridorSpec, EnvironmentFamily, RoughPatchSpec,
-    Terrain, TerrainSpec,
+    Bump, BumpShape, ClassProperties, EnvironmentFamily, Terrain, TerrainSpec,
 };
 use safenav_sim::world::{Course, StartPose, Termination, VehicleState};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
 
 use crate::conv::f32_shaped;
 use crate::errors::{config_error, shape_error, IntoPyResult};
-
-/// Columns of the `(n, 10)` IMU array.
-pub const IMU_COLUMNS: [&str; 10] = [
-    "time_secs",
-    "specific_force_x_mps2",
-    "specific_force_y_mps2",
-    "specific_force_z_mps2",
-    "angular_velocity_x_radps",
-    "angular_velocity_y_radps",
-    "angular_velocity_z_radps",
-    "angular_accel_x_radps2",
-    "angular_accel_y_radps2",
-    "angular_accel_z_radps2",
-];
-
-/// Columns of the `(n, 22)` ground-truth array.
-pub const TRUTH_COLUMNS: [&str; 22] = [
-    "time_secs",
-    "x_m",
-    "y_m",
-    "z_m",
-    "qx",
-    "qy",
-    "qz",
-    "qw",
-    "roll_rad",
-    "pitch_rad",
-    "yaw_rad",
-    "vx_mps",
-    "vy_mps",
-    "vz_mps",
-    "roll_rate_radps",
-    "pitch_rate_radps",
-    "yaw_rate_radps",
-    "vertical_velocity_mps",
-    "vertical_accel_mps2",
-    "roll_accel_radps2",
-    "pitch_accel_radps2",
-    "wheels_in_contact",
-];
 
 fn array2<'py>(py: Python<'py>, data: Vec<f32>, cols: usize) -> PyResult<Bound<'py, PyAny>> {
     let rows = data.len().checked_div(cols).unwrap_or(0);
@@ -132,14 +92,54 @@ fn key_str(key: &Bound<'_, PyAny>, name: &str) -> PyResult<String> {
         .map_err(|_| config_error(format!("{name}: keys must be str")))
 }
 
-/// Applies a dict of `name -> number(s)` through `SetByName`.
-fn set_from_dict<T: SetByName>(target: &mut T, d: &Bound<'_, PyDict>, name: &str) -> PyResult<()> {
-    for (k, v) in d.iter() {
-        let key = key_str(&k, name)?;
-        let value = numbers(&v, &format!("{name}.{key}"))?;
-        target.set(&key, &value).into_py_result()?;
+/// A config from its dict form through its serde derive: missing fields keep the
+/// defaults; an unknown field, a wrong type or a wrong length is a `ConfigError` that
+/// names the field's path under `what` (`config.world.vehicle.mass_kg`).
+fn from_py<T: DeserializeOwned>(value: &Bound<'_, PyAny>, what: &str) -> PyResult<T> {
+    let mut de = pythonize::Depythonizer::from_object(value);
+    serde_path_to_error::deserialize(&mut de).map_err(|error| {
+        let path = error.path().to_string();
+        let name = match path.as_str() {
+            "." => what.to_owned(),
+            p if p.starts_with('[') => format!("{what}{p}"),
+            p => format!("{what}.{p}"),
+        };
+        let message = error.into_inner().to_string();
+        crate::errors::to_py(safenav_sim::Error::config(&name, message))
+    })
+}
+
+/// A config as Python data through its serde derive: arrays as lists (as TOML and JSON
+/// read them), each float as the f64 of its f32's shortest decimal form (the
+/// simulator's configs hold f32 only), so `0.1f32` reads `0.1` in Python, not
+/// `0.10000000149011612`.
+fn to_py_data<'py, T: Serialize + ?Sized>(
+    py: Python<'py>,
+    value: &T,
+) -> PyResult<Bound<'py, PyAny>> {
+    shortest_floats(&pythonize::pythonize(py, value)?)
+}
+
+fn shortest_floats<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let py = obj.py();
+    if let Ok(f) = obj.cast::<PyFloat>() {
+        return Ok(PyFloat::new(py, clean(f.value() as f32)).into_any());
     }
-    Ok(())
+    if let Ok(d) = obj.cast::<PyDict>() {
+        let out = PyDict::new(py);
+        for (k, v) in d.iter() {
+            out.set_item(k, shortest_floats(&v)?)?;
+        }
+        return Ok(out.into_any());
+    }
+    if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
+        let items = obj
+            .try_iter()?
+            .map(|v| shortest_floats(&v?))
+            .collect::<PyResult<Vec<_>>>()?;
+        return Ok(PyList::new(py, items)?.into_any());
+    }
+    Ok(obj.clone())
 }
 
 fn unknown_key(what: &str, key: &str, known: &[&str]) -> PyErr {
@@ -244,94 +244,9 @@ pub fn parse_terrain_spec(d: &Bound<'_, PyDict>) -> PyResult<TerrainSpec> {
                     .map(|(i, b)| parse_bump(b, &format!("terrain.bumps[{i}]")))
                     .collect::<PyResult<_>>()?;
             }
-            "rough_patches" if v.is_none() => spec.rough_patches = None,
-            "rough_patches" => {
-                let p = dict(&v, &n)?;
-                let mut r = RoughPatchSpec {
-                    count: 0,
-                    amplitude_range_m: [0.02, 0.05],
-                    wavelength_range_m: [0.5, 2.0],
-                    radius_range_m: [2.0, 5.0],
-                };
-                for (k, v) in p.iter() {
-                    let key = key_str(&k, &n)?;
-                    let m = format!("{n}.{key}");
-                    match key.as_str() {
-                        "count" => {
-                            r.count = v.extract().map_err(|_| {
-                                config_error(format!("{m}: expected a non-negative integer"))
-                            })?
-                        }
-                        "amplitude_range_m" => r.amplitude_range_m = pair(&v, &m)?,
-                        "wavelength_range_m" => r.wavelength_range_m = pair(&v, &m)?,
-                        "radius_range_m" => r.radius_range_m = pair(&v, &m)?,
-                        _ => {
-                            return Err(unknown_key(
-                                &n,
-                                &key,
-                                &[
-                                    "count",
-                                    "amplitude_range_m",
-                                    "wavelength_range_m",
-                                    "radius_range_m",
-                                ],
-                            ))
-                        }
-                    }
-                }
-                spec.rough_patches = Some(r);
-            }
-            "bank" if v.is_none() => spec.bank = None,
-            "bank" => {
-                let p = dict(&v, &n)?;
-                let mut b = BankSpec {
-                    width_m: 3.0,
-                    height_m: 3.0,
-                };
-                for (k, v) in p.iter() {
-                    let key = key_str(&k, &n)?;
-                    let m = format!("{n}.{key}");
-                    match key.as_str() {
-                        "width_m" => b.width_m = number(&v, &m)?,
-                        "height_m" => b.height_m = number(&v, &m)?,
-                        _ => return Err(unknown_key(&n, &key, &["width_m", "height_m"])),
-                    }
-                }
-                spec.bank = Some(b);
-            }
-            "corridor" if v.is_none() => spec.corridor = None,
-            "corridor" => {
-                let p = dict(&v, &n)?;
-                let mut c = CorridorSpec {
-                    centreline_xy_m: Vec::new(),
-                    half_width_m: 10.0,
-                    bank_width_m: 3.0,
-                    bank_height_m: 3.0,
-                };
-                for (k, v) in p.iter() {
-                    let key = key_str(&k, &n)?;
-                    let m = format!("{n}.{key}");
-                    match key.as_str() {
-                        "centreline_xy_m" => c.centreline_xy_m = points(&v, &m)?,
-                        "half_width_m" => c.half_width_m = number(&v, &m)?,
-                        "bank_width_m" => c.bank_width_m = number(&v, &m)?,
-                        "bank_height_m" => c.bank_height_m = number(&v, &m)?,
-                        _ => {
-                            return Err(unknown_key(
-                                &n,
-                                &key,
-                                &[
-                                    "centreline_xy_m",
-                                    "half_width_m",
-                                    "bank_width_m",
-                                    "bank_height_m",
-                                ],
-                            ))
-                        }
-                    }
-                }
-                spec.corridor = Some(c);
-            }
+            "rough_patches" => spec.rough_patches = from_py(&v, &n)?,
+            "bank" => spec.bank = from_py(&v, &n)?,
+            "corridor" => spec.corridor = from_py(&v, &n)?,
             "family" => {
                 let name: String = v
                     .extract()
@@ -352,12 +267,11 @@ pub fn parse_terrain_spec(d: &Bound<'_, PyDict>) -> PyResult<TerrainSpec> {
                     .try_iter()
                     .map_err(|_| config_error(format!("{n}: expected a list of dicts")))?
                     .collect::<PyResult<_>>()?;
-                let mut classes = Vec::with_capacity(items.len());
-                for (i, item) in items.iter().enumerate() {
-                    let mut c = ClassProperties::ideal();
-                    set_from_dict(&mut c, &dict(item, &format!("{n}[{i}]"))?, &n)?;
-                    classes.push(c);
-                }
+                let classes = items
+                    .iter()
+                    .enumerate()
+                    .map(|(i, item)| from_py::<ClassProperties>(item, &format!("{n}[{i}]")))
+                    .collect::<PyResult<_>>()?;
                 spec.class_override = Some(classes);
                 classes_given = true;
             }
@@ -420,76 +334,33 @@ fn parse_course(d: &Bound<'_, PyDict>) -> PyResult<Course> {
     Ok(c)
 }
 
-fn parse_start(d: &Bound<'_, PyDict>) -> PyResult<StartPose> {
-    let mut s = StartPose {
-        xy_m: [0.0, 0.0],
-        yaw_rad: 0.0,
-        speed_mps: 0.0,
-    };
-    for (k, v) in d.iter() {
-        let key = key_str(&k, "start")?;
-        let n = format!("start.{key}");
-        match key.as_str() {
-            "xy_m" => s.xy_m = pair(&v, &n)?,
-            "yaw_rad" => s.yaw_rad = number(&v, &n)?,
-            "speed_mps" => s.speed_mps = number(&v, &n)?,
-            _ => {
-                return Err(unknown_key(
-                    "start",
-                    &key,
-                    &["xy_m", "yaw_rad", "speed_mps"],
-                ))
-            }
-        }
-    }
-    Ok(s)
-}
-
 fn parse_lidar(d: &Bound<'_, PyDict>) -> PyResult<LidarConfig> {
-    let mut l = LidarConfig::default();
-    set_from_dict(&mut l, d, "lidar")?;
+    let l: LidarConfig = from_py(d, "lidar")?;
     l.validate().into_py_result()?;
     Ok(l)
 }
 
-/// `SimulatorConfig` from `{physics_rate_hz, imu_rate_hz, solver_iterations, control_period_secs,
-/// vehicle: {...}, imu: {...}, limits: {...}, lidar: {...} | None}`; missing keys keep
-/// the defaults (the LiDAR is on unless `lidar` is None).
+/// `SimulatorConfig` from its serde form, `{control_period_secs, lidar: {...} | None,
+/// world: {physics_rate_hz, imu_rate_hz, solver_iterations, vehicle: {...}, imu: {...},
+/// limits: {...}}}`; missing keys keep the defaults (the LiDAR is on unless `lidar`
+/// is None).
 fn parse_sim_config(d: &Bound<'_, PyDict>) -> PyResult<SimulatorConfig> {
-    let mut c = SimulatorConfig::default();
-    for (k, v) in d.iter() {
-        let key = key_str(&k, "config")?;
-        let n = format!("config.{key}");
-        match key.as_str() {
-            "control_period_secs" => c.control_period_secs = number(&v, &n)?,
-            "physics_rate_hz" | "imu_rate_hz" | "solver_iterations" => {
-                c.world.set(&key, &numbers(&v, &n)?).into_py_result()?
-            }
-            "vehicle" => set_from_dict(&mut c.world.vehicle, &dict(&v, &n)?, "vehicle")?,
-            "imu" => set_from_dict(&mut c.world.imu, &dict(&v, &n)?, "imu")?,
-            "limits" => set_from_dict(&mut c.world.limits, &dict(&v, &n)?, "limits")?,
-            "lidar" if v.is_none() => c.lidar = None,
-            "lidar" => c.lidar = Some(parse_lidar(&dict(&v, &n)?)?),
-            _ => {
-                return Err(unknown_key(
-                    "config",
-                    &key,
-                    &[
-                        "control_period_secs",
-                        "physics_rate_hz",
-                        "imu_rate_hz",
-                        "solver_iterations",
-                        "vehicle",
-                        "imu",
-                        "limits",
-                        "lidar",
-                    ],
-                ))
-            }
-        }
-    }
+    let c: SimulatorConfig = from_py(d, "config")?;
     c.validate().into_py_result()?;
     Ok(c)
+}
+
+/// `SimulatorConfig::default()` in the form `Simulator(config=...)` takes: the one
+/// definition of the simulator's defaults, which `safenav.sim.SimConfig` reads.
+#[pyfunction]
+pub fn default_sim_config(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
+    to_py_data(py, &SimulatorConfig::default())
+}
+
+/// `ClassProperties::ideal()` as a dict: the flat plane's rigid, grippy, smooth class.
+#[pyfunction]
+pub fn ideal_class(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
+    to_py_data(py, &ClassProperties::ideal())
 }
 
 // ---- conversions back -------------------------------------------------------------
@@ -498,29 +369,6 @@ fn pose7(p: &Pose) -> [f32; 7] {
     let t = p.translation;
     let q = p.rotation;
     [t.x, t.y, t.z, q.x, q.y, q.z, q.w]
-}
-
-fn imu_row(s: &ImuSample, out: &mut Vec<f32>) {
-    out.push(s.time_secs);
-    out.extend(s.specific_force_in_body_mps2);
-    out.extend(s.angular_velocity_in_body_radps);
-    out.extend(s.angular_accel_in_body_radps2);
-}
-
-fn truth_row(s: &VehicleState, out: &mut Vec<f32>) {
-    out.push(s.time_secs);
-    out.extend(s.position_m);
-    out.extend(s.orientation_xyzw);
-    out.extend([s.roll_rad, s.pitch_rad, s.yaw_rad]);
-    out.extend(s.linvel_in_body_mps);
-    out.extend(s.angvel_in_body_radps);
-    out.extend([
-        s.vertical_velocity_mps,
-        s.vertical_accel_mps2,
-        s.roll_accel_radps2,
-        s.pitch_accel_radps2,
-        s.wheels_in_contact as f32,
-    ]);
 }
 
 fn termination_name(t: Option<Termination>) -> Option<&'static str> {
@@ -586,21 +434,6 @@ fn points_list(points: &[[f32; 2]]) -> Vec<[f64; 2]> {
     points.iter().map(|p| clean2(*p)).collect()
 }
 
-fn classes_list<'py>(py: Python<'py>, classes: &[ClassProperties]) -> PyResult<Bound<'py, PyList>> {
-    let list = PyList::empty(py);
-    for c in classes {
-        let d = PyDict::new(py);
-        d.set_item("grip", clean(c.grip))?;
-        d.set_item("side_friction_stiffness", clean(c.side_friction_stiffness))?;
-        d.set_item("micro_roughness_m", clean(c.micro_roughness_m))?;
-        d.set_item("micro_wavelength_m", clean(c.micro_wavelength_m))?;
-        d.set_item("compliance", clean(c.compliance))?;
-        d.set_item("reflectivity", clean(c.reflectivity))?;
-        list.append(d)?;
-    }
-    Ok(list)
-}
-
 /// A `TerrainSpec` as `parse_terrain_spec` reads it, without its corridor (a
 /// scenario's corridor is its course's banks).
 fn terrain_spec_dict<'py>(py: Python<'py>, spec: &TerrainSpec) -> PyResult<Bound<'py, PyDict>> {
@@ -627,32 +460,11 @@ fn terrain_spec_dict<'py>(py: Python<'py>, spec: &TerrainSpec) -> PyResult<Bound
         bumps.append(bd)?;
     }
     d.set_item("bumps", bumps)?;
-    match &spec.rough_patches {
-        None => d.set_item("rough_patches", py.None())?,
-        Some(r) => {
-            let rd = PyDict::new(py);
-            rd.set_item("count", r.count)?;
-            rd.set_item("amplitude_range_m", clean2(r.amplitude_range_m))?;
-            rd.set_item("wavelength_range_m", clean2(r.wavelength_range_m))?;
-            rd.set_item("radius_range_m", clean2(r.radius_range_m))?;
-            d.set_item("rough_patches", rd)?;
-        }
-    }
-    match &spec.bank {
-        None => d.set_item("bank", py.None())?,
-        Some(b) => {
-            let bd = PyDict::new(py);
-            bd.set_item("width_m", clean(b.width_m))?;
-            bd.set_item("height_m", clean(b.height_m))?;
-            d.set_item("bank", bd)?;
-        }
-    }
+    d.set_item("rough_patches", to_py_data(py, &spec.rough_patches)?)?;
+    d.set_item("bank", to_py_data(py, &spec.bank)?)?;
     d.set_item("family", spec.family.name())?;
     d.set_item("num_classes", spec.num_classes)?;
-    match &spec.class_override {
-        None => d.set_item("classes", py.None())?,
-        Some(c) => d.set_item("classes", classes_list(py, c)?)?,
-    }
+    d.set_item("classes", to_py_data(py, &spec.class_override)?)?;
     d.set_item("class_region_size_m", clean(spec.class_region_size_m))?;
     Ok(d)
 }
@@ -684,11 +496,7 @@ pub fn builtin_scenario<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py,
     c.set_item("bank_width_m", banks.map(|b| clean(b.0)))?;
     c.set_item("bank_height_m", clean(banks.map_or(3.0, |b| b.1)))?;
     d.set_item("course", c)?;
-    let st = PyDict::new(py);
-    st.set_item("xy_m", clean2(s.start.xy_m))?;
-    st.set_item("yaw_rad", clean(s.start.yaw_rad))?;
-    st.set_item("speed_mps", clean(s.start.speed_mps))?;
-    d.set_item("start", st)?;
+    d.set_item("start", to_py_data(py, &s.start)?)?;
     d.set_item("vehicle", PyDict::new(py))?;
     Ok(d)
 }
@@ -754,8 +562,8 @@ impl PyTerrain {
     }
 
     /// The hidden class properties, one dict per class.
-    fn classes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
-        classes_list(py, self.terrain.classes())
+    fn classes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_py_data(py, self.terrain.classes())
     }
 
     /// Bilinear heights at world points `(N, 2)` -> `(N,)`.
@@ -802,7 +610,7 @@ impl PySimulator {
         seed: u64,
     ) -> PyResult<Self> {
         let course = course.map(parse_course).transpose()?;
-        let start = parse_start(start)?;
+        let start: StartPose = from_py(start, "start")?;
         let config = parse_sim_config(config)?;
         let terrain = terrain.get().terrain.clone();
         let inner = py
@@ -819,8 +627,8 @@ impl PySimulator {
 
     /// One control period under `action` `(2,)` `[steer_rad, speed_cmd_mps]`.
     ///
-    /// Returns a dict: `state` (6,), `imu` (n, 10) (`IMU_COLUMNS`), `truth` (m, 22)
-    /// (`TRUTH_COLUMNS`), `sweeps` (list of `(points (channels * columns, 4) zero past
+    /// Returns a dict: `state` (6,), `imu` (n, 10) (`ImuSample::COLUMNS`), `truth` (m, 22)
+    /// (`VehicleState::COLUMNS`), `sweeps` (list of `(points (channels * columns, 4) zero past
     /// count, pose (7,), index, count)`),
     /// `termination` (str or None), `applied_action` (2,), `clamped` (bool),
     /// `time_secs`, `travel_m`.
@@ -841,10 +649,11 @@ impl PySimulator {
         let (out, imu, truth, flat_sweeps) = py
             .detach(|| {
                 inner.step(action).map(|mut out| {
-                    let mut imu = Vec::with_capacity(out.imu.len() * IMU_COLUMNS.len());
-                    out.imu.iter().for_each(|s| imu_row(s, &mut imu));
-                    let mut truth = Vec::with_capacity(out.states.len() * TRUTH_COLUMNS.len());
-                    out.states.iter().for_each(|s| truth_row(s, &mut truth));
+                    let mut imu = Vec::with_capacity(out.imu.len() * ImuSample::COLUMNS.len());
+                    out.imu.iter().for_each(|s| s.write_row(&mut imu));
+                    let mut truth =
+                        Vec::with_capacity(out.states.len() * VehicleState::COLUMNS.len());
+                    out.states.iter().for_each(|s| s.write_row(&mut truth));
                     let sweeps: Vec<FlatSweep> = std::mem::take(&mut out.sweeps)
                         .into_iter()
                         .map(|s| flatten_sweep(s, rows))
@@ -858,8 +667,8 @@ impl PySimulator {
             "state",
             PyArray1::from_vec(py, self.inner.world().state().planar().to_vec()),
         )?;
-        d.set_item("imu", array2(py, imu, IMU_COLUMNS.len())?)?;
-        d.set_item("truth", array2(py, truth, TRUTH_COLUMNS.len())?)?;
+        d.set_item("imu", array2(py, imu, ImuSample::COLUMNS.len())?)?;
+        d.set_item("truth", array2(py, truth, VehicleState::COLUMNS.len())?)?;
         let sweeps = PyList::empty(py);
         for s in flat_sweeps {
             sweeps.append(sweep_tuple(py, s)?)?;
@@ -892,10 +701,10 @@ impl PySimulator {
         PyArray1::from_vec(py, self.inner.world().state().planar().to_vec())
     }
 
-    /// Ground truth now, `(22,)` (`TRUTH_COLUMNS`).
+    /// Ground truth now, `(22,)` (`VehicleState::COLUMNS`).
     fn truth<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
-        let mut row = Vec::with_capacity(TRUTH_COLUMNS.len());
-        truth_row(self.inner.world().state(), &mut row);
+        let mut row = Vec::with_capacity(VehicleState::COLUMNS.len());
+        self.inner.world().state().write_row(&mut row);
         PyArray1::from_vec(py, row)
     }
 
@@ -1051,8 +860,7 @@ pub fn validate_sim_spec(
     course: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<()> {
     parse_terrain_spec(terrain)?.validate().into_py_result()?;
-    let mut v = safenav_sim::vehicle::VehicleParams::default();
-    set_from_dict(&mut v, vehicle, "vehicle")?;
+    let v: safenav_sim::vehicle::VehicleParams = from_py(vehicle, "vehicle")?;
     v.validate().into_py_result()?;
     if let Some(c) = course {
         parse_course(c)?;
@@ -1070,8 +878,8 @@ pub fn bump_half_extents_m(bump: &Bound<'_, PyAny>) -> PyResult<(f32, f32)> {
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add("IMU_COLUMNS", IMU_COLUMNS.to_vec())?;
-    m.add("TRUTH_COLUMNS", TRUTH_COLUMNS.to_vec())?;
+    m.add("IMU_COLUMNS", ImuSample::COLUMNS.to_vec())?;
+    m.add("TRUTH_COLUMNS", VehicleState::COLUMNS.to_vec())?;
     m.add("BUMP_SHAPES", BumpShape::NAMES.to_vec())?;
     m.add("SCENARIO_NAMES", scenario::NAMES.to_vec())?;
     m.add_class::<PyTerrain>()?;
@@ -1080,5 +888,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(validate_sim_spec, m)?)?;
     m.add_function(wrap_pyfunction!(builtin_scenario, m)?)?;
     m.add_function(wrap_pyfunction!(bump_half_extents_m, m)?)?;
+    m.add_function(wrap_pyfunction!(default_sim_config, m)?)?;
+    m.add_function(wrap_pyfunction!(ideal_class, m)?)?;
     Ok(())
 }

@@ -10,7 +10,10 @@
 //! - [`lidar`]: an Ouster OS1-128-like ray-cast LiDAR, parallel over columns.
 //! - [`scenario`]: built-in terrains, courses and start poses.
 //! - [`sim`]: the control-rate loop (physics steps, IMU, LiDAR per control period).
-//! - [`params`]: configuration fields set by name (scenario files, bindings).
+//!
+//! Configs and specs derive serde (`#[serde(default, deny_unknown_fields)]`): missing
+//! fields keep the defaults, unknown ones are errors; ranges are checked by `validate`
+//! (a config's own, or for a part of a spec, its spec's).
 //!
 //! Frames: world z-up (ENU), body x forward / y left / z up; SI units throughout.
 
@@ -18,7 +21,6 @@ pub mod collider;
 pub mod error;
 pub mod imu;
 pub mod lidar;
-pub mod params;
 pub mod raycast;
 pub mod rng;
 pub mod scenario;

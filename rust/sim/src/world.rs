@@ -10,6 +10,7 @@ use std::sync::Arc;
 use rapier3d::control::{DynamicRayCastVehicleController, WheelTuning};
 use rapier3d::glamx::EulerRot;
 use rapier3d::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::collider::TerrainShape;
 use crate::error::{ensure_finite, ensure_non_negative, ensure_positive, Error, Result};
@@ -46,8 +47,9 @@ impl Course {
     }
 }
 
-/// Thresholds of the episode events.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Thresholds of the episode events. Missing fields deserialize to the defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct EpisodeLimits {
     /// Rollover when |roll| or |pitch| exceeds this.
     pub max_tilt_rad: f32,
@@ -55,6 +57,14 @@ pub struct EpisodeLimits {
     /// the command asks for more than twice that.
     pub stuck_speed_mps: f32,
     pub stuck_time_secs: f32,
+}
+
+impl EpisodeLimits {
+    pub fn validate(&self) -> Result<()> {
+        ensure_positive("limits.max_tilt_rad", self.max_tilt_rad)?;
+        ensure_non_negative("limits.stuck_speed_mps", self.stuck_speed_mps)?;
+        ensure_positive("limits.stuck_time_secs", self.stuck_time_secs)
+    }
 }
 
 impl Default for EpisodeLimits {
@@ -67,7 +77,10 @@ impl Default for EpisodeLimits {
     }
 }
 
-#[derive(Debug, Clone, PartialEq)]
+/// The physics world's rates and its car, IMU and episode limits. Missing fields
+/// deserialize to the defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     /// Physics rate; at least 100 Hz.
     pub physics_rate_hz: f32,
@@ -112,9 +125,7 @@ impl SimConfig {
         }
         self.vehicle.validate()?;
         self.imu.validate()?;
-        ensure_positive("limits.max_tilt_rad", self.limits.max_tilt_rad)?;
-        ensure_non_negative("limits.stuck_speed_mps", self.limits.stuck_speed_mps)?;
-        ensure_positive("limits.stuck_time_secs", self.limits.stuck_time_secs)
+        self.limits.validate()
     }
 
     pub fn dt_secs(&self) -> f32 {
@@ -146,8 +157,10 @@ impl SimConfig {
     }
 }
 
-/// Where the car starts: position on the ground and heading.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Where the car starts: position on the ground and heading (default: at rest at the
+/// origin, facing +x).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct StartPose {
     pub xy_m: [f32; 2],
     pub yaw_rad: f32,
@@ -188,6 +201,50 @@ pub struct VehicleState {
 }
 
 impl VehicleState {
+    /// Names of the numbers [`VehicleState::write_row`] writes, in order (the Python
+    /// binding's `TRUTH_COLUMNS`).
+    pub const COLUMNS: [&'static str; 22] = [
+        "time_secs",
+        "x_m",
+        "y_m",
+        "z_m",
+        "qx",
+        "qy",
+        "qz",
+        "qw",
+        "roll_rad",
+        "pitch_rad",
+        "yaw_rad",
+        "vx_mps",
+        "vy_mps",
+        "vz_mps",
+        "roll_rate_radps",
+        "pitch_rate_radps",
+        "yaw_rate_radps",
+        "vertical_velocity_mps",
+        "vertical_accel_mps2",
+        "roll_accel_radps2",
+        "pitch_accel_radps2",
+        "wheels_in_contact",
+    ];
+
+    /// Appends the state as one row of `COLUMNS.len()` numbers.
+    pub fn write_row(&self, out: &mut Vec<f32>) {
+        out.push(self.time_secs);
+        out.extend(self.position_m);
+        out.extend(self.orientation_xyzw);
+        out.extend([self.roll_rad, self.pitch_rad, self.yaw_rad]);
+        out.extend(self.linvel_in_body_mps);
+        out.extend(self.angvel_in_body_radps);
+        out.extend([
+            self.vertical_velocity_mps,
+            self.vertical_accel_mps2,
+            self.roll_accel_radps2,
+            self.pitch_accel_radps2,
+            f32::from(self.wheels_in_contact),
+        ]);
+    }
+
     /// The controller's 6-state `[x_m, y_m, yaw_rad, vx_mps, vy_mps, yaw_rate_radps]`.
     pub fn planar(&self) -> [f32; 6] {
         [
@@ -799,6 +856,37 @@ mod tests {
     use crate::terrain::{
         Bump, BumpShape, ClassProperties, EnvironmentFamily, RoughPatchSpec, TerrainSpec,
     };
+
+    #[test]
+    fn a_truth_row_has_one_number_per_column_in_order() {
+        let s = VehicleState {
+            time_secs: 1.0,
+            position_m: [2.0, 3.0, 4.0],
+            orientation_xyzw: [0.0, 0.0, 0.6, 0.8],
+            yaw_rad: 5.0,
+            linvel_in_body_mps: [6.0, 7.0, 8.0],
+            angvel_in_body_radps: [9.0, 10.0, 11.0],
+            pitch_accel_radps2: 12.0,
+            wheels_in_contact: 3,
+            ..VehicleState::default()
+        };
+        let mut row = Vec::new();
+        s.write_row(&mut row);
+        assert_eq!(row.len(), VehicleState::COLUMNS.len());
+        let at = |name: &str| {
+            row[VehicleState::COLUMNS
+                .iter()
+                .position(|c| *c == name)
+                .unwrap()]
+        };
+        assert_eq!(at("z_m"), 4.0);
+        assert_eq!(at("qw"), 0.8);
+        assert_eq!(at("yaw_rad"), 5.0);
+        assert_eq!(at("vz_mps"), 8.0);
+        assert_eq!(at("yaw_rate_radps"), 11.0);
+        assert_eq!(at("pitch_accel_radps2"), 12.0);
+        assert_eq!(at("wheels_in_contact"), 3.0);
+    }
 
     fn flat_terrain(size_x: f32, size_y: f32) -> Arc<Terrain> {
         let spec = TerrainSpec {
