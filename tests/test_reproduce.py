@@ -202,6 +202,23 @@ def _table2_bytes(logs: list[Any], out: Path) -> bytes:
 
 
 @pytest.mark.slow
+def _start_local_ray(ray_bin: Path, attempts: int = 3) -> int:
+    """Starts a Ray head on 127.0.0.1 and returns its port. On a loaded machine `ray
+    start` can give up waiting for its own processes (exit 1): it is stopped and
+    tried again on a fresh port, and the last failure's output is reported."""
+    output = ""
+    for _ in range(attempts):
+        port = _free_port()
+        start = [str(ray_bin), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}"]
+        start += ["--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"]
+        done = subprocess.run(start, capture_output=True, text=True, timeout=180, check=False)
+        if done.returncode == 0:
+            return port
+        output = done.stdout[-2000:] + done.stderr[-2000:]
+        subprocess.run([str(ray_bin), "stop", "--force"], capture_output=True, timeout=120)
+    pytest.fail(f"ray start failed {attempts} times; the last said:\n{output}")
+
+
 def test_every_executor_gives_the_same_csv_bytes(short_course: Path, tmp_path: Path) -> None:
     """The same seeds in this process, in two local processes and as Ray tasks on a
     Ray instance started here on 127.0.0.1: byte-identical CSVs."""
@@ -210,11 +227,8 @@ def test_every_executor_gives_the_same_csv_bytes(short_course: Path, tmp_path: P
     kwargs: dict[str, Any] = {"methods": ["slope", "ours"], "runs": 2}
     here = drive_runs(settings, executor=LocalExecutor(1), **kwargs)
     local = drive_runs(settings, executor=LocalExecutor(2), **kwargs)
-    port = _free_port()
     ray_bin = Path(sys.executable).with_name("ray")
-    start = [str(ray_bin), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}"]
-    start += ["--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"]
-    subprocess.run(start, check=True, capture_output=True, timeout=180)
+    port = _start_local_ray(ray_bin)
     try:
         executor = RayExecutor(f"127.0.0.1:{port}")
         try:
