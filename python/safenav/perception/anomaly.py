@@ -18,9 +18,9 @@ Algorithm 1), which stops the flexible model from overfitting the positives. The
 
 **Calibration (the `track` layer).** Uncalibrated, `track = 1 - s`. On the shipped
 model that put `track` near 0.5 on much ordinary ground: half of the driven cells of
-the validation drives score above 0.9998, but 5 % score below 0.68 and 1 % below
-0.03 (`results/pretrain/manifest.json`), so a controller
-weighing `track` steered around terrain like what it had driven, towards banks.
+the validation drives score above 0.9998, but 5 % score below 0.68 and 1 % below 0.03
+(`results/pretrain/manifest.json`), so a controller weighing `track` steered around
+terrain like what it had driven, towards banks.
 `calibrate` keeps the sorted scores of driven cells held apart from the fit (the
 validation drives) and turns a cell's score into a conformal p-value, `p` = the share
 of those cells that score at most `s`; `track = clip(1 - p / alpha, 0, 1)`. A cell as
