@@ -630,7 +630,8 @@ impl BumpShape {
             }
             BumpShape::GaussianMound { height_m, sigma_m } => {
                 let r2 = u * u + v * v;
-                if r2 > 16.0 * sigma_m * sigma_m {
+                // `>=`: a sigma whose square underflows to 0 is flat, not 0 / 0.
+                if r2 >= 16.0 * sigma_m * sigma_m {
                     0.0
                 } else {
                     height_m * (-r2 / (2.0 * sigma_m * sigma_m)).exp()
@@ -661,11 +662,12 @@ impl BumpShape {
                 }
             }
             BumpShape::Rock { height_m, radius_m } => {
-                let q = 1.0 - (u * u + v * v) / (radius_m * radius_m);
-                if q <= 0.0 {
+                let (r2, rr) = (u * u + v * v, radius_m * radius_m);
+                // As above: an underflowing radius is flat, not 0 / 0.
+                if r2 >= rr {
                     0.0
                 } else {
-                    height_m * q.sqrt()
+                    height_m * (1.0 - r2 / rr).sqrt()
                 }
             }
             BumpShape::Washboard {
@@ -2106,6 +2108,24 @@ mod props {
         }
     }
 
+    #[test]
+    fn tiny_mounds_and_rocks_are_flat_not_nan() {
+        for shape in [
+            BumpShape::GaussianMound {
+                height_m: 0.2,
+                sigma_m: 1.0e-30,
+            },
+            BumpShape::Rock {
+                height_m: 0.2,
+                radius_m: 1.0e-30,
+            },
+        ] {
+            for (u, v) in [(0.0, 0.0), (1.0e-31, 0.0), (0.5, 0.5)] {
+                assert_eq!(shape.height_local(u, v), 0.0, "{shape:?} at {u} {v}");
+            }
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(256))]
 
@@ -2148,12 +2168,13 @@ mod props {
             let [hx, hy] = built.half_extents_m();
             prop_assert!(hx >= 0.0 && hy >= 0.0 && !hx.is_nan() && !hy.is_nan());
             let sane = named.iter().all(|(k, v)| *k == "num_steps" || *v == 0.0 || (1.0e-3..=1.0e3).contains(v));
-            if sane {
-                for (u, v) in points {
-                    for (u, v) in [(u, v), (u * 1.0e-3, v * 1.0e-2), (0.0, 0.0)] {
-                        let h = built.height_local(u, v);
-                        prop_assert!(h.is_finite(), "{:?} at ({}, {}): {}", built, u, v, h);
-                    }
+            for (u, v) in points {
+                for (u, v) in [(u, v), (u * 1.0e-3, v * 1.0e-2), (0.0, 0.0)] {
+                    let h = built.height_local(u, v);
+                    // Never NaN, whatever the valid sizes (a square that underflows
+                    // to 0 once gave 0 / 0 at the centre); finite at sane sizes.
+                    prop_assert!(!h.is_nan(), "{:?} at ({}, {}): {}", built, u, v, h);
+                    prop_assert!(!sane || h.is_finite(), "{:?} at ({}, {}): {}", built, u, v, h);
                 }
             }
         }
