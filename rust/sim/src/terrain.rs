@@ -680,15 +680,28 @@ impl BumpShape {
                 if !(0.0..=length_m).contains(&s) {
                     0.0
                 } else {
-                    amplitude_m * 0.5 * (1.0 - (2.0 * PI * s / wavelength_m).cos()) * side(width_m)
+                    let phase = 2.0 * PI * s / wavelength_m;
+                    // Beyond f32's range (a washboard kilometres long in wavelengths of
+                    // millimetres) the phase is taken within one wavelength instead.
+                    let phase = if phase.is_finite() {
+                        phase
+                    } else {
+                        2.0 * PI * ((s % wavelength_m) / wavelength_m)
+                    };
+                    amplitude_m * 0.5 * (1.0 - phase.cos()) * side(width_m)
                 }
             }
             BumpShape::Log { radius_m, length_m } => {
                 let q = radius_m * radius_m - u * u;
-                if q <= 0.0 {
+                if u.abs() >= radius_m || q <= 0.0 {
                     0.0
-                } else {
+                } else if q.is_finite() {
                     q.sqrt() * side(length_m)
+                } else {
+                    // A radius whose square overflows: r sqrt(1 - (u/r)^2) stays
+                    // finite (inf x 0 past the log's ends was NaN).
+                    let t = u / radius_m;
+                    radius_m * (1.0 - t * t).sqrt() * side(length_m)
                 }
             }
             BumpShape::Kerb {
