@@ -300,29 +300,44 @@ def _train(args: argparse.Namespace) -> int:
 # --- evaluate -------------------------------------------------------------------------
 
 
-def _evaluate(args: argparse.Namespace) -> int:
-    import numpy as np
-    from tqdm.auto import tqdm
-
+def _checkpoint_with_extra(checkpoint: str) -> tuple[Any, dict[str, Any], Path]:
+    """The predictor of `checkpoint`, the `extra` its training stored and the path."""
     from safenav.io import decoded_field, load_safetensors
-    from safenav.perception.dataset import load_cost_dataset
-    from safenav.perception.evaluation import evaluate_predictor, plot_sample, write_report
     from safenav.perception.predictor import FORMAT_VERSION, KIND, CostmapPredictor
 
-    _torch_threads(args)
-    start = time.perf_counter()
-    predictor = CostmapPredictor.from_checkpoint(args.checkpoint)
-    _, metadata, where = load_safetensors(args.checkpoint, kind=KIND, format_version=FORMAT_VERSION)
-    extra = decoded_field(metadata, "extra", path=where) or {}
-    settings = extra.get("split")
-    if not isinstance(settings, dict):
-        raise ConfigError(f"--checkpoint: {where} stores no split; train it with `costmap train`")
-    data = Path(args.data) if args.data is not None else Path(str(extra.get("dataset", "")))
-    samples, config = load_cost_dataset(data)
+    predictor = CostmapPredictor.from_checkpoint(checkpoint)
+    _, metadata, where = load_safetensors(checkpoint, kind=KIND, format_version=FORMAT_VERSION)
+    return predictor, dict(decoded_field(metadata, "extra", path=where) or {}), where
+
+
+def _dataset_of(predictor: Any, extra: dict[str, Any], data: str | None) -> tuple[Path, Any, Any]:
+    """`(path, samples, grid)` of `data`, default the dataset the checkpoint was trained
+    on; its grid must be the checkpoint's."""
+    from safenav.perception.dataset import load_cost_dataset
+
+    path = Path(data) if data is not None else Path(str(extra.get("dataset", "")))
+    samples, config = load_cost_dataset(path)
     if config != predictor.pillar_config:
         raise ConfigError(
             f"--data: the dataset grid {config} is not the checkpoint's {predictor.pillar_config}"
         )
+    return path, samples, config
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
+    from tqdm.auto import tqdm
+
+    from safenav.perception.dataset import load_cost_dataset
+    from safenav.perception.evaluation import evaluate_predictor, plot_sample, write_report
+
+    _torch_threads(args)
+    start = time.perf_counter()
+    predictor, extra, where = _checkpoint_with_extra(args.checkpoint)
+    settings = extra.get("split")
+    if not isinstance(settings, dict):
+        raise ConfigError(f"--checkpoint: {where} stores no split; train it with `costmap train`")
+    data, samples, config = _dataset_of(predictor, extra, args.data)
     if extra.get("dataset_sha256") not in (None, _sha256(data)):
         print(
             f"safenav: warning: {data} is not the dataset the checkpoint was trained on; "
@@ -403,19 +418,14 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _calibrate_anomaly(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from safenav.io import decoded_field, load_safetensors
-    from safenav.perception.dataset import load_cost_dataset
-    from safenav.perception.predictor import FORMAT_VERSION, KIND, CostmapPredictor
     from safenav.perception.training import driven_and_other_cells
 
     if not 0.0 < args.false_alarm_rate < 1.0:
         raise ConfigError(f"--false-alarm-rate: must be in (0, 1), got {args.false_alarm_rate}")
     start = time.perf_counter()
-    predictor = CostmapPredictor.from_checkpoint(args.checkpoint)
+    predictor, extra, where = _checkpoint_with_extra(args.checkpoint)
     if predictor.anomaly is None:
         raise ConfigError(f"--checkpoint: {args.checkpoint} holds no anomaly model")
-    _, metadata, where = load_safetensors(args.checkpoint, kind=KIND, format_version=FORMAT_VERSION)
-    extra = dict(decoded_field(metadata, "extra", path=where) or {})
     settings = extra.get("split")
     given = {
         "validation_fraction": args.validation_fraction,
@@ -433,12 +443,7 @@ def _calibrate_anomaly(args: argparse.Namespace) -> int:
             f"--checkpoint: {where} stores no split; give --validation-fraction, "
             "--held-out-fraction and --gap-secs (the split it was trained with)"
         )
-    data = Path(args.data) if args.data is not None else Path(str(extra.get("dataset", "")))
-    samples, config = load_cost_dataset(data)
-    if config != predictor.pillar_config:
-        raise ConfigError(
-            f"--data: the dataset grid {config} is not the checkpoint's {predictor.pillar_config}"
-        )
+    data, samples, config = _dataset_of(predictor, extra, args.data)
     validation = [samples[i] for i in _split(samples, settings).validation]
     anomaly = predictor.anomaly
     driven, other = driven_and_other_cells(
