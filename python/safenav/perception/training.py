@@ -321,7 +321,10 @@ def train_anomaly(
         )
     model = AnomalyModel.fit(pos, unl, config=config)
     held_apart, _ = driven_and_other_cells(
-        calibration, pillar_config=pillar_config, window_cells=config.window_cells
+        calibration,
+        pillar_config=pillar_config,
+        window_cells=config.window_cells,
+        unlabeled_per_sample=0,  # only the driven cells calibrate
     )
     model.calibrate(held_apart if len(held_apart) else pos, false_alarm_rate=false_alarm_rate)
     return model
