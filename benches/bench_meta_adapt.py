@@ -86,7 +86,7 @@ def main() -> None:
     def apply_and_rebuild() -> None:
         # After a swap the next predict finds its inference copy current (head refreshed).
         adapter.apply(adapter.meta_parameters)
-        predictor._inference_network()
+        predictor.inference_network()
 
     rebuild_ms = timed(apply_and_rebuild, args.repeats)
     features_ms = timed(lambda: sweep_features(predictor, points), max(5, args.repeats // 5))

@@ -14,7 +14,6 @@ import torch
 from safenav.dynamics import KinematicBicycle
 from safenav.errors import ConfigError
 from safenav.navigation import Navigator, NavigatorConfig
-from safenav.perception.dataset import wheels_about_centre_of_mass
 from safenav.perception.labels import LabelGrid, label_cells
 from safenav.perception.meta import (
     ADAPTED_PARAMETERS,
@@ -27,6 +26,7 @@ from safenav.perception.online import AdaptiveCostmapPredictor, OnlineAdaptation
 from safenav.perception.pillars import PillarConfig
 from safenav.perception.predictor import CostmapPredictor
 from safenav.sim.env import IMU_COLUMNS
+from safenav.vehicle import wheels_about_centre_of_mass
 
 GRID = PillarConfig(x_range_m=(-2.0, 14.0), y_range_m=(-4.0, 4.0))
 SPEED = 4.0  # m/s along +x, from x = 0 at t = 0

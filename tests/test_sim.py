@@ -15,6 +15,7 @@ from gymnasium.utils.env_checker import check_env
 
 import safenav
 from safenav import _core
+from safenav.dynamics.data import Episode
 from safenav.sim import (
     ENV_ID,
     IMU_COLUMNS,
@@ -363,9 +364,13 @@ def test_recorder_round_trip_is_exact(tmp_path: Path) -> None:
     assert loaded.scenario() == env.scenario
     assert loaded.imu_of_step(2).shape == (20, len(IMU_COLUMNS))
     np.testing.assert_array_equal(loaded.sweep(3), episode.sweep(3))
-    dyn = loaded.to_dynamics_episode()
+    dyn = Episode.from_recording(loaded)
     assert dyn.states.shape == (6, 6) and dyn.actions.shape == (5, 2)
     assert dyn.dt_secs == pytest.approx(0.1)
+    np.testing.assert_array_equal(dyn.states, loaded.states.astype(np.float64))
+    with pytest.warns(DeprecationWarning, match="Episode.from_recording"):
+        old = loaded.to_dynamics_episode()
+    np.testing.assert_array_equal(old.states, dyn.states)
     assert not list(tmp_path.glob(".*.tmp"))
 
 

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 from safenav import _core
+from safenav.vehicle import WHEEL_FOOTPRINT_M as WHEEL_FOOTPRINT_M  # its home; kept here too
 
 Mode = Literal["deploy", "explore"]
 
@@ -49,14 +50,6 @@ class CostWeights:
     progress: float = _WEIGHTS["progress"]
     terminal: float = _WEIGHTS["terminal"]
 
-
-WHEEL_FOOTPRINT_M: tuple[tuple[float, float], ...] = (
-    (0.0, 0.8),
-    (0.0, -0.8),
-    (2.7, 0.8),
-    (2.7, -0.8),
-)
-"""The four wheels of a 2.7 m wheelbase, 1.6 m track car about its rear axle."""
 
 CENTRE_FOOTPRINT_M: tuple[tuple[float, float], ...] = ((1.35, 0.0),)
 """The middle of a 2.7 m wheelbase: one costmap lookup per step, blind to the body's

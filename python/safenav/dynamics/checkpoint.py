@@ -30,7 +30,7 @@ import numpy.typing as npt
 import safetensors
 import safetensors.numpy
 
-import safenav
+from safenav import _core
 from safenav.errors import CheckpointError, ConfigError
 from safenav.io import atomic_write, check_safetensors_container, tensors_digest
 
@@ -154,7 +154,7 @@ def save_checkpoint(
     metadata = {
         "kind": KIND,
         "format_version": FORMAT_VERSION,
-        "safenav_version": safenav.__version__,
+        "safenav_version": _core.__version__,
         "architecture": _json(_architecture(model), name="architecture"),
         "training_config": _json(
             None if training_config is None else dict(training_config), name="training_config"
@@ -259,7 +259,7 @@ def read_checkpoint(
     if version != FORMAT_VERSION:
         raise CheckpointError(
             f"{path}: format_version {version!r} is not supported (this safenav "
-            f"{safenav.__version__} reads {FORMAT_VERSION!r})"
+            f"{_core.__version__} reads {FORMAT_VERSION!r})"
         )
     architecture = _checked_architecture(
         _decoded(raw_metadata, "architecture", path=path), path=path

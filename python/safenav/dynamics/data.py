@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from numbers import Integral, Real
 from typing import Any
 
@@ -86,6 +86,19 @@ class Episode:
         """Number of actions (transitions) in the log."""
         return int(self.actions.shape[0])
 
+    @classmethod
+    def from_recording(cls, recording: Any) -> Episode:
+        """A simulator recording (`safenav.sim.RecordedEpisode`: its `states`, applied
+        `actions`, `dt_secs`, `scenario_name` and `seed`) as an episode, its states as
+        recorded (the centre of mass; `safenav.vehicle.rear_axle_states` gives the
+        controller's rear-axle frame, which the PENN's data collection uses)."""
+        return cls(
+            states=recording.states.astype(np.float64),
+            actions=recording.actions.astype(np.float64),
+            dt_secs=recording.dt_secs,
+            name=f"{recording.scenario_name}-seed{recording.seed}",
+        )
+
 
 def _as_matrix(value: Any, *, what: str, columns: int) -> npt.NDArray[np.float64]:
     try:
@@ -123,6 +136,17 @@ class TransitionDataset:
 
     def __len__(self) -> int:
         return int(self.inputs.shape[0])
+
+    def subset(self, mask: npt.NDArray[Any]) -> TransitionDataset:
+        """The samples `mask` selects (a `(num_samples,)` bool mask or an index array),
+        with their episode and step indices."""
+        return replace(
+            self,
+            inputs=np.ascontiguousarray(self.inputs[mask]),
+            targets=np.ascontiguousarray(self.targets[mask]),
+            episode_index=self.episode_index[mask],
+            step_index=self.step_index[mask],
+        )
 
 
 def _history_windows(episode: Episode, history_steps: int) -> npt.NDArray[np.float64]:

@@ -51,7 +51,7 @@ import numpy.typing as npt
 import torch
 from torch import Tensor, nn
 
-import safenav
+from safenav import _core
 from safenav._conv import as_f32
 from safenav.errors import CheckpointError, ConfigError, ShapeError
 from safenav.io import config_from, decoded_field, load_safetensors, save_safetensors
@@ -472,7 +472,7 @@ class AnomalyModel:
         metadata = {
             "kind": KIND,
             "format_version": FORMAT_VERSION,
-            "safenav_version": safenav.__version__,
+            "safenav_version": _core.__version__,
             "config": _json(dataclasses.asdict(self.config), name="config"),
             "feature_names": _json(list(FEATURE_NAMES), name="feature_names"),
             "extra": _json(None if extra is None else dict(extra), name="extra"),

@@ -50,7 +50,6 @@ import numpy as np
 import numpy.typing as npt
 
 from safenav import _core
-from safenav.control import WHEEL_FOOTPRINT_M
 from safenav.costmap import Costmap
 from safenav.errors import ConfigError, InvalidValueError, RecordingError
 from safenav.io import atomic_write
@@ -61,7 +60,7 @@ from safenav.perception.pillars import PillarConfig
 from safenav.sim.env import IMU_COLUMNS, TRUTH_COLUMNS, OffroadEnv, SimConfig
 from safenav.sim.recorder import EpisodeRecorder, RecordedEpisode, read_episode
 from safenav.sim.scenarios import SimScenario
-from safenav.vehicle import REAR_AXLE_TO_CG_M, WHEELBASE_M
+from safenav.vehicle import WHEELBASE_M, rear_axle_position, wheels_about_centre_of_mass
 
 __all__ = [
     "DATASET_FORMAT",
@@ -74,7 +73,6 @@ __all__ = [
     "nearest_layer",
     "record_drive",
     "save_cost_dataset",
-    "wheels_about_centre_of_mass",
 ]
 
 DATASET_FORMAT = "safenav.cost_dataset"
@@ -82,14 +80,6 @@ DATASET_FORMAT_VERSION = 2
 _READABLE_VERSIONS = (1, 2)
 
 _F32 = npt.NDArray[np.float32]
-
-
-def wheels_about_centre_of_mass() -> _F32:
-    """`(4, 2)` wheel contact points in the body frame about the centre of mass (the
-    simulator's pose reference)."""
-    wheels = np.asarray(WHEEL_FOOTPRINT_M, dtype=np.float32).copy()
-    wheels[:, 0] -= REAR_AXLE_TO_CG_M
-    return wheels
 
 
 @dataclass(frozen=True, eq=False)
@@ -333,15 +323,13 @@ def record_drive(
         target = path + offset[:, None] * np.stack([-np.sin(heading), np.cos(heading)], axis=1)
         # Start from the nearest point of the first lap (the rear axle sits behind a
         # loop's start line, nearest to the end of the last lap).
-        start_xy = obs["state"][:2] - REAR_AXLE_TO_CG_M * np.array(
-            [math.cos(float(obs["state"][2])), math.sin(float(obs["state"][2]))]
-        )
+        start_xy = rear_axle_position(obs["state"])
         first_lap = path[arc <= arc[-1] / max(1, env.scenario.laps) - lookahead_m]
         index = int(np.argmin(np.hypot(*(first_lap - start_xy).T)))
         for step in range(num_steps):
             state = obs["state"]
             yaw = float(state[2])
-            rear = state[:2] - REAR_AXLE_TO_CG_M * np.array([math.cos(yaw), math.sin(yaw)])
+            rear = rear_axle_position(state)
             ahead = slice(index, min(len(path), index + 60))
             index += int(np.argmin(np.hypot(*(path[ahead] - rear).T)))
             if arc[index] >= arc[-1] - lookahead_m:

@@ -39,13 +39,22 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from safenav import _core
 from safenav.errors import ShapeError
 from safenav.io import atomic_write, save_figure
 from safenav.perception.anomaly import auroc, cell_features
 from safenav.perception.baselines import ElevationCostmap, SlopeCostmap
-from safenav.perception.dataset import CostDatasetSample, grid_cell_centres, nearest_layer
+from safenav.perception.dataset import (
+    CostDatasetSample,
+    grid_cell_centres,
+    nearest_layer,
+)
+from safenav.perception.labels import LabelGrid, label_cells, traverse_cost
 from safenav.perception.pillars import PillarConfig
 from safenav.perception.predictor import CostmapPredictor
+from safenav.sim.env import IMU_COLUMNS, TRUTH_COLUMNS
+from safenav.sim.render import hillshade
+from safenav.vehicle import wheels_about_centre_of_mass
 
 __all__ = [
     "BASELINES",
@@ -432,12 +441,6 @@ def plot_labelled_drive(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from safenav import _core
-    from safenav.perception.dataset import wheels_about_centre_of_mass
-    from safenav.perception.labels import LabelGrid, label_cells, traverse_cost
-    from safenav.sim.env import IMU_COLUMNS, TRUTH_COLUMNS
-    from safenav.sim.render import hillshade
 
     col = TRUTH_COLUMNS.index
     truth, imu = episode.truth, episode.imu

@@ -50,10 +50,11 @@ from torch.func import functional_call, grad, vmap
 from tqdm.auto import tqdm
 
 from safenav.errors import ConfigError, InvalidValueError, ShapeError
+from safenav.io import load_safetensors
 from safenav.perception.dataset import CostDatasetSample
 from safenav.perception.network import CostNetwork, CostNetworkConfig, collate_pillars
 from safenav.perception.pillars import PillarConfig, pillarize
-from safenav.perception.predictor import CostmapPredictor
+from safenav.perception.predictor import FORMAT_VERSION, KIND, CostmapPredictor
 
 __all__ = [
     "ADAPTED_PARAMETERS",
@@ -251,7 +252,7 @@ def sweep_features(predictor: CostmapPredictor, points: Any) -> Tensor:
     current weights (its fast inference network: the features `predict` computes)."""
     config = predictor.pillar_config
     pillars = pillarize(np.asarray(points, dtype=np.float32), **config.as_kwargs())
-    inference = predictor._inference_network()
+    inference = predictor.inference_network()
     if pillars.num_pillars == 0:
         rows, cols = config.grid_shape
         return torch.zeros(inference.channels, rows, cols)
@@ -668,9 +669,6 @@ def read_inner_loop_config(path: Any) -> InnerLoopConfig | None:
     """The inner loop stored by `meta-train` in a checkpoint's `extra["meta"]["inner"]`
     (None for a checkpoint without one, e.g. `costmap train`'s)."""
     import json
-
-    from safenav.io import load_safetensors
-    from safenav.perception.predictor import FORMAT_VERSION, KIND
 
     _, metadata, _ = load_safetensors(path, kind=KIND, format_version=FORMAT_VERSION)
     extra = json.loads(metadata.get("extra", "null")) or {}

@@ -46,18 +46,20 @@ from torch import Tensor
 
 from safenav.costmap import Costmap
 from safenav.errors import CheckpointError, ConfigError, ShapeError
+from safenav.io import load_safetensors
 from safenav.perception.baselines import planar_pose
-from safenav.perception.dataset import wheels_about_centre_of_mass
 from safenav.perception.labels import CwtCost, LabelGrid, WelchCost, label_cells, traverse_cost
 from safenav.perception.meta import (
     CostAdapter,
     InnerLoopConfig,
     SupportSet,
+    adapt,
     read_inner_loop_config,
     support_from_features,
 )
-from safenav.perception.predictor import CostmapPredictor
+from safenav.perception.predictor import FORMAT_VERSION, KIND, CostmapPredictor
 from safenav.sim.env import IMU_COLUMNS
+from safenav.vehicle import wheels_about_centre_of_mass
 
 __all__ = ["AdaptiveCostmapPredictor", "OnlineAdaptationConfig"]
 
@@ -150,9 +152,7 @@ class AdaptiveCostmapPredictor:
         stall the first adaptation in the control loop. Nothing is applied."""
         import torch
 
-        from safenav.perception.meta import adapt
-
-        channels = self.predictor._inference_network().channels
+        channels = self.predictor.inference_network().channels
         cells = SupportSet(torch.zeros(8, channels), torch.full((8,), 5.0), torch.full((8,), 0.5))
         adapt(
             self.predictor.network,
@@ -171,9 +171,6 @@ class AdaptiveCostmapPredictor:
         Raises:
             CheckpointError: a checkpoint without an inner loop (not meta-trained).
         """
-        from safenav.io import load_safetensors
-        from safenav.perception.predictor import FORMAT_VERSION, KIND
-
         inner = read_inner_loop_config(path)
         if inner is None:
             raise CheckpointError(f"{path}: no meta.inner in its extra; not from meta-train")
@@ -248,7 +245,7 @@ class AdaptiveCostmapPredictor:
 
         Only the buffers are locked (never the prediction or the inner loop), so
         `observe` on the control thread does not wait for a prediction in flight."""
-        inference = self.predictor._inference_network()
+        inference = self.predictor.inference_network()
         inference.last_features = None
         costmap = self.predictor.predict(
             points, speed_mps=speed_mps, world_from_sensor=world_from_sensor

@@ -58,7 +58,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-import safenav
+from safenav import _core
 from safenav._conv import as_f32
 from safenav.costmap import Costmap
 from safenav.errors import CheckpointError, ConfigError, InvalidValueError
@@ -236,7 +236,10 @@ class CostmapPredictor:
         self._inference.load_head(self.network)
         self._inference_key = self._weights_key()
 
-    def _inference_network(self) -> InferenceCostNetwork:
+    def inference_network(self) -> InferenceCostNetwork:
+        """The network folded for inference (`CostNetwork.for_inference`), refolded
+        whenever the weights changed since (training, adaptation) or it is in training
+        mode."""
         key = self._weights_key()
         if self._inference is None or key != self._inference_key or self.network.training:
             self.network.eval()
@@ -274,7 +277,7 @@ class CostmapPredictor:
                 track_observed=np.zeros(shape, bool),
             )
         with _torch_threads(self.num_threads):
-            mu, sigma = self._inference_network()(pillars, speed, timings_ms=timings)
+            mu, sigma = self.inference_network()(pillars, speed, timings_ms=timings)
             if self.sigma_scale != 1.0:
                 sigma = sigma * self.sigma_scale
             before_track = clock()
@@ -341,7 +344,7 @@ class CostmapPredictor:
             metadata = {
                 "kind": KIND,
                 "format_version": FORMAT_VERSION,
-                "safenav_version": safenav.__version__,
+                "safenav_version": _core.__version__,
                 "network_config": json.dumps(dataclasses.asdict(self.network.config)),
                 "pillar_config": json.dumps(dataclasses.asdict(self.pillar_config)),
                 "anomaly_config": json.dumps(

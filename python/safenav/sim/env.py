@@ -50,6 +50,7 @@ from gymnasium import spaces
 from safenav import _core
 from safenav._conv import FloatArray, as_f32
 from safenav.errors import ConfigError, InvalidValueError
+from safenav.sim.render import TopDownRenderer
 from safenav.sim.scenarios import SimScenario, StartPose, get_scenario, load_scenario
 
 __all__ = [
@@ -391,8 +392,6 @@ class OffroadEnv(gym.Env[dict[str, Any], FloatArray]):
         if self.render_mode != "rgb_array":
             return None
         if self._renderer is None:
-            from safenav.sim.render import TopDownRenderer
-
             self._renderer = TopDownRenderer(self.terrain, self.scenario)
         elif self._renderer.terrain is not self.terrain:
             self._renderer.set_terrain(self.terrain)

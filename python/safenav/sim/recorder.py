@@ -35,6 +35,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +48,7 @@ from safenav import _core
 from safenav._conv import FloatArray
 from safenav.errors import RecordingError, SimulationError
 from safenav.io import atomic_write
+from safenav.sim.scenarios import SimScenario
 
 if TYPE_CHECKING:
     from safenav.dynamics.data import Episode
@@ -133,21 +135,22 @@ class RecordedEpisode:
 
     def scenario(self) -> Any:
         """The `SimScenario` this episode ran on."""
-        from safenav.sim.scenarios import SimScenario
-
         return SimScenario.from_dict(self.manifest["scenario"])
 
     def to_dynamics_episode(self) -> Episode:
-        """The episode as `safenav.dynamics.data.Episode` (states, applied actions, the
-        control period): the PENN training sample."""
+        """Deprecated: `safenav.dynamics.data.Episode.from_recording(recording)` (the
+        simulator does not depend on the dynamics models)."""
+        warnings.warn(
+            "RecordedEpisode.to_dynamics_episode() is deprecated; use "
+            "safenav.dynamics.data.Episode.from_recording(recording)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        # The one import of the dynamics layer from the simulator's, deprecated with
+        # this method (and allowed by name in pyproject.toml's layer contract).
         from safenav.dynamics.data import Episode
 
-        return Episode(
-            states=self.states.astype(np.float64),
-            actions=self.actions.astype(np.float64),
-            dt_secs=self.dt_secs,
-            name=f"{self.scenario_name}-seed{self.seed}",
-        )
+        return Episode.from_recording(self)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Writes the episode atomically (format in the module docs)."""
