@@ -125,8 +125,8 @@ def parse_arguments() -> argparse.Namespace:
 
 def time_default_training(*, budget_steps: int | None, device: str) -> None:
     """``safenav dynamics train``'s defaults on simulator data (see the module docs)."""
-    from safenav.dynamics.collect import RandomPolicy, collect_episodes, collect_steps
     from safenav.dynamics.data import split_episodes
+    from safenav.workflows.dynamics_collection import RandomPolicy, collect_episodes, collect_steps
 
     start = time.perf_counter()
     if budget_steps is None:

@@ -48,13 +48,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from safenav.dynamics.collect import RandomPolicy, collect_steps
 from safenav.dynamics.data import Episode, TransitionDataset, build_transitions, split_episodes
-from safenav.dynamics.experiments import held_out_episodes
 from safenav.dynamics.jrd import jensen_renyi_divergence
 from safenav.dynamics.penn import PENN
 from safenav.dynamics.training import TrainingConfig, evaluate_multi_step, train_penn
 from safenav.io import atomic_write
+from safenav.workflows.dynamics_collection import RandomPolicy, collect_steps
+from safenav.workflows.dynamics_experiments import held_out_episodes
 
 HISTORY = 4
 HORIZON = 30

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from safenav.dynamics.collect import (
+from safenav.dynamics.data import Episode
+from safenav.dynamics.ensemble import EnsembleDynamics
+from safenav.dynamics.penn import PENN
+from safenav.errors import ConfigError
+from safenav.sim.env import OffroadEnv, SimConfig
+from safenav.vehicle import REAR_AXLE_TO_CG_M
+from safenav.workflows.dynamics_collection import (
     STEER_LIMIT_RAD,
     ActiveExplorationPolicy,
     RandomPolicy,
@@ -15,12 +21,6 @@ from safenav.dynamics.collect import (
     collect_steps,
     rear_axle_states,
 )
-from safenav.dynamics.data import Episode
-from safenav.dynamics.ensemble import EnsembleDynamics
-from safenav.dynamics.penn import PENN
-from safenav.errors import ConfigError
-from safenav.sim.env import OffroadEnv, SimConfig
-from safenav.vehicle import REAR_AXLE_TO_CG_M
 
 
 @pytest.fixture(scope="module")

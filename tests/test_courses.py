@@ -9,8 +9,6 @@ import pytest
 
 from safenav import _core
 from safenav.errors import ConfigError
-from safenav.perception.collection import training_drive_jobs
-from safenav.pretrain import DYNAMICS_FIRST_INDEX, PROFILES
 from safenav.sim import OffroadEnv, get_scenario
 from safenav.sim.courses import (
     FAMILIES,
@@ -23,6 +21,8 @@ from safenav.sim.courses import (
     training_course,
     training_courses,
 )
+from safenav.workflows.costmap_collection import training_drive_jobs
+from safenav.workflows.pretrain import DYNAMICS_FIRST_INDEX, PROFILES
 
 
 def _bumps(scenario: object) -> list[dict[str, object]]:

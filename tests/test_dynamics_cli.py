@@ -12,7 +12,9 @@ import torch
 from safenav.cli import main
 from safenav.dynamics.checkpoint import save_checkpoint
 from safenav.dynamics.data import Episode, build_transitions
-from safenav.dynamics.experiments import (
+from safenav.dynamics.penn import PENN
+from safenav.errors import ConfigError
+from safenav.workflows.dynamics_experiments import (
     aggressive_mask,
     aggressive_states,
     plot_learning_curves,
@@ -20,8 +22,6 @@ from safenav.dynamics.experiments import (
     run_deployment_comparison,
     run_learning_curves,
 )
-from safenav.dynamics.penn import PENN
-from safenav.errors import ConfigError
 
 
 def test_collect_train_evaluate(tmp_path, capsys) -> None:
@@ -261,7 +261,7 @@ def test_deploy_target_speeds_and_percentile_reject(tmp_path, capsys) -> None:
 
 
 def test_collect_within_a_restricted_command_box(tmp_path, capsys) -> None:
-    from safenav.dynamics.collect import read_episodes
+    from safenav.workflows.dynamics_collection import read_episodes
 
     for policy in ("random", "sinusoidal"):
         out = tmp_path / policy
@@ -291,8 +291,8 @@ def test_collect_within_a_restricted_command_box(tmp_path, capsys) -> None:
 
 
 def test_jrd_by_speed_matches_the_one_step_metrics_per_bin(tmp_path, capsys) -> None:
-    from safenav.dynamics.experiments import JRD_BY_SPEED_COLUMNS, _subset, jrd_by_speed
     from safenav.dynamics.training import evaluate_one_step
+    from safenav.workflows.dynamics_experiments import JRD_BY_SPEED_COLUMNS, jrd_by_speed
 
     rng = np.random.default_rng(4)
     steps = 60
@@ -315,7 +315,7 @@ def test_jrd_by_speed_matches_the_one_step_metrics_per_bin(tmp_path, capsys) -> 
         mask = (newest_vx >= row["vx_low_mps"]) & (newest_vx < row["vx_high_mps"])
         assert row["samples"] == mask.sum()
         # The reference: evaluate_one_step's own code path on that bin's samples.
-        reference = evaluate_one_step(model, _subset(dataset, mask))
+        reference = evaluate_one_step(model, dataset.subset(mask))
         assert row["mean_jrd"] == pytest.approx(reference.mean_jrd, rel=1e-5)
         assert row["median_jrd"] <= row["p90_jrd"]
         for name, value in zip(("vx", "vy", "yaw_rate"), reference.rmse, strict=True):
@@ -360,7 +360,7 @@ def test_train_bounds_regulariser_tightens_the_log_std_bounds(tmp_path) -> None:
 
 
 def test_paired_failure_test_is_the_exact_mcnemar_test() -> None:
-    from safenav.dynamics.experiments import DeploymentResult, paired_failure_test
+    from safenav.workflows.dynamics_experiments import DeploymentResult, paired_failure_test
 
     def result(terminations: list[str], seeds: tuple[int, ...] | None = None) -> DeploymentResult:
         n = len(terminations)

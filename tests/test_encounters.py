@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import safenav
-from safenav.navigation.encounters import q3_obstacle_encounters
 from safenav.sim import get_scenario
 from safenav.sim.courses import UNSEEN_SHAPES
 from safenav.sim.env import TRUTH_COLUMNS
+from safenav.workflows.encounters import q3_obstacle_encounters
 
 SPEED_MPS = 8.0
 DT_SECS = 0.02

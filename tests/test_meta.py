@@ -36,7 +36,8 @@ from safenav.perception.meta import (
 from safenav.perception.network import CostNetwork, CostNetworkConfig
 from safenav.perception.pillars import PillarConfig
 from safenav.perception.predictor import CostmapPredictor
-from safenav.perception.table1 import (
+from safenav.perception.training import predict_batch
+from safenav.workflows.table1 import (
     ROWS,
     FamilyErrors,
     adaptation_sweep,
@@ -44,7 +45,6 @@ from safenav.perception.table1 import (
     evaluate_adaptation,
     summarise_table1,
 )
-from safenav.perception.training import predict_batch
 
 TINY = CostNetworkConfig(pillar_channels=2, head_channels=3, num_frequencies=2, unet_depth=1)
 

@@ -148,7 +148,7 @@ def test_table2_rows_pool_every_physics_step_of_every_run() -> None:
     """The row's mean / max are over all rows of all runs (not a mean of run means),
     failures are counted by outcome, and successes are goal arrivals."""
     from safenav.navigation.episode import NavigationLog
-    from safenav.navigation.table2 import summarise
+    from safenav.workflows.table2 import summarise
 
     col = TRUTH_COLUMNS.index("vertical_accel_mps2")
 
@@ -223,7 +223,7 @@ def test_concurrent_perception_is_the_sequential_loop_one_sweep_late(short_cours
 def test_table2_runs_are_the_same_in_worker_processes(short_course: Path) -> None:
     """Runs are seeded and independent: two worker processes give the same drives
     (states, commands, motion) as one process, run for run."""
-    from safenav.navigation.table2 import run_table2
+    from safenav.workflows.table2 import run_table2
 
     kwargs = {"methods": ["slope"], "runs": 2, "scenario": str(short_course), "max_steps": 12}
     rows_1, logs_1 = run_table2(**kwargs, num_threads=1)  # type: ignore[arg-type]
@@ -262,7 +262,8 @@ def test_table2_keeps_finished_runs_and_reuses_only_matching_ones(
 ) -> None:
     """A rerun loads the saved runs (same logs, nothing driven); other settings drive
     again."""
-    from safenav.navigation import runs, table2
+    from safenav.workflows import navigation_runs as runs
+    from safenav.workflows import table2
 
     kwargs = {"methods": ["slope"], "runs": 2, "scenario": str(short_course), "max_steps": 6}
     _, first = table2.run_table2(**kwargs, runs_dir=tmp_path)  # type: ignore[arg-type]

@@ -10,9 +10,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from safenav.navigation import q3
 from safenav.navigation.episode import NavigationLog
 from safenav.sim.env import TRUTH_COLUMNS
+from safenav.workflows import q3
 
 
 def test_the_sign_flip_p_value_counts_sign_patterns() -> None:

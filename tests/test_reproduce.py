@@ -19,11 +19,11 @@ import pytest
 
 from safenav.errors import ConfigError
 from safenav.executor import LocalExecutor, RayExecutor, make_executor
-from safenav.navigation import runs as runs_module
-from safenav.navigation.runs import RunSettings, drive_runs
-from safenav.navigation.table2 import summarise, write_table2
 from safenav.reproduce import STAGES, ReproduceConfig, load_config, reproduce
 from safenav.reproduce.config import dump_toml
+from safenav.workflows import navigation_runs as runs_module
+from safenav.workflows.navigation_runs import RunSettings, drive_runs
+from safenav.workflows.table2 import summarise, write_table2
 
 try:
     import tomllib
@@ -108,12 +108,12 @@ def test_a_rerun_reuses_every_stage_and_an_interrupted_one_resumes(
     shutil.copytree(first, out)
     before = {name: (out / name).read_bytes() for name in ("table1.csv", "table2.csv", "q3.csv")}
 
-    import safenav.pretrain
+    import safenav.workflows.pretrain
 
     def no_training(*args: Any, **kwargs: Any) -> None:
         raise AssertionError("a finished stage ran again")
 
-    monkeypatch.setattr(safenav.pretrain, "pretrain", no_training)
+    monkeypatch.setattr(safenav.workflows.pretrain, "pretrain", no_training)
     monkeypatch.setattr(runs_module, "drive_run", no_training)
     reproduce(config, out, executor=LocalExecutor(1), quiet=True, log=lambda _: None)
     for name, data in before.items():

@@ -1,8 +1,8 @@
 """PRIVILEGED drives: the `Navigator` on `GroundTruthCostmap` (the simulator's true
 terrain) instead of a perception, through `run_episode` like every other drive. A
 reference for the controller and for dynamics models (`safenav demo --method
-ground_truth`, `dynamics.experiments.run_deployment_comparison`), never a result of
-the paper's method."""
+ground_truth`, `workflows.dynamics_experiments.run_deployment_comparison`), never a
+result of the paper's method."""
 
 from __future__ import annotations
 

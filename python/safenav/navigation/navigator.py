@@ -41,6 +41,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from safenav import pretrained
 from safenav._conv import FloatArray, as_f32
 from safenav.control import WHEEL_FOOTPRINT_M, CommandInfo, Controller, ControllerConfig
 from safenav.control.config import CostWeights
@@ -232,7 +233,8 @@ class Navigator:
         geometric baselines. `num_threads` overrides the controller's threads;
         `weights_dir` loads the same files from another folder (`safenav.pretrained.path`),
         e.g. weights `safenav reproduce` trained."""
-        from safenav import pretrained
+        # Each perception loads when asked for: the networks import torch, the
+        # baselines PyWavelets; a navigator built from parts needs neither.
         from safenav.perception.baselines import ElevationCostmap, SlopeCostmap
 
         if method not in METHODS:

@@ -1,5 +1,5 @@
 """The weights shipped in the package, produced by `safenav pretrain` (see
-`safenav.pretrain`): the cost network with its anomaly model (`"costmodel"`, a
+`safenav.workflows.pretrain`): the cost network with its anomaly model (`"costmodel"`, a
 `CostmapPredictor` checkpoint) and the PENN (`"penn"`, an `EnsembleDynamics`
 checkpoint), with a manifest of how they were made.
 

@@ -8,7 +8,7 @@ Sections (TOML tables) and the paper's names:
   stages, here), `workers` (local processes for drives and runs), `executor`
   (`"local"` or `"ray"`), `address` (a Ray cluster; empty: start one here).
 - `[pretrain]`: the data and training of the cost network, the anomaly model and the
-  PENN, `safenav.pretrain.PretrainProfile` field for field (courses per family,
+  PENN, `safenav.workflows.pretrain.PretrainProfile` field for field (courses per family,
   drive length, label horizon, network sizes, epochs, active-exploration rounds,
   `disagreement_weight` = w_D while exploring, ...); its `workers` is replaced by
   `pipeline.workers`.
@@ -35,8 +35,9 @@ from pathlib import Path
 from typing import Any
 
 from safenav.errors import ConfigError
+from safenav.executor import EXECUTORS
 from safenav.navigation.navigator import METHODS, NavigatorConfig
-from safenav.pretrain import PROFILES, PretrainProfile
+from safenav.workflows.pretrain import PROFILES, PretrainProfile
 
 __all__ = [
     "PAPER_VALUES",
@@ -136,8 +137,6 @@ class ReproduceConfig:
     q3: RunsSettings = field(default_factory=_q3)
 
     def __post_init__(self) -> None:
-        from safenav.executor import EXECUTORS
-
         p = self.pipeline
         if p.executor not in EXECUTORS:
             raise ConfigError(f"pipeline.executor: expected one of {EXECUTORS}, got {p.executor!r}")

@@ -32,10 +32,17 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from safenav import pretrained
 from safenav.errors import SafenavError
+from safenav.executor import make_executor
 from safenav.io import atomic_copy
 from safenav.reproduce.config import ReproduceConfig
+from safenav.reproduce.report import write_report
 from safenav.reproduce.stages import Stage, StageStore
+from safenav.workflows.navigation_runs import RunSettings, RunStore, drive_runs, run_progress
+from safenav.workflows.pretrain import pretrain
+from safenav.workflows.q3 import plot_q3, write_q3
+from safenav.workflows.table2 import plot_table2, summarise, write_table2
 
 __all__ = ["STAGES", "reproduce"]
 
@@ -65,6 +72,8 @@ def _pretrain_settings(config: ReproduceConfig, *, dynamics: bool) -> dict[str, 
 
 def _command(argv: Sequence[str]) -> None:
     """Runs a `safenav` command in this process; errors propagate."""
+    # Upwards, by name in pyproject.toml's layer contract: Table I's training loop
+    # lives in its command (`safenav.cli.meta`), which `safenav reproduce` registers.
     from safenav.cli import build_parser
 
     args = build_parser().parse_args(list(argv))
@@ -86,10 +95,6 @@ def reproduce(
     """Runs (or resumes) every stage into `out_dir` and writes the report; returns the
     path of `report.md`. `executor` (a `safenav.executor`) overrides the config's."""
     import torch
-
-    from safenav.executor import make_executor
-    from safenav.pretrain import pretrain
-    from safenav.reproduce.report import write_report
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -194,8 +199,6 @@ def reproduce(
     )
 
     def weights_work(folder: Path) -> dict[str, Any]:
-        from safenav import pretrained
-
         sources = {
             "costmodel": cost,
             "penn": stages["dynamics"].folder,
@@ -217,8 +220,6 @@ def reproduce(
     )
 
     def runs_work(section: str, scenario: str) -> Callable[[Path], dict[str, Any]]:
-        from safenav.navigation.runs import RunSettings, RunStore, drive_runs, run_progress
-
         runs = getattr(config, section)
         settings = RunSettings(
             scenario=scenario,
@@ -266,14 +267,10 @@ def reproduce(
 def _experiment_outputs(section: str, logs: Sequence[Any], folder: Path, *, command: str) -> None:
     """The experiment's tables and figures from its runs, into its stage folder."""
     if section == "table2":
-        from safenav.navigation.table2 import plot_table2, summarise, write_table2
-
         methods = list(dict.fromkeys(log.method for log in logs))
         rows = [summarise(m, [log for log in logs if log.method == m]) for m in methods]
         write_table2(rows, logs, folder, command=command, timings=False)
         plot_table2(logs, folder / "table2_trajectories.png")
     else:
-        from safenav.navigation.q3 import plot_q3, write_q3
-
         write_q3(logs, folder, command=command)
         plot_q3(logs, folder)

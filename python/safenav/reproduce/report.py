@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from safenav import __version__, _core
 from safenav.io import atomic_copy, atomic_write_text
 from safenav.reproduce.config import PAPER_VALUES, ReproduceConfig, dump_toml
 from safenav.reproduce.stages import Stage
@@ -32,8 +33,6 @@ def machine() -> dict[str, Any]:
     """The CPU model, its logical cores, the SIMD path of the core, the OS, Python and
     torch."""
     import torch
-
-    from safenav import _core
 
     model = platform.processor() or platform.machine()
     try:
@@ -138,7 +137,6 @@ def write_report(
     penn = _manifest(stages["dynamics"]).get("penn", {})
     evaluation = _manifest(stages["costmodel"]).get("costmodel_evaluation", {})
     hours = float(cost.get("driving_hours", 0.0)) + float(penn.get("driving_hours", 0.0))
-    from safenav import __version__
 
     machine_info = machine()
     info = {

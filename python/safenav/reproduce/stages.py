@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from safenav import __version__
 from safenav.io import atomic_write_text
 
 __all__ = ["Stage", "StageStore"]
@@ -47,8 +48,6 @@ class StageStore:
 
     @staticmethod
     def key(name: str, settings: Mapping[str, Any], inputs: Mapping[str, str]) -> str:
-        from safenav import __version__
-
         described = {"stage": name, "settings": settings, "inputs": dict(inputs)}
         described["version"] = __version__
         text = json.dumps(described, sort_keys=True, default=repr)

@@ -15,14 +15,13 @@ import argparse
 import dataclasses
 import functools
 import json
-import shlex
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from safenav.cli.common import set_torch_threads, typed_command
 from safenav.errors import InvalidValueError
 from safenav.io import atomic_write_text
 
@@ -120,15 +119,13 @@ def _meta_extra(
 
 
 def _meta_train(args: argparse.Namespace) -> int:
-    import torch
-
     from safenav.perception.anomaly import AnomalyConfig
     from safenav.perception.dataset import load_cost_dataset
     from safenav.perception.meta import meta_train_cost_model
     from safenav.perception.predictor import CostmapPredictor
     from safenav.perception.training import train_anomaly
 
-    torch.set_num_threads(max(1, args.torch_threads))
+    set_torch_threads(args.torch_threads)
     start = time.perf_counter()
     samples, pillar_config = load_cost_dataset(args.data)
     if not samples:
@@ -163,15 +160,15 @@ def _meta_train(args: argparse.Namespace) -> int:
 
 
 def _table1(args: argparse.Namespace) -> int:
-    import torch
     from tqdm.auto import tqdm
 
     from safenav.perception.anomaly import AnomalyConfig
-    from safenav.perception.collection import run_drive_jobs
     from safenav.perception.dataset import load_cost_dataset, save_cost_dataset
     from safenav.perception.meta import meta_train_cost_model
     from safenav.perception.predictor import CostmapPredictor
-    from safenav.perception.table1 import (
+    from safenav.perception.training import CostTrainingConfig, train_cost_model
+    from safenav.workflows.costmap_collection import run_drive_jobs
+    from safenav.workflows.table1 import (
         FamilyErrors,
         check_split,
         evaluate_adaptation,
@@ -179,11 +176,9 @@ def _table1(args: argparse.Namespace) -> int:
         summarise_table1,
         write_table1,
     )
-    from safenav.perception.training import CostTrainingConfig, train_cost_model
 
-    torch.set_num_threads(max(1, args.torch_threads))
-    typed = getattr(args, "command_line", None)
-    command = "safenav " + shlex.join(sys.argv[1:] if typed is None else typed)
+    set_torch_threads(args.torch_threads)
+    command = typed_command(args)
     out = Path(args.out)
     (out / "models").mkdir(parents=True, exist_ok=True)
     samples, pillar_config = load_cost_dataset(args.data)
@@ -311,7 +306,7 @@ def _adaptation_sweep(
     command: str,
 ) -> None:
     from safenav.perception.predictor import CostmapPredictor
-    from safenav.perception.table1 import adaptation_sweep, summarise_sweep, write_sweep
+    from safenav.workflows.table1 import adaptation_sweep, summarise_sweep, write_sweep
 
     per_seed = []
     for seed in args.seeds:

@@ -21,17 +21,26 @@ from typing import Any
 
 import numpy as np
 
-from safenav.dynamics.collect import (
+from safenav.control import WHEEL_FOOTPRINT_M, ControllerConfig
+from safenav.control.config import CostWeights
+from safenav.dynamics.checkpoint import load_checkpoint, save_checkpoint
+from safenav.dynamics.data import Episode, TransitionDataset, build_transitions, split_episodes
+from safenav.dynamics.ensemble import EnsembleDynamics
+from safenav.dynamics.jrd import jensen_renyi_divergence
+from safenav.dynamics.kinematic import KinematicBicycle
+from safenav.errors import ConfigError
+from safenav.io import atomic_write, save_figure
+from safenav.navigation.ground_truth import drive_on_ground_truth
+from safenav.vehicle import WHEELBASE_M, rear_axle_states
+from safenav.workflows.dynamics_collection import (
     ActiveExplorationPolicy,
     CollectionPolicy,
     RandomPolicy,
     SinusoidalPolicy,
     collect_steps,
-    rear_axle_states,
 )
-from safenav.dynamics.data import Episode, TransitionDataset, build_transitions, split_episodes
-from safenav.errors import ConfigError
-from safenav.io import atomic_write, save_figure
+
+# The PENN and its training (torch) are imported by the functions that train.
 
 __all__ = [
     "CLAIM_METRICS",
@@ -105,16 +114,6 @@ def aggressive_states(episode: Episode) -> np.ndarray[Any, np.dtype[np.bool_]]:
     return _aggressive(episode.states[:, 3:6])
 
 
-def _subset(dataset: TransitionDataset, mask: np.ndarray[Any, Any]) -> TransitionDataset:
-    return replace(
-        dataset,
-        inputs=np.ascontiguousarray(dataset.inputs[mask]),
-        targets=np.ascontiguousarray(dataset.targets[mask]),
-        episode_index=dataset.episode_index[mask],
-        step_index=dataset.step_index[mask],
-    )
-
-
 def held_out_episodes(
     *,
     seed: int = 10_000,
@@ -126,9 +125,6 @@ def held_out_episodes(
     uses: ``random`` and ``sinusoidal`` (as the baselines collect), ``aggressive``
     (8-12 m/s, full-lock steps held 0.3-1.5 s) and ``waypoints`` (MPPI on the kinematic
     bicycle to random waypoints at 8-12 m/s: the task-like manoeuvres)."""
-    from safenav.dynamics.kinematic import KinematicBicycle
-    from safenav.vehicle import WHEELBASE_M
-
     policies: dict[str, CollectionPolicy] = {
         "random": RandomPolicy(),
         "sinusoidal": SinusoidalPolicy(),
@@ -169,7 +165,7 @@ def evaluate_model(
     everything = [episode for kind in held_out.values() for episode in kind]
     dataset = build_transitions(everything, history_steps=model.history_steps)
     metrics: dict[str, float] = {}
-    for label, data in (("", dataset), ("aggr_", _subset(dataset, aggressive_mask(dataset)))):
+    for label, data in (("", dataset), ("aggr_", dataset.subset(aggressive_mask(dataset)))):
         if len(data) == 0:
             continue
         one = evaluate_one_step(model, data)
@@ -262,8 +258,6 @@ def _collect_round(
     scenario: str,
     num_threads: int | None,
 ) -> list[Episode]:
-    from safenav.dynamics.ensemble import EnsembleDynamics
-
     policy: CollectionPolicy
     if strategy == "sinusoidal":
         policy = SinusoidalPolicy()
@@ -320,8 +314,6 @@ def _run_seed(
 ) -> tuple[list[CurvePoint], dict[tuple[str, int], Path]]:
     """Every strategy's rounds for one seed (a process-pool task)."""
     import torch
-
-    from safenav.dynamics.checkpoint import save_checkpoint
 
     # A spawned worker starts with torch's default thread count, not the caller's.
     torch.set_num_threads(job.torch_threads)
@@ -703,8 +695,6 @@ def per_sample_jrd(model: Any, dataset: TransitionDataset) -> np.ndarray[Any, An
     quantity ``evaluate_one_step`` averages into ``mean_jrd``, kept per sample."""
     import torch
 
-    from safenav.dynamics.jrd import jensen_renyi_divergence
-
     was_training = model.training
     model.eval()
     try:
@@ -862,12 +852,6 @@ def run_deployment_comparison(
     reject threshold at that percentile of the per-step JRD along the w_D = 0 runs'
     paths (a threshold the unpenalised car itself rarely exceeds). ``log`` gets one line
     per run."""
-    from safenav.control import WHEEL_FOOTPRINT_M, ControllerConfig
-    from safenav.control.config import CostWeights
-    from safenav.dynamics.checkpoint import load_checkpoint
-    from safenav.dynamics.ensemble import EnsembleDynamics
-    from safenav.navigation.ground_truth import drive_on_ground_truth
-
     weights = [float(w) for w in disagreement_weights]
     if not weights or any(not math.isfinite(w) or w <= 0 for w in weights):
         raise ConfigError(f"disagreement_weights: expected numbers > 0, got {weights}")

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from safenav.cli.common import typed_command
 
 __all__ = ["add_reproduce_command"]
 
@@ -29,8 +29,7 @@ def _run(args: argparse.Namespace) -> int:
         changes["workers"] = args.workers
     if changes:
         config = dataclasses.replace(config, pipeline=dataclasses.replace(pipeline, **changes))
-    typed = getattr(args, "command_line", None)
-    command = "safenav " + shlex.join(sys.argv[1:] if typed is None else typed)
+    command = typed_command(args)
     start = time.perf_counter()
     report = reproduce(config, Path(args.output), quiet=args.quiet, command=command)
     print(f"report          {report} ({(time.perf_counter() - start) / 60:.1f} min)")

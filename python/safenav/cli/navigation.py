@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from safenav.control import ControllerConfig
+from safenav import pretrained
+from safenav.cli.common import typed_command
+from safenav.cli.meta import add_table1_command
+from safenav.control import Controller, ControllerConfig
+from safenav.errors import ConfigError
+from safenav.executor import make_executor
+from safenav.io import save_figure
+from safenav.vehicle import WHEELBASE_M
 
 __all__ = ["add_experiment_commands", "navigator_demo", "plot_navigation"]
 
@@ -21,7 +25,6 @@ def _controller_config(args: argparse.Namespace) -> ControllerConfig:
     PRIVILEGED ground-truth drive `DRIVE_CONTROLLER` with `--horizon-steps`. The core
     checks them here, on a kinematic controller, so a refused setting (e.g. buffers
     over its limit) fails before seconds of loading weights or building terrain."""
-    from safenav.control import Controller
     from safenav.dynamics import KinematicBicycle
     from safenav.navigation import NavigatorConfig
     from safenav.navigation.ground_truth import DRIVE_CONTROLLER
@@ -42,15 +45,12 @@ def navigator_demo(args: argparse.Namespace) -> int:
     LiDAR alone, or for `ground_truth` with the PRIVILEGED `GroundTruthCostmap` and
     the kinematic bicycle (`navigation.ground_truth`); prints the outcome and writes
     a figure."""
-    from safenav import pretrained
     from safenav.navigation import Navigator, NavigatorConfig
     from safenav.navigation.episode import motion_summary, run_episode
     from safenav.sim.env import OffroadEnv, SimConfig
 
     out = Path(args.out)
     if out.is_dir():
-        from safenav.errors import ConfigError
-
         raise ConfigError(f"--out: {out} is a directory; expected a PNG file path")
     config = _controller_config(args)
     print(f"scenario        {args.scenario} in the rapier3d simulator (seed {args.seed})")
@@ -58,7 +58,6 @@ def navigator_demo(args: argparse.Namespace) -> int:
         from safenav.dynamics import KinematicBicycle
         from safenav.navigation.ground_truth import drive_on_ground_truth
         from safenav.perception.ground_truth import GroundTruthCostmap
-        from safenav.vehicle import WHEELBASE_M
 
         log, navigator = drive_on_ground_truth(
             args.scenario,
@@ -147,7 +146,6 @@ def plot_navigation(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from safenav.io import save_figure
     from safenav.sim.env import TRUTH_COLUMNS
 
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(10, 7), height_ratios=(2, 1))
@@ -190,8 +188,8 @@ def plot_navigation(
 
 
 def _table2(args: argparse.Namespace) -> int:
-    from safenav.navigation.runs import run_progress
-    from safenav.navigation.table2 import plot_table2, run_table2, write_table2
+    from safenav.workflows.navigation_runs import run_progress
+    from safenav.workflows.table2 import plot_table2, run_table2, write_table2
 
     out = Path(args.out)
     with run_progress(args.runs * len(args.methods), quiet=args.quiet) as on_run:
@@ -207,7 +205,7 @@ def _table2(args: argparse.Namespace) -> int:
             runs_dir=None if args.fresh else out / "runs",
             on_run=on_run,
         )
-    command = "safenav " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = typed_command(args)
     paths = write_table2(rows, logs, out, command=command)
     paths.append(plot_table2(logs, out / "table2_trajectories.png"))
     print(paths[2].read_text())
@@ -217,9 +215,8 @@ def _table2(args: argparse.Namespace) -> int:
 
 
 def _q3(args: argparse.Namespace) -> int:
-    from safenav.executor import make_executor
-    from safenav.navigation.q3 import plot_q3, write_q3
-    from safenav.navigation.runs import RunSettings, RunStore, drive_runs, run_progress
+    from safenav.workflows.navigation_runs import RunSettings, RunStore, drive_runs, run_progress
+    from safenav.workflows.q3 import plot_q3, write_q3
 
     out = Path(args.out)
     executor = make_executor(args.executor, workers=args.workers, address=args.address)
@@ -244,7 +241,7 @@ def _q3(args: argparse.Namespace) -> int:
         close = getattr(executor, "close", None)
         if close is not None:
             close()
-    command = "safenav " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = typed_command(args)
     paths = write_q3(logs, out, command=command) + plot_q3(logs, out)
     print(paths[2].read_text())
     for path in paths:
@@ -327,7 +324,5 @@ def add_experiment_commands(commands: Any) -> None:
     q3.add_argument("--quiet", action="store_true", help="no progress bar")
     q3.set_defaults(run=_q3)
 
-    # Table I (perception/meta_cli.py): registered here, defined there.
-    from safenav.perception.meta_cli import add_table1_command
-
+    # Table I (`safenav.cli.meta`): registered here, defined there.
     add_table1_command(sub)

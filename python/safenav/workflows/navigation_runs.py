@@ -30,10 +30,15 @@ from typing import Any
 
 import numpy as np
 
+import safenav
+from safenav import pretrained
+from safenav.control import Controller
 from safenav.errors import ConfigError
+from safenav.executor import LocalExecutor
 from safenav.io import atomic_write
 from safenav.navigation.episode import NavigationLog, run_episode
 from safenav.navigation.navigator import METHODS, Navigator, NavigatorConfig
+from safenav.sim.env import OffroadEnv, SimConfig
 
 __all__ = [
     "RunSettings",
@@ -102,9 +107,6 @@ def drive_run(job: tuple[RunSettings, str, int]) -> NavigationLog:
     """One run, `(settings, method, seed)`: a job for `safenav.executor`."""
     import torch
 
-    from safenav.control import Controller
-    from safenav.sim.env import OffroadEnv, SimConfig
-
     settings, method, seed = job
     torch.set_num_threads(settings.torch_threads)
     key = (method, settings)
@@ -139,8 +141,6 @@ def drive_runs(
 ) -> list[NavigationLog]:
     """Every method's `runs` paired seeds, method-major; kept runs from `store` are
     reused, the rest driven by `executor` (default: here) and saved to it."""
-    from safenav.executor import LocalExecutor
-
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ConfigError(f"methods: unknown {unknown}; expected some of {METHODS}")
@@ -200,9 +200,6 @@ class RunStore:
 
     @staticmethod
     def key(settings: RunSettings, method: str, seed: int) -> str:
-        import safenav
-        from safenav import pretrained
-
         weights = {"ours": ("costmodel", "penn"), "ours_adapt": ("costmodel_meta", "penn")}.get(
             method, ("penn",)
         )

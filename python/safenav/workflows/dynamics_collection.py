@@ -16,22 +16,22 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from numbers import Integral, Real
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from safenav.control import WHEEL_FOOTPRINT_M, Controller, ControllerConfig
+from safenav.control.config import CostWeights
 from safenav.dynamics.data import Episode
+from safenav.dynamics.ensemble import EnsembleDynamics
+from safenav.dynamics.kinematic import KinematicBicycle
 from safenav.errors import ConfigError, InvalidValueError
+from safenav.perception.ground_truth import GroundTruthCostmap
+from safenav.sim.env import OffroadEnv, SimConfig
+from safenav.sim.recorder import EpisodeRecorder, read_episode
+from safenav.sim.scenarios import SimScenario
 from safenav.vehicle import rear_axle_states
-
-if TYPE_CHECKING:
-    from safenav.control import Controller
-    from safenav.dynamics.ensemble import EnsembleDynamics
-    from safenav.dynamics.kinematic import KinematicBicycle
-    from safenav.perception.ground_truth import GroundTruthCostmap
-    from safenav.sim.env import OffroadEnv
-    from safenav.sim.scenarios import SimScenario
 
 __all__ = [
     "ActiveExplorationPolicy",
@@ -260,9 +260,6 @@ class ActiveExplorationPolicy(CollectionPolicy):
         num_threads: int | None = None,
         waypoints: str = "arena",
     ) -> None:
-        from safenav.dynamics.ensemble import EnsembleDynamics
-        from safenav.dynamics.kinematic import KinematicBicycle
-
         if not isinstance(dynamics, EnsembleDynamics | KinematicBicycle):
             raise ConfigError(
                 f"dynamics: expected an EnsembleDynamics or KinematicBicycle, got {type(dynamics)}"
@@ -299,8 +296,6 @@ class ActiveExplorationPolicy(CollectionPolicy):
         self.waypoints_reached = 0
 
     def reset(self, env: OffroadEnv, *, seed: int) -> None:
-        from safenav.perception.ground_truth import GroundTruthCostmap
-
         self._rng = np.random.default_rng(seed)
         self._seed = int(seed)
         self._dt_secs = float(env.dt_secs)
@@ -345,9 +340,6 @@ class ActiveExplorationPolicy(CollectionPolicy):
         return _Waypoint(xy_m=candidate, speed_mps=float(self._rng.uniform(*self.speed_range_mps)))
 
     def _make_controller(self, speed_mps: float) -> Controller:
-        from safenav.control import WHEEL_FOOTPRINT_M, Controller, ControllerConfig
-        from safenav.control.config import CostWeights
-
         weights = CostWeights(
             disagreement=self.disagreement_weight, target_speed_mps=speed_mps, progress=0.0
         )
@@ -414,9 +406,6 @@ def collect_episodes(
         save_dir: also writes each kept episode as ``<name>.npz`` (``EpisodeRecorder``
             format, centre-of-mass states as the simulator logs them).
     """
-    from safenav.sim.env import OffroadEnv, SimConfig
-    from safenav.sim.recorder import EpisodeRecorder
-
     if not isinstance(policy, CollectionPolicy):
         raise ConfigError(f"policy: expected a CollectionPolicy, got {type(policy)}")
     num_episodes = _count(num_episodes, name="num_episodes")
@@ -517,8 +506,6 @@ def read_episodes(directory: str | os.PathLike[str]) -> list[Episode]:
         ConfigError: it holds no recording.
         RecordingError: a file is truncated or corrupted (the message names it).
     """
-    from safenav.sim.recorder import read_episode
-
     folder = Path(directory)
     if not folder.is_dir():
         raise FileNotFoundError(f"data folder not found: {folder}")

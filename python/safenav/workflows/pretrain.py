@@ -40,11 +40,25 @@ from typing import Any
 
 import numpy as np
 
+import safenav
+from safenav import __version__
+from safenav.dynamics.checkpoint import save_checkpoint
+from safenav.dynamics.data import Episode, build_transitions
 from safenav.errors import ConfigError, InvalidValueError
 from safenav.io import atomic_copy, atomic_write
-from safenav.sim.courses import FAMILIES, HELD_OUT_SEEDS, TRAINING_SEEDS
+from safenav.perception.pillars import PillarConfig
+from safenav.sim.courses import (
+    FAMILIES,
+    HELD_OUT_SEEDS,
+    TRAINING_SEEDS,
+    generate_course,
+    held_out_courses,
+)
 
 __all__ = ["PROFILES", "PretrainProfile", "pretrain"]
+
+# The stages import their models when they run: `safenav --help` and the reproduce
+# config load this module (for `PROFILES`) and must not load torch.
 
 #: Dynamics courses start at this index of `TRAINING_SEEDS` (cost courses start at 0):
 #: other training courses, so the two datasets do not share a drive.
@@ -130,8 +144,6 @@ def _sha256(path: Path) -> str:
 
 
 def _pillar_config(profile: PretrainProfile) -> Any:
-    from safenav.perception.pillars import PillarConfig
-
     x0, x1, y0, y1 = profile.window_m
     return PillarConfig(x_range_m=(x0, x1), y_range_m=(y0, y1))
 
@@ -141,8 +153,8 @@ def _drive_dataset(
 ) -> dict[str, Any]:
     from tqdm.auto import tqdm
 
-    from safenav.perception.collection import run_drive_jobs, summarise, total_hours
     from safenav.perception.dataset import save_cost_dataset
+    from safenav.workflows.costmap_collection import run_drive_jobs, summarise, total_hours
 
     config = _pillar_config(profile)
     start = time.perf_counter()
@@ -180,7 +192,6 @@ def _cost_stage(
     out: Path, profile: PretrainProfile, *, seed: int, reuse: bool, quiet: bool, log: Any
 ) -> dict[str, Any]:
     from safenav.perception.anomaly import AnomalyConfig
-    from safenav.perception.collection import training_drive_jobs
     from safenav.perception.dataset import load_cost_dataset
     from safenav.perception.evaluation import nan_to_none
     from safenav.perception.network import CostNetworkConfig
@@ -190,6 +201,7 @@ def _cost_stage(
         split_samples,
         train_cost_model,
     )
+    from safenav.workflows.costmap_collection import training_drive_jobs
 
     info: dict[str, Any] = {}
     data = out / "cost_dataset.npz"
@@ -281,12 +293,11 @@ def _evaluate_stage(
 ) -> dict[str, Any]:
     from tqdm.auto import tqdm
 
-    from safenav.perception.collection import DriveJob
     from safenav.perception.dataset import load_cost_dataset
     from safenav.perception.evaluation import evaluate_predictor, nan_to_none, write_report
     from safenav.perception.predictor import CostmapPredictor
     from safenav.perception.training import split_samples
-    from safenav.sim.courses import held_out_courses
+    from safenav.workflows.costmap_collection import DriveJob
 
     data = out / "held_out_dataset.npz"
     info: dict[str, Any] = {}
@@ -336,10 +347,6 @@ def _evaluate_stage(
 def _dynamics_stage(
     out: Path, profile: PretrainProfile, *, seed: int, quiet: bool, log: Any
 ) -> dict[str, Any]:
-    import safenav
-    from safenav.dynamics.checkpoint import save_checkpoint
-    from safenav.dynamics.collect import ActiveExplorationPolicy, CollectionPolicy, collect_episodes
-    from safenav.dynamics.data import Episode, build_transitions
     from safenav.dynamics.penn import PENN
     from safenav.dynamics.training import (
         TrainingConfig,
@@ -347,7 +354,11 @@ def _dynamics_stage(
         evaluate_one_step,
         train_penn,
     )
-    from safenav.sim.courses import generate_course, held_out_courses
+    from safenav.workflows.dynamics_collection import (
+        ActiveExplorationPolicy,
+        CollectionPolicy,
+        collect_episodes,
+    )
 
     start = time.perf_counter()
     course_index = 0
@@ -527,8 +538,6 @@ def pretrain(
     object in the manifest; `stages` picks a subset (a stage
     whose output it needs must have run before, into the same `out_dir`). Returns the
     manifest."""
-    from safenav import __version__
-
     if isinstance(profile, str):
         if profile not in PROFILES:
             raise ConfigError(f"profile: unknown {profile!r}; expected one of {sorted(PROFILES)}")
@@ -607,81 +616,3 @@ def pretrain(
         atomic_copy(manifest_path, target / "manifest.json")
         log(f"installed       {', '.join(e['file'] for e in files.values())} -> {target}")
     return manifest
-
-
-# --- command line ---------------------------------------------------------------------
-
-
-def _run(args: Any) -> int:
-    import torch
-
-    torch.set_num_threads(max(1, int(args.torch_threads)))
-    base = "quick" if args.quick else args.profile
-    profile = PROFILES[base]
-    overrides = {
-        key: value
-        for key, value in (
-            ("courses_per_family", args.courses_per_family),
-            ("workers", args.workers),
-            ("epochs", args.epochs),
-            ("dynamics_rounds", args.dynamics_rounds),
-            ("dynamics_steps_per_round", args.dynamics_steps_per_round),
-        )
-        if value is not None
-    }
-    if overrides:
-        profile = dataclasses.replace(profile, **overrides)
-    parts = ["safenav pretrain --out", str(args.out)]
-    parts += ["--quick"] if args.quick else ["--profile", args.profile]
-    if args.weights_dir is not None:
-        parts += ["--weights-dir", str(args.weights_dir)]
-    for key, value in overrides.items():
-        parts += [f"--{key.replace('_', '-')}", str(value)]
-    if args.seed:
-        parts += ["--seed", str(args.seed)]
-    command = " ".join(parts)
-    manifest = pretrain(
-        args.out,
-        profile=profile,
-        seed=args.seed,
-        weights_dir=args.weights_dir,
-        reuse=args.reuse,
-        stages=args.stages,
-        command=command.strip(),
-        profile_name=base + (" with overrides" if overrides else ""),
-        quiet=args.quiet,
-    )
-    for key, entry in manifest["files"].items():
-        print(f"{key:15s} {args.out}/{entry['file']} ({entry['bytes'] / 1e6:.2f} MB)")
-    print(f"manifest        {Path(args.out) / 'manifest.json'}")
-    return 0
-
-
-def add_pretrain_command(commands: Any) -> None:
-    """Registers `safenav pretrain` (module docs) on the `safenav` parser."""
-    parser = commands.add_parser(
-        "pretrain",
-        help="collect data, train the cost model and the PENN, write the shipped weights",
-    )
-    parser.add_argument("--out", required=True, help="folder for datasets, weights, manifest")
-    parser.add_argument(
-        "--weights-dir", default=None, help="also copy the weights and manifest here"
-    )
-    parser.add_argument("--profile", choices=sorted(PROFILES), default="full")
-    parser.add_argument("--quick", action="store_true", help="the quick profile (tests)")
-    parser.add_argument(
-        "--stages",
-        nargs="+",
-        default=["cost", "evaluate", "dynamics"],
-        choices=["cost", "evaluate", "dynamics"],
-    )
-    parser.add_argument("--reuse", action="store_true", help="keep datasets already in --out")
-    parser.add_argument("--courses-per-family", type=int, default=None)
-    parser.add_argument("--workers", type=int, default=None, help="driving processes")
-    parser.add_argument("--epochs", type=int, default=None, help="cost-network epochs")
-    parser.add_argument("--dynamics-rounds", type=int, default=None)
-    parser.add_argument("--dynamics-steps-per-round", type=int, default=None)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--torch-threads", type=int, default=2)
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    parser.set_defaults(run=_run)

@@ -32,7 +32,6 @@ import torch
 
 from safenav.errors import InvalidValueError
 from safenav.io import atomic_write_text
-from safenav.perception.collection import DriveJob
 from safenav.perception.dataset import CostDatasetSample
 from safenav.perception.meta import (
     CellHead,
@@ -45,6 +44,7 @@ from safenav.perception.meta import (
 from safenav.perception.network import CostNetwork, collate_pillars
 from safenav.perception.pillars import PillarConfig, pillarize
 from safenav.sim.courses import FAMILIES, HELD_OUT_SEEDS, held_out_courses
+from safenav.workflows.costmap_collection import DriveJob
 
 __all__ = [
     "PAPER_TABLE1",

@@ -25,18 +25,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+from safenav.cli.common import set_torch_threads
+from safenav.cli.meta import add_meta_commands
 from safenav.errors import ConfigError, InvalidValueError
+from safenav.io import decoded_field, load_safetensors
 from safenav.sim.courses import FAMILIES
+from safenav.sim.recorder import read_episode
+from safenav.sim.scenarios import get_scenario
 
 __all__ = ["add_costmap_commands"]
 
 DEFAULT_WINDOW_M = (-6.4, 19.2, -9.6, 9.6)
-
-
-def _torch_threads(args: argparse.Namespace) -> None:
-    import torch
-
-    torch.set_num_threads(max(1, int(args.torch_threads)))
 
 
 def _cost_method(args: argparse.Namespace) -> Any:
@@ -69,17 +68,15 @@ def _sha256(path: Path) -> str:
 def _build_dataset(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
-    from safenav.perception.collection import (
+    from safenav.perception.dataset import CostDatasetSample, episode_samples, save_cost_dataset
+    from safenav.perception.pillars import PillarConfig
+    from safenav.workflows.costmap_collection import (
         DriveJob,
         run_drive_jobs,
         summarise,
         total_hours,
         training_drive_jobs,
     )
-    from safenav.perception.dataset import CostDatasetSample, episode_samples, save_cost_dataset
-    from safenav.perception.pillars import PillarConfig
-    from safenav.sim.recorder import read_episode
-    from safenav.sim.scenarios import get_scenario
 
     if args.quick:
         args.scenarios, args.families, args.courses_per_family = None, "rough,grassland", 1
@@ -227,7 +224,7 @@ def _train(args: argparse.Namespace) -> int:
     from safenav.perception.evaluation import nan_to_none
     from safenav.perception.training import CostTrainingConfig, describe, train_cost_model
 
-    _torch_threads(args)
+    set_torch_threads(args.torch_threads)
     if args.quick:
         args.epochs, args.patience, args.anomaly_steps = 2, None, 40
         args.validation_fraction, args.held_out_fraction, args.gap_secs = 0.2, 0.3, 1.0
@@ -302,7 +299,6 @@ def _train(args: argparse.Namespace) -> int:
 
 def _checkpoint_with_extra(checkpoint: str) -> tuple[Any, dict[str, Any], Path]:
     """The predictor of `checkpoint`, the `extra` its training stored and the path."""
-    from safenav.io import decoded_field, load_safetensors
     from safenav.perception.predictor import FORMAT_VERSION, KIND, CostmapPredictor
 
     predictor = CostmapPredictor.from_checkpoint(checkpoint)
@@ -331,7 +327,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from safenav.perception.dataset import load_cost_dataset
     from safenav.perception.evaluation import evaluate_predictor, plot_sample, write_report
 
-    _torch_threads(args)
+    set_torch_threads(args.torch_threads)
     start = time.perf_counter()
     predictor, extra, where = _checkpoint_with_extra(args.checkpoint)
     settings = extra.get("split")
@@ -490,8 +486,6 @@ def _calibrate_anomaly(args: argparse.Namespace) -> int:
 def _plot_drive(args: argparse.Namespace) -> int:
     from safenav.perception.dataset import record_drive
     from safenav.perception.evaluation import plot_labelled_drive
-    from safenav.sim.recorder import read_episode
-    from safenav.sim.scenarios import get_scenario
 
     if args.episode is not None:
         episode = read_episode(args.episode)
@@ -656,7 +650,5 @@ def add_costmap_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     _label_options(plot)
     plot.set_defaults(run=_plot_drive)
 
-    # MAML and Table I (meta_cli.py): registered here, defined there.
-    from safenav.perception.meta_cli import add_meta_commands
-
+    # MAML (`safenav.cli.meta`): registered here, defined there.
     add_meta_commands(sub)

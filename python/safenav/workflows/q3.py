@@ -1,7 +1,7 @@
 """Q3: does adaptation lower the impacts when an obstacle is met again?
 
 "ours" and "ours_adapt" drive Q3's three laps on the same seeds
-(`safenav.navigation.runs`). For every run, every obstacle and every lap, the peak
+(`safenav.workflows.navigation_runs`). For every run, every obstacle and every lap, the peak
 |vertical acceleration| and the peak rotational impact `sqrt(roll_acc^2 +
 pitch_acc^2)` while the car is over it (`encounters.q3_obstacle_encounters`, from the
 simulator's ground truth: evaluation only). Per method and seed, the re-encounter
@@ -25,8 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from safenav.io import atomic_write_text
+from safenav.io import atomic_write_text, save_figure
 from safenav.navigation.episode import NavigationLog
+from safenav.sim.env import TRUTH_COLUMNS
+from safenav.workflows.encounters import q3_obstacle_encounters
 
 __all__ = [
     "GROUPS",
@@ -43,9 +45,6 @@ IMPACTS = ("peak_vertical_accel_mps2", "peak_rotational_accel_radps2")
 
 def encounter_rows(logs: Sequence[NavigationLog]) -> list[dict[str, Any]]:
     """One row per (run, obstacle, lap) the car met."""
-    from safenav.navigation.encounters import q3_obstacle_encounters
-    from safenav.sim.env import TRUTH_COLUMNS
-
     rows = []
     for log in logs:
         for met in q3_obstacle_encounters(log.scenario, log.truth, truth_columns=TRUTH_COLUMNS):
@@ -234,9 +233,6 @@ def plot_q3(logs: Sequence[NavigationLog], out_dir: str | os.PathLike[str]) -> l
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from safenav.io import save_figure
-    from safenav.sim.env import TRUTH_COLUMNS
 
     col = {name: TRUTH_COLUMNS.index(name) for name in TRUTH_COLUMNS}
     methods = list(dict.fromkeys(log.method for log in logs))

@@ -6,7 +6,7 @@ step of every run of |vertical velocity|, |vertical acceleration|, |roll
 acceleration| and |pitch acceleration| (the paper's "average and maximum motions of
 the vehicle across all trials"), with the failure reasons, the mean speed and the
 navigator's cycle time. The runs, their seeds and their resumable store are
-`safenav.navigation.runs`: an interrupted table resumes, and a method added later
+`safenav.workflows.navigation_runs`: an interrupted table resumes, and a method added later
 costs only its own runs.
 """
 
@@ -24,9 +24,11 @@ from typing import Any
 import numpy as np
 
 from safenav.errors import ConfigError
-from safenav.io import atomic_write_text
+from safenav.executor import LocalExecutor
+from safenav.io import atomic_write_text, save_figure
 from safenav.navigation.episode import MOTION_COLUMNS, NavigationLog, motion_summary
-from safenav.navigation.runs import RunSettings, RunStore, drive_runs
+from safenav.sim.env import TRUTH_COLUMNS
+from safenav.workflows.navigation_runs import RunSettings, RunStore, drive_runs
 
 __all__ = [
     "PAPER_TABLE2",
@@ -114,13 +116,11 @@ def run_table2(
     controller: Sequence[tuple[str, Any]] = (),
     on_run: Callable[[NavigationLog], None] | None = None,
 ) -> tuple[list[Table2Row], list[NavigationLog]]:
-    """Drives `runs` paired seeds per method (`safenav.navigation.runs`); returns the
+    """Drives `runs` paired seeds per method (`workflows.navigation_runs`); returns the
     rows and every run's log. `max_steps` cuts every run short (tests; a cut run
     counts as a failure, `max_steps`); `executor` (a `safenav.executor`) drives the
     runs, default `workers` local processes (same results); `runs_dir` keeps finished
     runs and reuses them; `weights_dir` and `controller` as in `RunSettings`."""
-    from safenav.executor import LocalExecutor
-
     if workers < 1:
         raise ConfigError(f"workers: must be >= 1, got {workers}")
     settings = RunSettings(
@@ -235,9 +235,6 @@ def plot_table2(logs: Sequence[NavigationLog], path: str | os.PathLike[str]) -> 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from safenav.io import save_figure
-    from safenav.sim.env import TRUTH_COLUMNS
 
     methods = list(dict.fromkeys(log.method for log in logs))
     fig, axes = plt.subplots(

@@ -1,67 +1,30 @@
-"""The `safenav` command line."""
+"""`safenav dynamics collect | train | evaluate | experiment | deploy`: the PENN's data,
+training, held-out metrics and the dynamics experiments."""
 
 from __future__ import annotations
 
 import argparse
 import math
-import sys
-from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 import safenav
-from safenav.errors import SafenavError
+from safenav.cli.common import count, set_torch_threads
+from safenav.errors import ConfigError
 from safenav.io import check_output_file, check_output_folder
-from safenav.navigation.cli import add_demo_arguments, add_experiment_commands
-from safenav.perception.cli import add_costmap_commands
-from safenav.pretrain import add_pretrain_command
-from safenav.reproduce.cli import add_reproduce_command
 
-
-def _count(minimum: int) -> Callable[[str], int]:
-    """An argparse type: a whole number >= `minimum` (argparse then names the flag
-    and exits 2, before any work)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected a number >= {minimum}, got {value}")
-        return value
-
-    parse.__name__ = f"count>={minimum}"
-    return parse
-
-
-def _demo(args: argparse.Namespace) -> int:
-    from safenav.navigation.cli import navigator_demo
-
-    check_output_file(args.out, option="--out")
-    return navigator_demo(args)
-
-
-# --- safenav dynamics ---------------------------------------------------------------------
-
-
-def _set_torch_threads(args: argparse.Namespace) -> None:
-    import torch
-
-    if args.torch_threads is not None:
-        torch.set_num_threads(args.torch_threads)
+__all__ = ["add_dynamics_commands"]
 
 
 def _dynamics_collect(args: argparse.Namespace) -> int:
-    from safenav.dynamics.collect import (
+    from safenav.workflows.dynamics_collection import (
         ActiveExplorationPolicy,
         CollectionPolicy,
         RandomPolicy,
         SinusoidalPolicy,
         collect_episodes,
     )
-    from safenav.errors import ConfigError
 
     check_output_folder(args.out, option="--out")
     # The command box: a restricted one leaves part of the controller's box out of the
@@ -109,13 +72,13 @@ def _dynamics_collect(args: argparse.Namespace) -> int:
 
 def _dynamics_train(args: argparse.Namespace) -> int:
     from safenav.dynamics.checkpoint import save_checkpoint
-    from safenav.dynamics.collect import read_episodes
     from safenav.dynamics.data import build_transitions, split_episodes
     from safenav.dynamics.penn import PENN
     from safenav.dynamics.training import TrainingConfig, train_penn
+    from safenav.workflows.dynamics_collection import read_episodes
 
     check_output_file(args.out, option="--out")
-    _set_torch_threads(args)
+    set_torch_threads(args.torch_threads)
     episodes = read_episodes(args.data)
     train, held_out = split_episodes(
         episodes, held_out_fraction=args.held_out_fraction, seed=args.seed
@@ -159,15 +122,18 @@ def _dynamics_train(args: argparse.Namespace) -> int:
 
 def _dynamics_evaluate(args: argparse.Namespace) -> int:
     from safenav.dynamics.checkpoint import load_checkpoint
-    from safenav.dynamics.collect import read_episodes
-    from safenav.dynamics.experiments import aggressive_mask
+    from safenav.dynamics.data import build_transitions
     from safenav.dynamics.training import evaluate_multi_step, evaluate_one_step
+    from safenav.workflows.dynamics_collection import read_episodes
+    from safenav.workflows.dynamics_experiments import (
+        aggressive_mask,
+        jrd_by_speed,
+        write_jrd_by_speed_csv,
+    )
 
-    _set_torch_threads(args)
+    set_torch_threads(args.torch_threads)
     model, _ = load_checkpoint(args.checkpoint)
     episodes = read_episodes(args.data)
-    from safenav.dynamics.data import build_transitions
-
     dataset = build_transitions(episodes, history_steps=model.history_steps)
     one = evaluate_one_step(model, dataset)
     print(f"episodes        {len(episodes)}, {one.num_samples} samples")
@@ -176,9 +142,7 @@ def _dynamics_evaluate(args: argparse.Namespace) -> int:
     print(f"mean JRD        {one.mean_jrd:.5f}")
     mask = aggressive_mask(dataset)
     if mask.any():
-        from safenav.dynamics.experiments import _subset
-
-        aggressive = evaluate_one_step(model, _subset(dataset, mask))
+        aggressive = evaluate_one_step(model, dataset.subset(mask))
         print(
             f"aggressive      {aggressive.num_samples} samples: mean JRD "
             f"{aggressive.mean_jrd:.5f}, NLL {aggressive.nll:.4f}"
@@ -193,8 +157,6 @@ def _dynamics_evaluate(args: argparse.Namespace) -> int:
     else:
         print(f"{args.horizon_steps}-step RMSE    n/a (no episode has enough steps)")
     if args.jrd_by_speed is not None:
-        from safenav.dynamics.experiments import jrd_by_speed, write_jrd_by_speed_csv
-
         rows = jrd_by_speed(model, episodes, bin_width_mps=args.bin_width)
         print(f"{'vx m/s':>11s} {'samples':>8s} {'mean JRD':>9s} {'p90 JRD':>9s} {'RMSE vx':>8s}")
         for row in rows:
@@ -207,10 +169,10 @@ def _dynamics_evaluate(args: argparse.Namespace) -> int:
 
 
 def _dynamics_experiment(args: argparse.Namespace) -> int:
-    from safenav.dynamics.experiments import run_learning_curves
+    from safenav.workflows.dynamics_experiments import run_learning_curves
 
     check_output_folder(args.out, option="--out")
-    _set_torch_threads(args)
+    set_torch_threads(args.torch_threads)
     result = run_learning_curves(
         budget_steps=args.budget_steps,
         rounds=args.rounds,
@@ -237,11 +199,15 @@ def _dynamics_experiment(args: argparse.Namespace) -> int:
 
 
 def _dynamics_deploy(args: argparse.Namespace) -> int:
-    from safenav.dynamics.experiments import run_deployment_comparison
+    from safenav.workflows.dynamics_experiments import (
+        paired_failure_test,
+        run_deployment_comparison,
+        write_deployment_csv,
+    )
 
     if args.out is not None:
         check_output_file(args.out, option="--out")
-    _set_torch_threads(args)
+    set_torch_threads(args.torch_threads)
     results = []
     # One comparison per (scenario, target speed), all in one table and one CSV.
     for scenario in args.scenario:
@@ -276,8 +242,6 @@ def _dynamics_deploy(args: argparse.Namespace) -> int:
             f"{', '.join(r.terminations)}"
         )
     # Each setting against the w_D = 0 runs of its comparison (the same seeds).
-    from safenav.dynamics.experiments import paired_failure_test
-
     baseline = None
     for r in results:
         if r.disagreement_weight == 0:
@@ -291,13 +255,11 @@ def _dynamics_deploy(args: argparse.Namespace) -> int:
             f"only here {test.only_other}, exact McNemar p = {test.p_value:.3g}"
         )
     if args.out is not None:
-        from safenav.dynamics.experiments import write_deployment_csv
-
         print(f"csv             {write_deployment_csv(results, args.out)}")
     return 0
 
 
-def _add_dynamics(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def add_dynamics_commands(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     dynamics = commands.add_parser(
         "dynamics", help="collect driving data, train and evaluate the PENN dynamics model"
     )
@@ -429,71 +391,11 @@ def _add_dynamics(commands: argparse._SubParsersAction[argparse.ArgumentParser])
         help="also the first w_D with a reject threshold at this percentile of the "
         "per-step JRD along the w_D = 0 paths",
     )
-    deploy.add_argument("--runs", type=_count(1), default=2)
-    deploy.add_argument("--max-steps", type=_count(1), default=400)
-    deploy.add_argument("--num-samples", type=_count(1), default=512)
-    deploy.add_argument("--num-threads", type=_count(1), default=None)
+    deploy.add_argument("--runs", type=count(1), default=2)
+    deploy.add_argument("--max-steps", type=count(1), default=400)
+    deploy.add_argument("--num-samples", type=count(1), default=512)
+    deploy.add_argument("--num-threads", type=count(1), default=None)
     deploy.add_argument("--out", default=None, help="CSV of every run to write")
     deploy.add_argument("--quiet", action="store_true", help="no line per run")
     common(deploy)
     deploy.set_defaults(run=_dynamics_deploy)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="safenav", description=safenav.__doc__)
-    parser.add_argument("--version", action="version", version=f"safenav {safenav.__version__}")
-    commands = parser.add_subparsers(dest="command", required=True)
-    demo = commands.add_parser(
-        "demo",
-        help="drive a built-in scenario with the navigator (LiDAR -> costmap -> MPPI) and plot it",
-    )
-    demo.add_argument(
-        "--scenario",
-        default="q2",
-        choices=["q2", "q3", "open_ground", "flat"],
-        help="a simulator scenario (default: %(default)s)",
-    )
-    demo.add_argument(
-        "--out", default="safenav_demo.png", help="PNG to write (default: %(default)s)"
-    )
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument(
-        "--num-samples",
-        type=_count(1),
-        default=None,
-        help="MPPI samples (default: the navigator's 512; 1024 for ground_truth)",
-    )
-    demo.add_argument(
-        "--horizon-steps", type=_count(1), default=40, help="MPPI steps, ground_truth only"
-    )
-    demo.add_argument(
-        "--max-steps",
-        type=_count(1),
-        default=None,
-        help="control steps (default: until the episode ends)",
-    )
-    demo.add_argument("--num-threads", type=_count(1), default=None)
-    add_demo_arguments(demo)
-    demo.set_defaults(run=_demo)
-    _add_dynamics(commands)
-    add_costmap_commands(commands)
-    add_experiment_commands(commands)
-    add_pretrain_command(commands)
-    add_reproduce_command(commands)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    # The command as typed, for the result files that record how they were made.
-    args.command_line = list(sys.argv[1:] if argv is None else argv)
-    try:
-        return int(args.run(args))
-    except (SafenavError, FileNotFoundError) as error:
-        print(f"safenav: error: {error}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
