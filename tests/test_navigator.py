@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import math
 from pathlib import Path
@@ -343,3 +344,59 @@ def test_the_ground_truth_drive_of_q3_passes_the_first_bend(seed: int) -> None:
     assert log.termination is None, log.termination
     x, y = log.states[:, 0], log.states[:, 1]
     assert np.any((y > 15.0) & (x < 25.0)), log.states[-1]  # out of the bend, on the top
+
+
+def _bank_course() -> tuple[safenav.Costmap, np.ndarray]:
+    """A road between banks, as the navigator's map showed it on Q2 (seed 3): the
+    road (|y| < 3 m) flagged unfamiliar (`track` 0.95) from x = 8 m on, the left bank
+    (y > 3) flagged fully, the right bank's face (-4.2 < y < -3) flagged fully and its
+    flat top beyond familiar (`track` 0). Returns the map and the right face's mask."""
+    res, origin = 0.2, (-10.0, -20.0)
+    rows, cols = 200, 350
+    xs = origin[0] + (np.arange(cols) + 0.5) * res
+    ys = origin[1] + (np.arange(rows) + 0.5) * res
+    grid_x, grid_y = np.meshgrid(xs, ys)
+    face = (grid_y > -4.2) & (grid_y < -3.0)
+    track = np.where(face | (grid_y > 3.0), 1.0, 0.0)
+    track = np.where((np.abs(grid_y) < 3.0) & (grid_x > 8.0), 0.95, track).astype(np.float32)
+    stable = np.full((rows, cols), 0.15, np.float32)
+    layers = {"track": track, "stable": stable, "stable_std": np.full_like(stable, 0.06)}
+    return safenav.Costmap(layers, resolution_m=res, origin_m=origin), face
+
+
+def _face_cells_entered(config: safenav.ControllerConfig) -> tuple[int, float]:
+    """Closed loop on the bank course with the kinematic bicycle as the plant (exact,
+    so what is tested is the cost): how many (step, wheel) pairs lie on the face, and
+    the final x."""
+    costmap, face = _bank_course()
+    plant = safenav.KinematicBicycle(wheelbase_m=2.7)
+    ctrl = safenav.Controller(plant, config=config)
+    ctrl.set_costmap(costmap)
+    ctrl.set_reference_path(np.stack([np.linspace(0, 60, 121), np.zeros(121)], axis=1))
+    state = np.array([0.0, 0.0, 0.0, 8.0, 0.0, 0.0], np.float32)
+    wheels = np.asarray(config.footprint_m)
+    entered = 0
+    for _ in range(40):
+        u = ctrl.command(state)
+        assert np.all(np.isfinite(u))
+        state = plant.rollout(state, u[None, None, :], dt_secs=config.dt_secs)[0][0, 1]
+        cos, sin = math.cos(state[2]), math.sin(state[2])
+        wx = state[0] + cos * wheels[:, 0] - sin * wheels[:, 1]
+        wy = state[1] + sin * wheels[:, 0] + cos * wheels[:, 1]
+        col = np.floor((wx + 10.0) / 0.2).astype(int)
+        row = np.floor((wy + 20.0) / 0.2).astype(int)
+        entered += int(face[row, col].sum())
+    return entered, float(state[0])
+
+
+def test_the_navigation_weights_never_cross_a_band_of_unfamiliar_terrain() -> None:
+    # The soft `track` term alone costs a rollout only the few steps it spends on a
+    # thin band, less than braking or driving on the flagged road: it takes the
+    # bank's face to the familiar top (Q2, seed 3). The lethal level forbids that.
+    config = NavigatorConfig().controller.replace(num_samples=512, seed=0)
+    assert config.weights.track_lethal == 0.99
+    entered, final_x_m = _face_cells_entered(config)
+    # It drives on along the flagged road (a cost below the level), not to a stop.
+    assert entered == 0 and final_x_m > 25.0, (entered, final_x_m)
+    soft = config.replace(weights=dataclasses.replace(config.weights, track_lethal=None))
+    assert _face_cells_entered(soft)[0] > 0

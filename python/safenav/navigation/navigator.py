@@ -83,23 +83,33 @@ NAVIGATION_WEIGHTS = CostWeights(
     speed=1.0,
     target_speed_mps=8.33,
     path=0.5,
-    track_lethal=None,
+    track_lethal=0.99,
 )
 """The paper's running cost `q = a1 Track + a2 Stable + a3 Speed` with a1 = 100
 (per step and footprint point, on the `track` layer: for "ours" the anomaly model's
 calibrated unfamiliar-terrain score, 0 on terrain like the driven terrain but for a
 5 % false-alarm share, towards 1 on terrain less familiar than any driven cell
-(`perception.anomaly`); 1 on blocked or unknown cells for the geometric baselines),
+(`perception.anomaly`); 1 on blocked cells for the geometric baselines),
 a2 = 5 on `stable + 0.5 stable_std` (the risk-aware read of the fused map: an unknown
 cell, mean 0.5 and std 0.5, costs as much as a known cell of cost 0.75), a3 = 1 on
 `(vx - 8.33 m/s)^2` (30 km/h), plus the path (0.5 per m^2 off the reference) and
-progress terms the core uses to follow a route. The paper gives no values. Before the
-anomaly layer was calibrated, a1 = 1000 made a soft score of 0.5 on a speed bump cost
-100 times a whole stable layer's range, and on Q2 (seed 0) the car swerved from the
-bumps into a bank at 8.8 m/s and stuck; at 100 it reached the goal at the baselines'
-speed. No `track_lethal`: the learned `track` layer scores unfamiliar terrain, which
-the paper weighs rather than forbids; a lethal level would brake the car to a stop in
-front of every patch the anomaly model has not seen."""
+progress terms the core uses to follow a route. The paper gives no values.
+
+`track_lethal` = 0.99: the paper's anomalous regions "are designated for avoidance",
+and a soft term alone cannot do that. Its cost is bounded by the steps a rollout
+spends on flagged cells, so a thin band of them, such as the face of a bank, costs
+a rollout less than braking does: on Q2 (seed 3) the car crossed a bank's face
+towards the flat (and familiar) ground on top and stuck against it. With the
+calibration, `track` >= 0.99 means less familiar than all but alpha / 100 = 0.05 %
+of the driven validation cells, so the level rejects almost nothing the car has
+driven on; a lower score stays a cost. When every rollout touches such a cell the
+controller brakes to a stop (its infeasible fallback). For the geometric baselines
+the level makes their blocked cells (slope or step past the critical value)
+infeasible as well, the same setting for every method.
+
+Before the anomaly layer was calibrated, a1 = 1000 made a soft score of 0.5 on a
+speed bump cost 100 times a whole stable layer's range, and the car swerved from the
+bumps into a bank; at 100 it reached the goal at the baselines' speed."""
 
 
 def _navigation_controller() -> ControllerConfig:

@@ -18,7 +18,8 @@ Sections (TOML tables) and the paper's names:
 - `[table1]`: `seeds` (a Baseline and a meta model trained per seed; the meta
   model of `pipeline.seed` drives "ours_adapt").
 - `[navigation]`: the controller every method drives with: `num_samples` K,
-  `horizon_steps` T, `track` a1, `stable` a2, `speed` a3, `stable_std`,
+  `horizon_steps` T, `track` a1, `track_lethal` (the `track` level a rollout may
+  not touch; above 1: none), `stable` a2, `speed` a3, `stable_std`,
   `target_speed_mps` (30 km/h), `disagreement` w_D while deploying.
 - `[table2]`: `runs` per method on Q2, `methods`, `max_steps` (0: the episode's own
   limit).
@@ -90,6 +91,8 @@ class NavigationSettings:
     num_samples: int = _NAV.num_samples
     horizon_steps: int = _NAV.horizon_steps
     track: float = _NAV.weights.track
+    # Shipped as a float (TOML has no null): the default 0.99; above 1 it never applies.
+    track_lethal: float = float(_NAV.weights.track_lethal or 2.0)
     stable: float = _NAV.weights.stable
     speed: float = _NAV.weights.speed
     stable_std: float = _NAV.weights.stable_std

@@ -50,7 +50,15 @@ __all__ = [
 ]
 
 _CONTROLLER_KEYS = ("num_samples", "horizon_steps", "temperature")
-_WEIGHT_KEYS = ("track", "stable", "stable_std", "speed", "target_speed_mps", "disagreement")
+_WEIGHT_KEYS = (
+    "track",
+    "track_lethal",
+    "stable",
+    "stable_std",
+    "speed",
+    "target_speed_mps",
+    "disagreement",
+)
 
 
 @dataclass(frozen=True)
