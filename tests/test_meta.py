@@ -551,6 +551,22 @@ def test_experiment_table1_cli_writes_the_table_and_resumes(tmp_path: Path) -> N
     assert main(argv) == 0
     assert (tmp_path / "t1" / "seeds" / "seed0.json").stat().st_mtime_ns == stamp
     assert (tmp_path / "t1" / "table1.csv").read_text() == before
+    # Killed after seed 1's models were saved but before its evaluation: the rerun
+    # evaluates the kept models (training nothing again) and writes the same table.
+    (tmp_path / "t1" / "seeds" / "seed1.json").unlink()
+    models = sorted((tmp_path / "t1" / "models").glob("*-seed1.*"))
+    assert [m.name for m in models] == [
+        f"{n}-seed1.{e}" for n in ("baseline", "meta") for e in ("json", "safetensors")
+    ]
+    stamps = [m.stat().st_mtime_ns for m in models]
+    assert main(argv) == 0
+    assert [m.stat().st_mtime_ns for m in models] == stamps
+    assert (tmp_path / "t1" / "table1.csv").read_text() == before
+    # Other settings train anew.
+    other = [*argv[:-2], "--learning-rate", "0.005", "--out", str(tmp_path / "t1")]
+    (tmp_path / "t1" / "seeds" / "seed1.json").unlink()
+    assert main([*other, "--sweep-steps", "0", "2"]) == 0
+    assert models[1].stat().st_mtime_ns != stamps[1]
     # Held-out data from a training course is refused, naming the option.
     save_cost_dataset(train[:3], tmp_path / "bad.npz", pillar_config=SMALL_GRID, horizon_secs=2.0)
     bad = [a if a != str(tmp_path / "held.npz") else str(tmp_path / "bad.npz") for a in argv]

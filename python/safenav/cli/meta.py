@@ -159,6 +159,49 @@ def _meta_train(args: argparse.Namespace) -> int:
     return 0
 
 
+# Arguments that change how fast or where, not what a seed's models are.
+_NOT_SETTINGS = frozenset({"out", "quiet", "seeds", "workers", "torch_threads", "run"})
+
+
+def _table1_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """What decides a seed's trained models: a kept model is reused only when its
+    record holds the same."""
+    return {
+        k: v
+        for k, v in sorted(vars(args).items())
+        if k not in _NOT_SETTINGS and not k.startswith("command") and not callable(v)
+    }
+
+
+def _keep_model(
+    out: Path, name: str, seed: int, settings: dict[str, Any], best_epoch: int, secs: float
+) -> None:
+    """The record beside a trained model, written after it: an interrupted Table I
+    resumes from the models it finished (the seed's JSON comes only after evaluation)."""
+    record = {"settings": settings, "best_epoch": best_epoch, "secs": secs}
+    text = json.dumps(record, indent=1, sort_keys=True, default=str) + "\n"
+    atomic_write_text(out / "models" / f"{name}-seed{seed}.json", text)
+
+
+def _kept_model(
+    out: Path, name: str, seed: int, settings: dict[str, Any]
+) -> tuple[Any, int, float] | None:
+    """`(predictor, best_epoch, secs)` of a model a previous run trained with the same
+    settings, or None."""
+    from safenav.perception.predictor import CostmapPredictor
+
+    model = out / "models" / f"{name}-seed{seed}.safetensors"
+    try:
+        record = json.loads((out / "models" / f"{name}-seed{seed}.json").read_text())
+    except (OSError, ValueError):
+        return None
+    expected = json.loads(json.dumps(settings, sort_keys=True, default=str))
+    if not model.is_file() or record.get("settings") != expected:
+        return None
+    print(f"seed {seed}: {name} model kept from {model}")
+    return CostmapPredictor.from_checkpoint(model), int(record["best_epoch"]), float(record["secs"])
+
+
 def _table1(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
@@ -213,44 +256,60 @@ def _table1(args: argparse.Namespace) -> int:
         if (seeds_dir / f"seed{seed}.json").exists():
             print(f"seed {seed}: already evaluated in {seeds_dir}, skipped")
             continue
+        settings = _table1_settings(args)
         t0 = time.perf_counter()
-        baseline = train_cost_model(
-            train,
-            validation=validation,
-            pillar_config=pillar_config,
-            config=CostTrainingConfig(
-                epochs=args.epochs,
-                batch_size=args.batch_size,
-                learning_rate=args.learning_rate,
-                patience=args.patience,
-                seed=seed,
-                network=_network_config(args),
-                anomaly=AnomalyConfig(num_steps=args.anomaly_steps),
-                progress=not args.quiet,
-            ),
-        )
-        baseline.predictor.save(out / "models" / f"baseline-seed{seed}.safetensors")
+        kept = _kept_model(out, "baseline", seed, settings)
+        if kept is None:
+            baseline = train_cost_model(
+                train,
+                validation=validation,
+                pillar_config=pillar_config,
+                config=CostTrainingConfig(
+                    epochs=args.epochs,
+                    batch_size=args.batch_size,
+                    learning_rate=args.learning_rate,
+                    patience=args.patience,
+                    seed=seed,
+                    network=_network_config(args),
+                    anomaly=AnomalyConfig(num_steps=args.anomaly_steps),
+                    progress=not args.quiet,
+                ),
+            )
+            baseline_model, baseline_epoch = baseline.predictor, baseline.best_epoch
+            baseline_model.save(out / "models" / f"baseline-seed{seed}.safetensors")
+            baseline_secs = time.perf_counter() - t0
+            _keep_model(out, "baseline", seed, settings, baseline_epoch, baseline_secs)
+        else:
+            baseline_model, baseline_epoch, baseline_secs = kept
         t1 = time.perf_counter()
         config = _meta_config(args, seed)
-        result = meta_train_cost_model(
-            train,
-            validation=validation,
-            pillar_config=pillar_config,
-            horizon_secs=horizon,
-            config=config,
-        )
-        # Same data, seed and settings as the Baseline's anomaly model: reuse it.
-        meta = CostmapPredictor(
-            result.network, pillar_config=pillar_config, anomaly=baseline.predictor.anomaly
-        )
-        meta.save(
-            out / "models" / f"meta-seed{seed}.safetensors",
-            extra=_meta_extra(args, config, result, horizon),
-        )
+        kept = _kept_model(out, "meta", seed, settings)
+        if kept is None:
+            result = meta_train_cost_model(
+                train,
+                validation=validation,
+                pillar_config=pillar_config,
+                horizon_secs=horizon,
+                config=config,
+            )
+            # Same data, seed and settings as the Baseline's anomaly model: reuse it.
+            meta = CostmapPredictor(
+                result.network, pillar_config=pillar_config, anomaly=baseline_model.anomaly
+            )
+            meta.save(
+                out / "models" / f"meta-seed{seed}.safetensors",
+                extra=_meta_extra(args, config, result, horizon),
+            )
+            meta_network, meta_epoch = result.network, result.best_epoch
+            meta_secs = time.perf_counter() - t1
+            _keep_model(out, "meta", seed, settings, meta_epoch, meta_secs)
+        else:
+            meta_model, meta_epoch, meta_secs = kept
+            meta_network = meta_model.network
         t2 = time.perf_counter()
         errors = evaluate_adaptation(
-            baseline.predictor.network,
-            result.network,
+            baseline_model.network,
+            meta_network,
             held,
             pillar_config=pillar_config,
             horizon_secs=horizon,
@@ -259,14 +318,14 @@ def _table1(args: argparse.Namespace) -> int:
         )
         t3 = time.perf_counter()
         print(
-            f"seed {seed}: baseline {t1 - t0:.0f} s (best epoch {baseline.best_epoch}), "
-            f"meta {t2 - t1:.0f} s (best epoch {result.best_epoch}), evaluate {t3 - t2:.0f} s"
+            f"seed {seed}: baseline {baseline_secs:.0f} s (best epoch {baseline_epoch}), "
+            f"meta {meta_secs:.0f} s (best epoch {meta_epoch}), evaluate {t3 - t2:.0f} s"
         )
         record = {
             "seed": seed,
             "errors": dataclasses.asdict(errors),
-            "secs": {"baseline": t1 - t0, "meta": t2 - t1, "evaluate": t3 - t2},
-            "best_epoch": {"baseline": baseline.best_epoch, "meta": result.best_epoch},
+            "secs": {"baseline": baseline_secs, "meta": meta_secs, "evaluate": t3 - t2},
+            "best_epoch": {"baseline": baseline_epoch, "meta": meta_epoch},
             "command": command,
         }
         atomic_write_text(seeds_dir / f"seed{seed}.json", json.dumps(record, indent=2) + "\n")
