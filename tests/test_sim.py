@@ -298,12 +298,17 @@ def test_the_evaluation_only_shapes_cross_the_boundary_with_their_errors() -> No
         ("log", "radius_m", 0.0),
         ("kerb", "height_m", -0.1),
         ("ruts", "spacing_m", math.nan),
-        ("ledges", "num_steps", 2.5),
+        ("ledges", "num_steps", 0),
         ("ledges", "step_length_m", 0.0),
     ]:
         params = {**NEW_SHAPES[shape], key: value}
         with pytest.raises(safenav.InvalidValueError, match=rf"bumps\[0\]: bump\.{key}"):
             small_flat(bumps=(Bump(shape, (0.0, 0.0), 0.0, params),))
+    # A count that is not a whole number is the wrong type, not a value out of range.
+    with pytest.raises(safenav.ConfigError, match=r"bumps\[0\]: bump\.num_steps: must be a whole"):
+        small_flat(
+            bumps=(Bump("ledges", (0.0, 0.0), 0.0, {**NEW_SHAPES["ledges"], "num_steps": 2.5}),)
+        )
     with pytest.raises(safenav.ConfigError, match=r'ruts.*needs the parameter "rut_width_m"'):
         small_flat(bumps=(Bump("ruts", (0.0, 0.0), 0.0, {"depth_m": 0.1}),))
     with pytest.raises(safenav.InvalidValueError, match=r"bump\.width_m"):
@@ -476,7 +481,7 @@ def test_bad_inputs_raise_the_right_errors() -> None:
         OffroadEnv("flat", config=SimConfig(physics_rate_hz=20.0))
     with pytest.raises(safenav.InvalidValueError, match="start"):
         OffroadEnv(small_flat().with_start(StartPose(xy_m=(500.0, 0.0))))
-    with pytest.raises(safenav.InvalidValueError, match="centreline"):
+    with pytest.raises(safenav.ConfigError, match="centreline_xy_m: needs at least 2 points"):
         SimScenario(
             name="empty", terrain=TerrainSpec(), course=Course(centreline_xy_m=((0.0, 0.0),))
         )

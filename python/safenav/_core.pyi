@@ -1,5 +1,6 @@
 # Hand-written stubs of the Rust extension (checked by mypy.stubtest in CI).
-from typing import Any, Self, TypedDict, final
+from collections.abc import Mapping
+from typing import Any, Literal, NotRequired, Self, TypedDict, final, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -26,12 +27,15 @@ __all__ = [
     "builtin_scenario",
     "bump_half_extents_m",
     "default_config",
+    "default_scenario",
     "default_sim_config",
     "ideal_class",
     "jensen_renyi_divergence",
+    "load_scenario",
     "pillarize",
+    "scenario_terrain",
     "simd_path",
-    "validate_sim_spec",
+    "spec_from_dict",
 ]
 
 __version__: str
@@ -211,9 +215,88 @@ def default_sim_config() -> _SimulatorConfig: ...
 # `ClassProperties` (all floats, so a plain dict type fits it exactly).
 def ideal_class() -> dict[str, float]: ...
 
+# The scenario file's parts in their serde form (`safenav_sim::scenario::ScenarioSpec`
+# and the terrain's structs). Inputs may leave keys out (they keep the defaults) and
+# are checked by the core; outputs carry every key.
+_Pair = list[float]  # 2 numbers
+# A bump is one flat table: `shape`, `center_xy_m`, `yaw_rad` and the shape's own
+# parameters by name (which differ per shape, so no TypedDict fits it).
+_Bump = dict[str, str | float | _Pair]
+
+class _RoughPatchSpec(TypedDict):
+    count: int
+    amplitude_range_m: _Pair
+    wavelength_range_m: _Pair
+    radius_range_m: _Pair
+
+class _BankSpec(TypedDict):
+    width_m: float
+    height_m: float
+
+class _CorridorSpec(TypedDict):
+    centreline_xy_m: list[_Pair]
+    half_width_m: float
+    bank_width_m: float
+    bank_height_m: float
+
+class _TerrainSpec(TypedDict):
+    size_xy_m: _Pair
+    resolution_m: float
+    origin_xy_m: _Pair | None
+    undulation_amplitude_m: float
+    undulation_wavelength_m: float
+    slope_xy: _Pair
+    bumps: list[_Bump]
+    rough_patches: _RoughPatchSpec | None
+    bank: _BankSpec | None
+    corridor: NotRequired[_CorridorSpec]  # only where set (Terrain's input)
+    family: str
+    num_classes: int
+    classes: list[dict[str, float]] | None
+    class_region_size_m: float
+
+class _CourseSpec(TypedDict):
+    centreline_xy_m: list[_Pair]
+    half_width_m: float
+    goal_xy_m: _Pair | None
+    goal_radius_m: float
+    goal_min_travel_m: float
+    bank_width_m: float | None
+    bank_height_m: float
+
+class _StartPose(TypedDict):
+    xy_m: _Pair
+    yaw_rad: float
+    speed_mps: float
+
+class _ScenarioSpec(TypedDict):
+    name: str
+    description: str
+    terrain_seed: int  # -1: a fresh terrain per episode seed
+    max_episode_secs: float
+    laps: int
+    terrain: _TerrainSpec
+    course: _CourseSpec
+    start: _StartPose
+    vehicle: dict[str, float | list[float]]  # the fields that differ from the defaults
+
+def default_scenario() -> _ScenarioSpec: ...
+def load_scenario(text: str, source_name: str) -> _ScenarioSpec: ...
+@overload
+def spec_from_dict(kind: Literal["scenario"], data: Mapping[str, Any]) -> _ScenarioSpec: ...
+@overload
+def spec_from_dict(kind: Literal["terrain"], data: Mapping[str, Any]) -> _TerrainSpec: ...
+@overload
+def spec_from_dict(kind: Literal["course"], data: Mapping[str, Any]) -> _CourseSpec: ...
+@overload
+def spec_from_dict(kind: Literal["start"], data: Mapping[str, Any]) -> _StartPose: ...
+@overload
+def spec_from_dict(kind: Literal["bump"], data: Mapping[str, Any]) -> _Bump: ...
+def scenario_terrain(data: Mapping[str, Any]) -> _TerrainSpec: ...
+
 @final
 class Terrain:
-    def __new__(cls, spec: dict[str, Any], *, seed: int) -> Self: ...
+    def __new__(cls, spec: Mapping[str, Any], *, seed: int) -> Self: ...
     @property
     def grid_shape_xy(self) -> tuple[int, int]: ...
     @property
@@ -233,8 +316,8 @@ class Simulator:
         cls,
         terrain: Terrain,
         *,
-        course: dict[str, Any] | None,
-        start: dict[str, Any],
+        course: Mapping[str, Any] | None,
+        start: Mapping[str, Any],
         config: dict[str, Any],
         seed: int,
     ) -> Self: ...
@@ -280,11 +363,8 @@ class Lidar:
         self, terrain: Terrain, world_from_sensor: _F32, *, sweep_index: int = 0
     ) -> tuple[_F32, _F32]: ...
 
-def validate_sim_spec(
-    terrain: dict[str, Any], *, vehicle: dict[str, Any], course: dict[str, Any] | None
-) -> None: ...
-def builtin_scenario(name: str) -> dict[str, Any]: ...
-def bump_half_extents_m(bump: dict[str, Any]) -> tuple[float, float]: ...
+def builtin_scenario(name: str) -> _ScenarioSpec: ...
+def bump_half_extents_m(bump: Mapping[str, Any]) -> tuple[float, float]: ...
 
 # Perception (safenav.perception.pillars wraps these).
 PILLAR_FEATURE_NAMES: list[str]

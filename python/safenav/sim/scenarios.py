@@ -12,11 +12,11 @@ TOML layout (every key optional unless marked; units in the names)::
 
     name = "my_course"                 # required
     description = "..."
-    terrain_seed = 3                   # omit (or -1) for a fresh terrain per episode seed
+    terrain_seed = 3                   # default 0; -1 for a fresh terrain per episode seed
     max_episode_secs = 60.0
     laps = 1                           # the reference path repeats a closed centreline
 
-    [terrain]
+    [terrain]                          # defaults: a 100 m x 100 m flat plane
     size_xy_m = [200.0, 40.0]
     resolution_m = 0.2                 # > 0
     origin_xy_m = [-10.0, -20.0]       # world xy of grid node (0, 0); omit to centre
@@ -24,7 +24,7 @@ TOML layout (every key optional unless marked; units in the names)::
     undulation_wavelength_m = 25.0
     slope_xy = [0.0, 0.0]              # dz/dx, dz/dy
     family = "rough"                   # unpaved | rough | grassland | profiled_road | synthetic
-    num_classes = 4
+    num_classes = 1
     class_region_size_m = 12.0
     [terrain.rough_patches]            # random rough patches
     count = 30
@@ -42,7 +42,8 @@ TOML layout (every key optional unless marked; units in the names)::
     height_m = 0.12
     length_m = 0.8
     width_m = 6.0
-    [[terrain.classes]]                # explicit class properties (num_classes of them)
+    [[terrain.classes]]                # explicit class properties (num_classes of them;
+                                       #   omit to draw them from the family)
     grip = 1.0
     side_friction_stiffness = 1.0
     micro_roughness_m = 0.0
@@ -67,17 +68,20 @@ TOML layout (every key optional unless marked; units in the names)::
     [vehicle]                          # overrides of the car's parameters
     mass_kg = 1800.0
 
-Values are checked when the scenario is built: unknown keys raise `ConfigError`, bad
-values (`resolution_m = 0`, `mass_kg = -1`) raise `InvalidValueError`.
+The layout is the Rust core's `safenav_sim::scenario::ScenarioSpec` (its serde form;
+defaults and checks live there once): the core reads the TOML (`_core.load_scenario`)
+and dicts (`_core.spec_from_dict`), and the dataclasses here read their defaults and
+fields from it (`_core.default_scenario()`). Bad TOML, an unknown key or a wrong type
+raise `ConfigError` naming the file, the key path and the line (`s.toml:
+terrain.bumps[2].height_m: invalid type: string "x", expected f32 (line 14)`); bad
+values (`resolution_m = 0`, `mass_kg = -1`) raise `InvalidValueError` naming the key.
 """
 
 from __future__ import annotations
 
-import math
 import os
-import sys
-from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -85,12 +89,7 @@ import numpy as np
 
 from safenav import _core
 from safenav._conv import FloatArray
-from safenav.errors import ConfigError, InvalidValueError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from safenav.errors import ConfigError
 
 __all__ = [
     "IDEAL_CLASS",
@@ -108,49 +107,27 @@ IDEAL_CLASS: Mapping[str, float] = _core.ideal_class()
 """A rigid, grippy, smooth terrain class (the flat plane's; `ClassProperties::ideal()`
 in the Rust core)."""
 
-
-def _pair(name: str, value: Any) -> tuple[float, float]:
-    try:
-        a, b = value
-        return (float(a), float(b))
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"{name}: expected two numbers, got {value!r}") from error
-
-
-def _points(name: str, value: Any) -> tuple[tuple[float, float], ...]:
-    try:
-        items = list(value)
-    except TypeError as error:
-        raise ConfigError(f"{name}: expected a list of [x, y] points") from error
-    return tuple(_pair(f"{name}[{i}]", p) for i, p in enumerate(items))
+# The defaults live in the Rust core (`ScenarioSpec`, `TerrainSpec`, `CourseSpec`,
+# `StartPose`); read them once.
+_DEFAULTS = _core.default_scenario()
+_TERRAIN = _DEFAULTS["terrain"]
+_COURSE = _DEFAULTS["course"]
+_START = _DEFAULTS["start"]
 
 
-def _tables(name: str, value: Any) -> list[Mapping[str, Any]]:
-    """A TOML array of tables (`[[name]]`), each checked to be a table."""
-    if not isinstance(value, list | tuple):
-        raise ConfigError(f"{name}: expected an array of tables, got {value!r}")
-    for i, item in enumerate(value):
-        if not isinstance(item, Mapping):
-            raise ConfigError(f"{name}[{i}]: expected a table, got {item!r}")
-    return list(value)
+def _pair(value: Sequence[float]) -> tuple[float, float]:
+    """A canonical `[a, b]` from the core as a tuple."""
+    return (value[0], value[1])
 
 
-def _table(name: str, value: Any) -> dict[str, Any]:
-    if not isinstance(value, Mapping):
-        raise ConfigError(f"{name}: expected a table, got {value!r}")
-    return dict(value)
+def _maybe_pair(value: Sequence[float] | None) -> tuple[float, float] | None:
+    return None if value is None else _pair(value)
 
 
-def _number(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{name}: expected a number, got {value!r}")
-    return float(value)
-
-
-def _check_keys(what: str, data: Mapping[str, Any], known: set[str]) -> None:
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ConfigError(f"{what}: unknown key(s) {unknown}; expected some of {sorted(known)}")
+def _plain(value: Any) -> Any:
+    """A tuple as a list (the dict form is JSON-able); anything else as given, so the
+    core names what is wrong with it."""
+    return [_plain(v) for v in value] if isinstance(value, tuple | list) else value
 
 
 @dataclass(frozen=True)
@@ -166,109 +143,98 @@ class Bump:
     def to_dict(self) -> dict[str, Any]:
         return {
             "shape": self.shape,
-            "center_xy_m": list(self.center_xy_m),
+            "center_xy_m": _plain(self.center_xy_m),
             "yaw_rad": self.yaw_rad,
             **dict(self.params),
         }
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any], *, name: str = "bump") -> Bump:
-        data = _table(name, data)
-        if "shape" not in data or "center_xy_m" not in data:
-            raise ConfigError(f"{name}: needs 'shape' and 'center_xy_m'")
-        params = {
-            k: _number(f"{name}.{k}", v)
-            for k, v in data.items()
-            if k not in ("shape", "center_xy_m", "yaw_rad")
-        }
-        return cls(
-            shape=str(data["shape"]),
-            center_xy_m=_pair(f"{name}.center_xy_m", data["center_xy_m"]),
-            yaw_rad=_number(f"{name}.yaw_rad", data.get("yaw_rad", 0.0)),
-            params=params,
-        )
+    def from_dict(cls, data: Mapping[str, Any]) -> Bump:
+        """Checked in the core (`ConfigError` / `InvalidValueError` naming the key)."""
+        return cls._from_core(_core.spec_from_dict("bump", data))
+
+    @classmethod
+    def _from_core(cls, data: Mapping[str, Any]) -> Bump:
+        params = {k: v for k, v in data.items() if k not in ("shape", "center_xy_m", "yaw_rad")}
+        return cls(data["shape"], _pair(data["center_xy_m"]), data["yaw_rad"], params)
 
 
 @dataclass(frozen=True)
 class TerrainSpec:
-    """The terrain generator's input (see the module docs for every key). `rough_patches`
-    and `bank` are dicts of their keys or None; `classes` overrides the family's draws."""
+    """The terrain generator's input (see the module docs for every key; the defaults
+    are the core's `TerrainSpec::default()`). `rough_patches` and `bank` are dicts of
+    their keys or None; `classes` overrides the family's draws."""
 
-    size_xy_m: tuple[float, float] = (100.0, 40.0)
-    resolution_m: float = 0.2
-    origin_xy_m: tuple[float, float] | None = None
-    undulation_amplitude_m: float = 0.0
-    undulation_wavelength_m: float = 20.0
-    slope_xy: tuple[float, float] = (0.0, 0.0)
+    size_xy_m: tuple[float, float] = _pair(_TERRAIN["size_xy_m"])
+    resolution_m: float = _TERRAIN["resolution_m"]
+    origin_xy_m: tuple[float, float] | None = _maybe_pair(_TERRAIN["origin_xy_m"])
+    undulation_amplitude_m: float = _TERRAIN["undulation_amplitude_m"]
+    undulation_wavelength_m: float = _TERRAIN["undulation_wavelength_m"]
+    slope_xy: tuple[float, float] = _pair(_TERRAIN["slope_xy"])
     bumps: tuple[Bump, ...] = ()
-    rough_patches: Mapping[str, Any] | None = None
+    rough_patches: Mapping[str, Any] | None = _TERRAIN["rough_patches"]
+    # None in the core too (tests/test_scenario_files.py compares every default).
     bank: Mapping[str, float] | None = None
-    family: str = "synthetic"
-    num_classes: int = 1
+    family: str = _TERRAIN["family"]
+    num_classes: int = _TERRAIN["num_classes"]
     classes: tuple[Mapping[str, float], ...] | None = None
-    class_region_size_m: float = 10.0
+    class_region_size_m: float = _TERRAIN["class_region_size_m"]
 
     def to_dict(self) -> dict[str, Any]:
-        d: dict[str, Any] = {
-            "size_xy_m": list(self.size_xy_m),
+        return {
+            "size_xy_m": _plain(self.size_xy_m),
             "resolution_m": self.resolution_m,
+            "origin_xy_m": _plain(self.origin_xy_m),
             "undulation_amplitude_m": self.undulation_amplitude_m,
             "undulation_wavelength_m": self.undulation_wavelength_m,
-            "slope_xy": list(self.slope_xy),
-            "bumps": [b.to_dict() for b in self.bumps],
-            "rough_patches": None if self.rough_patches is None else dict(self.rough_patches),
-            "bank": None if self.bank is None else dict(self.bank),
+            "slope_xy": _plain(self.slope_xy),
+            "bumps": [b.to_dict() if isinstance(b, Bump) else b for b in self.bumps],
+            "rough_patches": self.rough_patches,
+            "bank": self.bank,
             "family": self.family,
             "num_classes": self.num_classes,
-            "classes": None if self.classes is None else [dict(c) for c in self.classes],
+            "classes": None if self.classes is None else _plain(self.classes),
             "class_region_size_m": self.class_region_size_m,
         }
-        if self.origin_xy_m is not None:
-            d["origin_xy_m"] = list(self.origin_xy_m)
-        return d
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TerrainSpec:
-        _check_keys("terrain", data, {f.name for f in fields(cls)})
-        kw: dict[str, Any] = {}
-        for key, value in data.items():
-            name = f"terrain.{key}"
-            if key in ("size_xy_m", "slope_xy") or (key == "origin_xy_m" and value is not None):
-                kw[key] = _pair(name, value)
-            elif key == "bumps":
-                kw[key] = tuple(
-                    Bump.from_dict(b, name=f"{name}[{i}]")
-                    for i, b in enumerate(_tables(name, value))
-                )
-            elif key == "classes" and value is not None:
-                kw[key] = tuple(dict(c) for c in _tables(name, value))
-            elif key in ("rough_patches", "bank") and value is not None:
-                kw[key] = _table(name, value)
-            elif key == "family":
-                kw[key] = str(value)
-            elif key == "num_classes":
-                if isinstance(value, bool) or not isinstance(value, int):
-                    raise ConfigError(f"{name}: expected an integer, got {value!r}")
-                kw[key] = value
-            elif value is None:
-                kw[key] = None
-            else:
-                kw[key] = _number(name, value)
-        return cls(**kw)
+        """Checked in the core (`ConfigError` / `InvalidValueError` naming the key)."""
+        return cls._from_core(_core.spec_from_dict("terrain", data))
+
+    @classmethod
+    def _from_core(cls, data: Mapping[str, Any]) -> TerrainSpec:
+        classes = data["classes"]
+        return cls(
+            size_xy_m=_pair(data["size_xy_m"]),
+            resolution_m=data["resolution_m"],
+            origin_xy_m=_maybe_pair(data["origin_xy_m"]),
+            undulation_amplitude_m=data["undulation_amplitude_m"],
+            undulation_wavelength_m=data["undulation_wavelength_m"],
+            slope_xy=_pair(data["slope_xy"]),
+            bumps=tuple(Bump._from_core(b) for b in data["bumps"]),
+            rough_patches=data["rough_patches"],
+            bank=data["bank"],
+            family=data["family"],
+            num_classes=data["num_classes"],
+            classes=None if classes is None else tuple(classes),
+            class_region_size_m=data["class_region_size_m"],
+        )
 
 
 @dataclass(frozen=True)
 class Course:
-    """A reference path with a corridor and a goal. A closed centreline (first point
-    equal to the last) is a loop; `bank_width_m` adds banks along the corridor edges."""
+    """A reference path with a corridor and a goal (the core's `CourseSpec`). A closed
+    centreline (first point equal to the last) is a loop; `bank_width_m` adds banks
+    along the corridor edges."""
 
     centreline_xy_m: tuple[tuple[float, float], ...]
-    half_width_m: float = 10.0
-    goal_xy_m: tuple[float, float] | None = None
-    goal_radius_m: float = 3.0
-    goal_min_travel_m: float = 0.0
-    bank_width_m: float | None = None
-    bank_height_m: float = 3.0
+    half_width_m: float = _COURSE["half_width_m"]
+    goal_xy_m: tuple[float, float] | None = _maybe_pair(_COURSE["goal_xy_m"])
+    goal_radius_m: float = _COURSE["goal_radius_m"]
+    goal_min_travel_m: float = _COURSE["goal_min_travel_m"]
+    bank_width_m: float | None = _COURSE["bank_width_m"]
+    bank_height_m: float = _COURSE["bank_height_m"]
 
     @property
     def goal(self) -> tuple[float, float]:
@@ -276,9 +242,9 @@ class Course:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "centreline_xy_m": [list(p) for p in self.centreline_xy_m],
+            "centreline_xy_m": _plain(self.centreline_xy_m),
             "half_width_m": self.half_width_m,
-            "goal_xy_m": None if self.goal_xy_m is None else list(self.goal_xy_m),
+            "goal_xy_m": _plain(self.goal_xy_m),
             "goal_radius_m": self.goal_radius_m,
             "goal_min_travel_m": self.goal_min_travel_m,
             "bank_width_m": self.bank_width_m,
@@ -286,91 +252,74 @@ class Course:
         }
 
     def rust_dict(self) -> dict[str, Any]:
-        """The course as `_core.Simulator` takes it (no bank keys)."""
-        d = self.to_dict()
-        del d["bank_width_m"], d["bank_height_m"]
-        d["goal_xy_m"] = list(self.goal)
-        return d
+        """The course as `_core.Simulator` takes it: `to_dict()`, the core's
+        `CourseSpec` (the core defaults the goal; the banks are the terrain's)."""
+        return self.to_dict()
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Course:
-        _check_keys("course", data, {f.name for f in fields(cls)})
-        if "centreline_xy_m" not in data:
-            raise ConfigError("course: missing key 'centreline_xy_m'")
-        kw: dict[str, Any] = {}
-        for key, value in data.items():
-            name = f"course.{key}"
-            if key == "centreline_xy_m":
-                kw[key] = _points(name, value)
-                if len(kw[key]) < 2:
-                    # The goal defaults to the last point and the path needs a segment.
-                    raise ConfigError(f"{name}: needs at least 2 points, got {len(kw[key])}")
-            elif key == "goal_xy_m" and value is not None:
-                kw[key] = _pair(name, value)
-            elif value is None:
-                kw[key] = None
-            else:
-                kw[key] = _number(name, value)
-        return cls(**kw)
-
-
-@dataclass(frozen=True)
-class StartPose:
-    xy_m: tuple[float, float] = (0.0, 0.0)
-    yaw_rad: float = 0.0
-    speed_mps: float = 0.0
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"xy_m": list(self.xy_m), "yaw_rad": self.yaw_rad, "speed_mps": self.speed_mps}
+        """Checked in the core (`ConfigError` / `InvalidValueError` naming the key)."""
+        return cls._from_core(_core.spec_from_dict("course", data))
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> StartPose:
-        _check_keys("start", data, {"xy_m", "yaw_rad", "speed_mps"})
+    def _from_core(cls, data: Mapping[str, Any]) -> Course:
         return cls(
-            xy_m=_pair("start.xy_m", data.get("xy_m", (0.0, 0.0))),
-            yaw_rad=_number("start.yaw_rad", data.get("yaw_rad", 0.0)),
-            speed_mps=_number("start.speed_mps", data.get("speed_mps", 0.0)),
+            centreline_xy_m=tuple(_pair(p) for p in data["centreline_xy_m"]),
+            half_width_m=data["half_width_m"],
+            goal_xy_m=_maybe_pair(data["goal_xy_m"]),
+            goal_radius_m=data["goal_radius_m"],
+            goal_min_travel_m=data["goal_min_travel_m"],
+            bank_width_m=data["bank_width_m"],
+            bank_height_m=data["bank_height_m"],
         )
 
 
 @dataclass(frozen=True)
+class StartPose:
+    """Where the car starts (the core's `StartPose`; default at rest at the origin,
+    facing +x)."""
+
+    xy_m: tuple[float, float] = _pair(_START["xy_m"])
+    yaw_rad: float = _START["yaw_rad"]
+    speed_mps: float = _START["speed_mps"]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"xy_m": _plain(self.xy_m), "yaw_rad": self.yaw_rad, "speed_mps": self.speed_mps}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> StartPose:
+        """Missing keys keep the defaults; `ConfigError` naming an unknown key."""
+        return cls._from_core(_core.spec_from_dict("start", data))
+
+    @classmethod
+    def _from_core(cls, data: Mapping[str, Any]) -> StartPose:
+        return cls(xy_m=_pair(data["xy_m"]), yaw_rad=data["yaw_rad"], speed_mps=data["speed_mps"])
+
+
+@dataclass(frozen=True)
 class SimScenario:
-    """A simulator scenario. `terrain_seed=None` draws a fresh terrain from each
-    episode's seed; otherwise the course is the same every episode. Checked on
-    construction (`ConfigError` / `InvalidValueError`)."""
+    """A simulator scenario (the core's `ScenarioSpec`). `terrain_seed=None` draws a
+    fresh terrain from each episode's seed; otherwise the course is the same every
+    episode. `vehicle` overrides the car's parameters by name. Checked in the core on
+    construction (`ConfigError` / `InvalidValueError` naming the key)."""
 
     name: str
     terrain: TerrainSpec
     course: Course
     start: StartPose = field(default_factory=StartPose)
-    terrain_seed: int | None = 0
-    max_episode_secs: float = 60.0
-    laps: int = 1
+    terrain_seed: int | None = _DEFAULTS["terrain_seed"]
+    max_episode_secs: float = _DEFAULTS["max_episode_secs"]
+    laps: int = _DEFAULTS["laps"]
     vehicle: Mapping[str, Any] = field(default_factory=dict)
-    description: str = ""
+    description: str = _DEFAULTS["description"]
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.max_episode_secs) and self.max_episode_secs > 0):
-            raise ConfigError(f"max_episode_secs: must be > 0, got {self.max_episode_secs}")
-        if self.laps < 1:
-            raise ConfigError(f"laps: must be >= 1, got {self.laps}")
-        if self.laps > 1 and self.course.centreline_xy_m[0] != self.course.centreline_xy_m[-1]:
-            raise ConfigError("laps > 1 needs a closed centreline (first point == last)")
-        _core.validate_sim_spec(
-            self.terrain_dict(), vehicle=dict(self.vehicle), course=self.course.rust_dict()
-        )
+        _core.spec_from_dict("scenario", self.to_dict())
 
     def terrain_dict(self) -> dict[str, Any]:
-        """The terrain spec as `_core.Terrain` takes it, corridor banks included."""
-        d = self.terrain.to_dict()
-        if self.course.bank_width_m is not None:
-            d["corridor"] = {
-                "centreline_xy_m": [list(p) for p in self.course.centreline_xy_m],
-                "half_width_m": self.course.half_width_m,
-                "bank_width_m": self.course.bank_width_m,
-                "bank_height_m": self.course.bank_height_m,
-            }
-        return d
+        """The terrain spec as `_core.Terrain` takes it, corridor banks included (the
+        core's `ScenarioSpec::terrain_spec`)."""
+        return dict(_core.scenario_terrain(self.to_dict()))
 
     @property
     def reference_path(self) -> FloatArray:
@@ -385,7 +334,8 @@ class SimScenario:
         return self.course.goal
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (JSON / TOML-able) that `from_dict` rebuilds exactly."""
+        """Plain data (JSON-able; the scenario TOML layout) that `from_dict` rebuilds
+        exactly."""
         return {
             "name": self.name,
             "description": self.description,
@@ -400,28 +350,22 @@ class SimScenario:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SimScenario:
-        _check_keys("scenario", data, {f.name for f in fields(cls)})
-        if "name" not in data or "course" not in data:
-            raise ConfigError("scenario: needs at least 'name' and a [course] table")
-        seed = data.get("terrain_seed", 0)
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-            raise ConfigError(f"terrain_seed: expected an integer, got {seed!r}")
-        laps = data.get("laps", 1)
-        if isinstance(laps, bool) or not isinstance(laps, int):
-            raise ConfigError(f"laps: expected an integer, got {laps!r}")
-        vehicle = data.get("vehicle", {})
-        if not isinstance(vehicle, Mapping):
-            raise ConfigError("vehicle: expected a table of parameter overrides")
+        """Checked in the core (`ConfigError` / `InvalidValueError` naming the key)."""
+        return cls._from_core(_core.spec_from_dict("scenario", data))
+
+    @classmethod
+    def _from_core(cls, data: Mapping[str, Any]) -> SimScenario:
+        seed = data["terrain_seed"]
         return cls(
-            name=str(data["name"]),
-            description=str(data.get("description", "")),
-            terrain=TerrainSpec.from_dict(_table("terrain", data.get("terrain", {}))),
-            course=Course.from_dict(_table("course", data["course"])),
-            start=StartPose.from_dict(_table("start", data.get("start", {}))),
-            terrain_seed=None if seed is None or seed < 0 else seed,
-            max_episode_secs=_number("max_episode_secs", data.get("max_episode_secs", 60.0)),
-            laps=laps,
-            vehicle=dict(vehicle),
+            name=data["name"],
+            description=data["description"],
+            terrain=TerrainSpec._from_core(data["terrain"]),
+            course=Course._from_core(data["course"]),
+            start=StartPose._from_core(data["start"]),
+            terrain_seed=None if seed < 0 else seed,
+            max_episode_secs=data["max_episode_secs"],
+            laps=data["laps"],
+            vehicle=dict(data["vehicle"]),
         )
 
     def with_start(self, start: StartPose) -> SimScenario:
@@ -429,18 +373,17 @@ class SimScenario:
 
 
 def load_scenario(path: str | os.PathLike[str]) -> SimScenario:
-    """Reads a scenario TOML file (layout in the module docs)."""
+    """Reads a scenario TOML file (layout in the module docs; read and checked in the
+    core). Raises `FileNotFoundError`, or `ConfigError` / `InvalidValueError` naming
+    the file and the key."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"scenario file not found: {p}")
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
         raise ConfigError(f"{p}: not valid TOML: {error}") from error
-    try:
-        return SimScenario.from_dict(data)
-    except (ConfigError, InvalidValueError) as error:
-        raise type(error)(f"{p}: {error}") from error
+    return SimScenario._from_core(_core.load_scenario(text, str(p)))
 
 
 # ---- built-ins ------------------------------------------------------------------
@@ -451,8 +394,6 @@ SCENARIO_NAMES: tuple[str, ...] = tuple(_core.SCENARIO_NAMES)
 def get_scenario(name: str) -> SimScenario:
     """A built-in scenario by name (defined once, in the Rust core's
     `safenav_sim::scenario`); an unknown name raises `ConfigError` listing them."""
-    if name not in SCENARIO_NAMES:
-        raise ConfigError(
-            f"unknown scenario {name!r}; built-in scenarios: {', '.join(SCENARIO_NAMES)}"
-        )
-    return SimScenario.from_dict(_core.builtin_scenario(name))
+    if not isinstance(name, str):
+        raise ConfigError(f"scenario: expected a name, got {name!r}")
+    return SimScenario._from_core(_core.builtin_scenario(name))

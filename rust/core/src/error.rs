@@ -51,6 +51,31 @@ impl Error {
             message: message.into(),
         }
     }
+
+    /// The same error with `prefix` before its name: where the named value sits
+    /// (`terrain.`, `bumps[2]: `, a file's name).
+    pub fn prefixed(self, prefix: &str) -> Self {
+        match self {
+            Error::Shape {
+                name,
+                expected,
+                got,
+            } => Error::Shape {
+                name: format!("{prefix}{name}"),
+                expected,
+                got,
+            },
+            Error::Value { name, message } => Error::Value {
+                name: format!("{prefix}{name}"),
+                message,
+            },
+            Error::Config { name, message } => Error::Config {
+                name: format!("{prefix}{name}"),
+                message,
+            },
+            Error::Simulation { message } => Error::Simulation { message },
+        }
+    }
 }
 
 pub type Result<T> = std::result::Result<T, Error>;

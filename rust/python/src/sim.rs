@@ -1,6 +1,7 @@
-//! Bindings of safenav-sim: `Terrain`, `Simulator` and `Lidar`. Specs cross as dicts of
-//! numbers (the Python dataclasses' `to_dict()`; configs through their serde derives),
-//! arrays come back as numpy; every method that simulates or casts rays releases the GIL.
+//! Bindings of safenav-sim: `Terrain`, `Simulator`, `Lidar` and scenario files. Configs
+//! and specs cross as dicts through their serde derives (pythonize; the Python
+//! dataclasses' `to_dict()`), scenario TOML is read by the core, arrays come back as
+//! numpy; every method that simulates or casts rays releases the GIL.
 
 use std::sync::{Arc, OnceLock};
 
@@ -11,17 +12,15 @@ use safenav_sim::imu::ImuSample;
 use safenav_sim::lidar::{Lidar, LidarConfig, LidarSweep};
 use safenav_sim::math::{Pose, Rotation, Vector};
 use safenav_sim::raycast::TerrainRayCaster;
-use safenav_sim::scenario;
+use safenav_sim::scenario::{self, CourseSpec, ScenarioSpec};
 use safenav_sim::sim::{Simulator, SimulatorConfig};
-use safenav_sim::terrain::{
-    Bump, BumpShape, ClassProperties, EnvironmentFamily, Terrain, TerrainSpec,
-};
+use safenav_sim::terrain::{Bump, BumpShape, ClassProperties, Terrain, TerrainSpec};
 use safenav_sim::world::{Course, StartPose, Termination, VehicleState};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 use crate::conv::f32_shaped;
-use crate::errors::{config_error, shape_error, IntoPyResult};
+use crate::errors::{config_error, IntoPyResult};
 
 fn array2<'py>(py: Python<'py>, data: Vec<f32>, cols: usize) -> PyResult<Bound<'py, PyAny>> {
     let rows = data.len().checked_div(cols).unwrap_or(0);
@@ -30,78 +29,20 @@ fn array2<'py>(py: Python<'py>, data: Vec<f32>, cols: usize) -> PyResult<Bound<'
         .into_any())
 }
 
-// ---- dict reading -------------------------------------------------------------
+// ---- dicts in and out ---------------------------------------------------------------
 
-/// A number or a flat sequence of numbers.
-fn numbers(value: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f32>> {
-    if let Ok(v) = value.extract::<f32>() {
-        return Ok(vec![v]);
-    }
-    value.extract::<Vec<f32>>().map_err(|_| {
-        shape_error(format!(
-            "{name}: expected a number or a list of numbers, got {}",
-            value
-                .get_type()
-                .name()
-                .map(|n| n.to_string())
-                .unwrap_or_default()
-        ))
-    })
-}
-
-fn number(value: &Bound<'_, PyAny>, name: &str) -> PyResult<f32> {
-    match numbers(value, name)?.as_slice() {
-        [v] => Ok(*v),
-        other => Err(shape_error(format!(
-            "{name}: expected one number, got {} numbers",
-            other.len()
-        ))),
-    }
-}
-
-fn pair(value: &Bound<'_, PyAny>, name: &str) -> PyResult<[f32; 2]> {
-    let v = numbers(value, name)?;
-    <[f32; 2]>::try_from(v.as_slice()).map_err(|_| {
-        shape_error(format!(
-            "{name}: expected 2 numbers, got {} numbers",
-            v.len()
-        ))
-    })
-}
-
-fn points(value: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<[f32; 2]>> {
-    let rows: Vec<Bound<'_, PyAny>> = value
-        .try_iter()
-        .map_err(|_| shape_error(format!("{name}: expected a list of [x, y] points")))?
-        .collect::<PyResult<_>>()?;
-    rows.iter()
-        .enumerate()
-        .map(|(i, r)| pair(r, &format!("{name}[{i}]")))
-        .collect()
-}
-
-fn dict<'py>(value: &Bound<'py, PyAny>, name: &str) -> PyResult<Bound<'py, PyDict>> {
-    value
-        .cast::<PyDict>()
-        .cloned()
-        .map_err(|_| config_error(format!("{name}: expected a dict")))
-}
-
-fn key_str(key: &Bound<'_, PyAny>, name: &str) -> PyResult<String> {
-    key.extract()
-        .map_err(|_| config_error(format!("{name}: keys must be str")))
-}
-
-/// A config from its dict form through its serde derive: missing fields keep the
-/// defaults; an unknown field, a wrong type or a wrong length is a `ConfigError` that
-/// names the field's path under `what` (`config.world.vehicle.mass_kg`).
+/// A config or spec from its dict form through its serde derive: missing fields keep
+/// the defaults; an unknown field, a wrong type or a wrong length is a `ConfigError`
+/// that names the field's path under `what` (`config.world.vehicle.mass_kg`; the bare
+/// path when `what` is empty).
 fn from_py<T: DeserializeOwned>(value: &Bound<'_, PyAny>, what: &str) -> PyResult<T> {
     let mut de = pythonize::Depythonizer::from_object(value);
     serde_path_to_error::deserialize(&mut de).map_err(|error| {
         let path = error.path().to_string();
         let name = match path.as_str() {
+            "." if what.is_empty() => "scenario".to_owned(),
             "." => what.to_owned(),
-            p if p.starts_with('[') => format!("{what}{p}"),
+            p if p.starts_with('[') || what.is_empty() => format!("{what}{p}"),
             p => format!("{what}.{p}"),
         };
         let message = error.into_inner().to_string();
@@ -118,6 +59,12 @@ fn to_py_data<'py, T: Serialize + ?Sized>(
     value: &T,
 ) -> PyResult<Bound<'py, PyAny>> {
     shortest_floats(&pythonize::pythonize(py, value)?)
+}
+
+/// An f32 as the f64 of its shortest decimal form, so `0.15f32` reads `0.15` in Python
+/// (and in the TOML a scenario is saved as), not `0.15000000596046448`.
+fn clean(v: f32) -> f64 {
+    format!("{v}").parse().unwrap_or(f64::from(v))
 }
 
 fn shortest_floats<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
@@ -142,198 +89,6 @@ fn shortest_floats<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> 
     Ok(obj.clone())
 }
 
-fn unknown_key(what: &str, key: &str, known: &[&str]) -> PyErr {
-    config_error(format!(
-        "{what}: unknown key {key:?}; expected one of {known:?}"
-    ))
-}
-
-fn parse_bump(value: &Bound<'_, PyAny>, label: &str) -> PyResult<Bump> {
-    let d = dict(value, label)?;
-    let mut shape_name: Option<String> = None;
-    let mut center = None;
-    let mut yaw = 0.0;
-    let mut params: Vec<(String, f32)> = Vec::new();
-    for (k, v) in d.iter() {
-        let key = key_str(&k, label)?;
-        match key.as_str() {
-            "shape" => {
-                shape_name = Some(
-                    v.extract()
-                        .map_err(|_| config_error(format!("{label}.shape: expected a str")))?,
-                )
-            }
-            "center_xy_m" => center = Some(pair(&v, &format!("{label}.center_xy_m"))?),
-            "yaw_rad" => yaw = number(&v, &format!("{label}.yaw_rad"))?,
-            _ => params.push((key.clone(), number(&v, &format!("{label}.{key}"))?)),
-        }
-    }
-    let shape_name =
-        shape_name.ok_or_else(|| config_error(format!("{label}: missing key \"shape\"")))?;
-    let center =
-        center.ok_or_else(|| config_error(format!("{label}: missing key \"center_xy_m\"")))?;
-    let shape = BumpShape::from_named(&shape_name, &params)
-        .map_err(|e| crate::errors::to_py(prefix(e, label)))?;
-    Ok(Bump {
-        shape,
-        center_xy_m: center,
-        yaw_rad: yaw,
-    })
-}
-
-/// Prefixes an error's name with where it came from.
-fn prefix(error: safenav_sim::Error, label: &str) -> safenav_sim::Error {
-    use safenav_sim::Error as E;
-    match error {
-        E::Value { name, message } => E::Value {
-            name: format!("{label}: {name}"),
-            message,
-        },
-        E::Config { name, message } => E::Config {
-            name: format!("{label}: {name}"),
-            message,
-        },
-        other => other,
-    }
-}
-
-const TERRAIN_KEYS: [&str; 14] = [
-    "size_xy_m",
-    "resolution_m",
-    "origin_xy_m",
-    "undulation_amplitude_m",
-    "undulation_wavelength_m",
-    "slope_xy",
-    "bumps",
-    "rough_patches",
-    "bank",
-    "corridor",
-    "family",
-    "num_classes",
-    "classes",
-    "class_region_size_m",
-];
-
-/// A `TerrainSpec` from its dict form (keys as the Rust fields; `classes` is the
-/// class override). Missing keys keep the flat plane's defaults.
-pub fn parse_terrain_spec(d: &Bound<'_, PyDict>) -> PyResult<TerrainSpec> {
-    let mut spec = TerrainSpec::flat([100.0, 100.0], 0.2);
-    let mut origin_given = false;
-    let mut classes_given = false;
-    for (k, v) in d.iter() {
-        let key = key_str(&k, "terrain")?;
-        let n = format!("terrain.{key}");
-        match key.as_str() {
-            "size_xy_m" => spec.size_xy_m = pair(&v, &n)?,
-            "resolution_m" => spec.resolution_m = number(&v, &n)?,
-            "origin_xy_m" => {
-                spec.origin_xy_m = pair(&v, &n)?;
-                origin_given = true;
-            }
-            "undulation_amplitude_m" => spec.undulation_amplitude_m = number(&v, &n)?,
-            "undulation_wavelength_m" => spec.undulation_wavelength_m = number(&v, &n)?,
-            "slope_xy" => spec.slope_xy = pair(&v, &n)?,
-            "bumps" => {
-                let items: Vec<Bound<'_, PyAny>> = v
-                    .try_iter()
-                    .map_err(|_| config_error(format!("{n}: expected a list of dicts")))?
-                    .collect::<PyResult<_>>()?;
-                spec.bumps = items
-                    .iter()
-                    .enumerate()
-                    .map(|(i, b)| parse_bump(b, &format!("terrain.bumps[{i}]")))
-                    .collect::<PyResult<_>>()?;
-            }
-            "rough_patches" => spec.rough_patches = from_py(&v, &n)?,
-            "bank" => spec.bank = from_py(&v, &n)?,
-            "corridor" => spec.corridor = from_py(&v, &n)?,
-            "family" => {
-                let name: String = v
-                    .extract()
-                    .map_err(|_| config_error(format!("{n}: expected a str")))?;
-                spec.family = EnvironmentFamily::from_name(&name).into_py_result()?;
-            }
-            "num_classes" => {
-                spec.num_classes = v
-                    .extract()
-                    .map_err(|_| config_error(format!("{n}: expected a positive integer")))?
-            }
-            "classes" if v.is_none() => {
-                spec.class_override = None;
-                classes_given = true;
-            }
-            "classes" => {
-                let items: Vec<Bound<'_, PyAny>> = v
-                    .try_iter()
-                    .map_err(|_| config_error(format!("{n}: expected a list of dicts")))?
-                    .collect::<PyResult<_>>()?;
-                let classes = items
-                    .iter()
-                    .enumerate()
-                    .map(|(i, item)| from_py::<ClassProperties>(item, &format!("{n}[{i}]")))
-                    .collect::<PyResult<_>>()?;
-                spec.class_override = Some(classes);
-                classes_given = true;
-            }
-            "class_region_size_m" => spec.class_region_size_m = number(&v, &n)?,
-            _ => return Err(unknown_key("terrain", &key, &TERRAIN_KEYS)),
-        }
-    }
-    if !origin_given {
-        spec.origin_xy_m = [-spec.size_xy_m[0] / 2.0, -spec.size_xy_m[1] / 2.0];
-    }
-    if !classes_given && spec.num_classes != 1 {
-        // The flat default's single ideal class does not fit other counts: draw them.
-        spec.class_override = None;
-    }
-    Ok(spec)
-}
-
-fn parse_course(d: &Bound<'_, PyDict>) -> PyResult<Course> {
-    let mut c = Course {
-        centreline_xy_m: Vec::new(),
-        half_width_m: 10.0,
-        goal_xy_m: [0.0, 0.0],
-        goal_radius_m: 3.0,
-        goal_min_travel_m: 0.0,
-    };
-    let mut goal_given = false;
-    for (k, v) in d.iter() {
-        let key = key_str(&k, "course")?;
-        let n = format!("course.{key}");
-        match key.as_str() {
-            "centreline_xy_m" => c.centreline_xy_m = points(&v, &n)?,
-            "half_width_m" => c.half_width_m = number(&v, &n)?,
-            "goal_xy_m" => {
-                c.goal_xy_m = pair(&v, &n)?;
-                goal_given = true;
-            }
-            "goal_radius_m" => c.goal_radius_m = number(&v, &n)?,
-            "goal_min_travel_m" => c.goal_min_travel_m = number(&v, &n)?,
-            _ => {
-                return Err(unknown_key(
-                    "course",
-                    &key,
-                    &[
-                        "centreline_xy_m",
-                        "half_width_m",
-                        "goal_xy_m",
-                        "goal_radius_m",
-                        "goal_min_travel_m",
-                    ],
-                ))
-            }
-        }
-    }
-    if !goal_given {
-        if let Some(last) = c.centreline_xy_m.last() {
-            c.goal_xy_m = *last;
-        }
-    }
-    c.validate().into_py_result()?;
-    Ok(c)
-}
-
 fn parse_lidar(d: &Bound<'_, PyDict>) -> PyResult<LidarConfig> {
     let l: LidarConfig = from_py(d, "lidar")?;
     l.validate().into_py_result()?;
@@ -350,6 +105,13 @@ fn parse_sim_config(d: &Bound<'_, PyDict>) -> PyResult<SimulatorConfig> {
     Ok(c)
 }
 
+/// A course's dict form (`CourseSpec`, the `[course]` table), checked.
+fn parse_course(d: &Bound<'_, PyDict>) -> PyResult<Course> {
+    let c: CourseSpec = from_py(d, "course")?;
+    c.validate().into_py_result()?;
+    Ok(c.course())
+}
+
 /// `SimulatorConfig::default()` in the form `Simulator(config=...)` takes: the one
 /// definition of the simulator's defaults, which `safenav.sim.SimConfig` reads.
 #[pyfunction]
@@ -361,6 +123,79 @@ pub fn default_sim_config(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
 #[pyfunction]
 pub fn ideal_class(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
     to_py_data(py, &ClassProperties::ideal())
+}
+
+/// The defaults of every key of a scenario file (`ScenarioSpec::new("", default
+/// course)`), which `safenav.sim.scenarios`' dataclasses read.
+#[pyfunction]
+pub fn default_scenario(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
+    to_py_data(py, &ScenarioSpec::new("", CourseSpec::default()))
+}
+
+/// A scenario TOML's text, read and checked in the core (`ScenarioSpec::from_toml`),
+/// as the dict that `spec_from_dict("scenario", ...)` returns; errors name
+/// `source_name`, the key path and the line.
+#[pyfunction]
+#[pyo3(signature = (text, source_name))]
+pub fn load_scenario<'py>(
+    py: Python<'py>,
+    text: &str,
+    source_name: &str,
+) -> PyResult<Bound<'py, PyAny>> {
+    let spec = py
+        .detach(|| ScenarioSpec::from_toml(text, source_name))
+        .into_py_result()?;
+    to_py_data(py, &spec)
+}
+
+/// A spec from its dict form, checked, with every key filled in (the defaults) and
+/// each value in its canonical type: `kind` is `"scenario"` (the scenario TOML
+/// layout), `"terrain"`, `"course"`, `"start"` or `"bump"`. Errors name the key path.
+#[pyfunction]
+pub fn spec_from_dict<'py>(
+    py: Python<'py>,
+    kind: &str,
+    data: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    match kind {
+        "scenario" => {
+            let spec: ScenarioSpec = from_py(data, "")?;
+            spec.validate().into_py_result()?;
+            to_py_data(py, &spec)
+        }
+        "terrain" => {
+            let spec: TerrainSpec = from_py(data, "terrain")?;
+            spec.validate()
+                .map_err(|e| e.prefixed("terrain."))
+                .into_py_result()?;
+            to_py_data(py, &spec)
+        }
+        "course" => {
+            let spec: CourseSpec = from_py(data, "course")?;
+            spec.validate().into_py_result()?;
+            to_py_data(py, &spec)
+        }
+        "start" => to_py_data(py, &from_py::<StartPose>(data, "start")?),
+        "bump" => {
+            let bump: Bump = from_py(data, "bump")?;
+            bump.shape.validate().into_py_result()?;
+            to_py_data(py, &bump)
+        }
+        other => Err(config_error(format!(
+            "kind: expected one of scenario, terrain, course, start, bump, got {other:?}"
+        ))),
+    }
+}
+
+/// The terrain spec a scenario (dict form) generates: its terrain with the course's
+/// banks as the corridor, as `Terrain` takes it.
+#[pyfunction]
+pub fn scenario_terrain<'py>(
+    py: Python<'py>,
+    data: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let spec: ScenarioSpec = from_py(data, "")?;
+    to_py_data(py, &spec.terrain_spec())
 }
 
 // ---- conversions back -------------------------------------------------------------
@@ -418,87 +253,17 @@ fn sweep_tuple<'py>(py: Python<'py>, sweep: FlatSweep) -> PyResult<SweepTuple<'p
     ))
 }
 
-// ---- specs back to dicts (the inverse of the parsers above) -------------------------
+// ---- built-ins ---------------------------------------------------------------------
 
-/// An f32 as the f64 of its shortest decimal form, so `0.15f32` reads `0.15` in Python
-/// (and in the TOML a scenario is saved as), not `0.15000000596046448`.
-fn clean(v: f32) -> f64 {
-    format!("{v}").parse().unwrap_or(f64::from(v))
-}
-
-fn clean2(v: [f32; 2]) -> [f64; 2] {
-    v.map(clean)
-}
-
-fn points_list(points: &[[f32; 2]]) -> Vec<[f64; 2]> {
-    points.iter().map(|p| clean2(*p)).collect()
-}
-
-/// A `TerrainSpec` as `parse_terrain_spec` reads it, without its corridor (a
-/// scenario's corridor is its course's banks).
-fn terrain_spec_dict<'py>(py: Python<'py>, spec: &TerrainSpec) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("size_xy_m", clean2(spec.size_xy_m))?;
-    d.set_item("resolution_m", clean(spec.resolution_m))?;
-    d.set_item("origin_xy_m", clean2(spec.origin_xy_m))?;
-    d.set_item("undulation_amplitude_m", clean(spec.undulation_amplitude_m))?;
-    d.set_item(
-        "undulation_wavelength_m",
-        clean(spec.undulation_wavelength_m),
-    )?;
-    d.set_item("slope_xy", clean2(spec.slope_xy))?;
-    let bumps = PyList::empty(py);
-    for b in &spec.bumps {
-        let (shape, params) = b.shape.named();
-        let bd = PyDict::new(py);
-        bd.set_item("shape", shape)?;
-        bd.set_item("center_xy_m", clean2(b.center_xy_m))?;
-        bd.set_item("yaw_rad", clean(b.yaw_rad))?;
-        for (name, v) in params {
-            bd.set_item(name, clean(v))?;
-        }
-        bumps.append(bd)?;
-    }
-    d.set_item("bumps", bumps)?;
-    d.set_item("rough_patches", to_py_data(py, &spec.rough_patches)?)?;
-    d.set_item("bank", to_py_data(py, &spec.bank)?)?;
-    d.set_item("family", spec.family.name())?;
-    d.set_item("num_classes", spec.num_classes)?;
-    d.set_item("classes", to_py_data(py, &spec.class_override)?)?;
-    d.set_item("class_region_size_m", clean(spec.class_region_size_m))?;
-    Ok(d)
-}
-
-/// A built-in scenario (`safenav_sim::scenario`) as the dict `SimScenario.from_dict`
-/// reads (the scenario TOML layout); the one definition of the built-ins.
+/// A built-in scenario (`safenav_sim::scenario`) as the dict that
+/// `spec_from_dict("scenario", ...)` returns (the scenario TOML layout); the one
+/// definition of the built-ins.
 #[pyfunction]
-pub fn builtin_scenario<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyDict>> {
-    let s = scenario::builtin(name).into_py_result()?;
-    if s.terrain.corridor.is_some() && s.course_banks().is_none() {
-        return Err(config_error(format!(
-            "scenario {name:?}: its corridor does not follow its course"
-        )));
-    }
-    let d = PyDict::new(py);
-    d.set_item("name", s.name)?;
-    d.set_item("description", s.description)?;
-    d.set_item("terrain_seed", s.terrain_seed.map_or(-1, |v| v as i64))?;
-    d.set_item("max_episode_secs", clean(s.max_episode_secs))?;
-    d.set_item("laps", s.laps)?;
-    d.set_item("terrain", terrain_spec_dict(py, &s.terrain)?)?;
-    let c = PyDict::new(py);
-    c.set_item("centreline_xy_m", points_list(&s.course.centreline_xy_m))?;
-    c.set_item("half_width_m", clean(s.course.half_width_m))?;
-    c.set_item("goal_xy_m", clean2(s.course.goal_xy_m))?;
-    c.set_item("goal_radius_m", clean(s.course.goal_radius_m))?;
-    c.set_item("goal_min_travel_m", clean(s.course.goal_min_travel_m))?;
-    let banks = s.course_banks();
-    c.set_item("bank_width_m", banks.map(|b| clean(b.0)))?;
-    c.set_item("bank_height_m", clean(banks.map_or(3.0, |b| b.1)))?;
-    d.set_item("course", c)?;
-    d.set_item("start", to_py_data(py, &s.start)?)?;
-    d.set_item("vehicle", PyDict::new(py))?;
-    Ok(d)
+pub fn builtin_scenario<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyAny>> {
+    let spec = scenario::builtin(name)
+        .and_then(|s| s.spec())
+        .into_py_result()?;
+    to_py_data(py, &spec)
 }
 
 // ---- classes ---------------------------------------------------------------------
@@ -513,11 +278,12 @@ pub struct PyTerrain {
 
 #[pymethods]
 impl PyTerrain {
-    /// Generates the terrain of `spec` (a dict, see `safenav.sim.TerrainSpec.to_dict`).
+    /// Generates the terrain of `spec` (the `TerrainSpec`'s serde form, see
+    /// `safenav.sim.TerrainSpec.to_dict`; missing keys keep the defaults).
     #[new]
     #[pyo3(signature = (spec, *, seed))]
-    fn new(py: Python<'_>, spec: &Bound<'_, PyDict>, seed: u64) -> PyResult<Self> {
-        let spec = parse_terrain_spec(spec)?;
+    fn new(py: Python<'_>, spec: &Bound<'_, PyAny>, seed: u64) -> PyResult<Self> {
+        let spec: TerrainSpec = from_py(spec, "terrain")?;
         let terrain = py
             .detach(|| Terrain::generate(&spec, seed))
             .into_py_result()?;
@@ -850,29 +616,12 @@ impl PyLidar {
     }
 }
 
-/// Checks a terrain spec, a vehicle override dict and a course without generating
-/// anything (scenario loading); raises the matching `SafenavError`.
-#[pyfunction]
-#[pyo3(signature = (terrain, *, vehicle, course))]
-pub fn validate_sim_spec(
-    terrain: &Bound<'_, PyDict>,
-    vehicle: &Bound<'_, PyDict>,
-    course: Option<&Bound<'_, PyDict>>,
-) -> PyResult<()> {
-    parse_terrain_spec(terrain)?.validate().into_py_result()?;
-    let v: safenav_sim::vehicle::VehicleParams = from_py(vehicle, "vehicle")?;
-    v.validate().into_py_result()?;
-    if let Some(c) = course {
-        parse_course(c)?;
-    }
-    Ok(())
-}
-
 /// Half extents `(along the bump's local x, along its local y)` in metres of the
 /// rectangle outside which a bump (a dict as in `terrain.bumps`) is zero.
 #[pyfunction]
 pub fn bump_half_extents_m(bump: &Bound<'_, PyAny>) -> PyResult<(f32, f32)> {
-    let b = parse_bump(bump, "bump")?;
+    let b: Bump = from_py(bump, "bump")?;
+    b.shape.validate().into_py_result()?;
     let [along, across] = b.shape.half_extents_m();
     Ok((along, across))
 }
@@ -885,8 +634,11 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTerrain>()?;
     m.add_class::<PySimulator>()?;
     m.add_class::<PyLidar>()?;
-    m.add_function(wrap_pyfunction!(validate_sim_spec, m)?)?;
     m.add_function(wrap_pyfunction!(builtin_scenario, m)?)?;
+    m.add_function(wrap_pyfunction!(default_scenario, m)?)?;
+    m.add_function(wrap_pyfunction!(load_scenario, m)?)?;
+    m.add_function(wrap_pyfunction!(spec_from_dict, m)?)?;
+    m.add_function(wrap_pyfunction!(scenario_terrain, m)?)?;
     m.add_function(wrap_pyfunction!(bump_half_extents_m, m)?)?;
     m.add_function(wrap_pyfunction!(default_sim_config, m)?)?;
     m.add_function(wrap_pyfunction!(ideal_class, m)?)?;

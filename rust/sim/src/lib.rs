@@ -8,7 +8,8 @@
 //! - [`world`]: rapier3d physics with the ray-cast vehicle, episode events.
 //! - [`imu`]: body-frame specific force, angular rate and acceleration with noise.
 //! - [`lidar`]: an Ouster OS1-128-like ray-cast LiDAR, parallel over columns.
-//! - [`scenario`]: built-in terrains, courses and start poses.
+//! - [`scenario`]: built-in terrains, courses and start poses, and the scenario file
+//!   ([`scenario::ScenarioSpec`]: TOML, or the same form as dicts from Python).
 //! - [`sim`]: the control-rate loop (physics steps, IMU, LiDAR per control period).
 //!
 //! Configs and specs derive serde (`#[serde(default, deny_unknown_fields)]`): missing

@@ -619,7 +619,7 @@ mod diagonal_tests {
     #[test]
     fn no_ray_is_lost_on_a_cell_diagonal() {
         let spec = TerrainSpec {
-            origin_xy_m: [-10.0, -20.0],
+            origin_xy_m: Some([-10.0, -20.0]),
             ..TerrainSpec::flat([200.0, 40.0], 0.2)
         };
         let c = TerrainRayCaster::new(Arc::new(Terrain::generate(&spec, 0).unwrap()));
@@ -696,7 +696,7 @@ mod fan_tests {
             })
             .collect();
         let spec = TerrainSpec {
-            origin_xy_m: [-30.0, -20.0],
+            origin_xy_m: Some([-30.0, -20.0]),
             undulation_amplitude_m: r.uniform(0.0, 0.8),
             undulation_wavelength_m: r.uniform(4.0, 20.0),
             slope_xy: [r.uniform(-0.1, 0.1), r.uniform(-0.1, 0.1)],

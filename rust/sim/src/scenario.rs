@@ -1,7 +1,9 @@
 //! The built-in scenarios, defined here once for Rust (tests, benches) and Python
 //! (`safenav.sim.get_scenario` converts them through the binding): a terrain spec, a
 //! course (one lap of its centreline, corridor, goal), a start pose and episode
-//! settings.
+//! settings; and the scenario file ([`ScenarioSpec`], read from TOML by
+//! [`ScenarioSpec::from_toml`] and from Python's dicts by the binding), whose layout,
+//! defaults and checks are defined here once.
 //!
 //! - `flat`: a 200 m x 40 m flat plane with ideal grip (tests).
 //! - `open_ground`: 200 m x 200 m of undulating unpaved ground, a fresh terrain per
@@ -14,10 +16,13 @@
 
 use std::f64::consts::PI;
 
-use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ensure_finite, ensure_positive, Error, Result};
 use crate::terrain::{
     BankSpec, Bump, BumpShape, CorridorSpec, EnvironmentFamily, RoughPatchSpec, TerrainSpec,
 };
+use crate::vehicle::VehicleParams;
 use crate::world::{Course, StartPose};
 
 #[derive(Debug, Clone, PartialEq)]
@@ -88,7 +93,7 @@ pub fn flat() -> Scenario {
         name: "flat",
         description: "flat plane with ideal grip (tests)",
         terrain: TerrainSpec {
-            origin_xy_m: [-10.0, -20.0],
+            origin_xy_m: Some([-10.0, -20.0]),
             ..TerrainSpec::flat([200.0, 40.0], 0.2)
         },
         course: Course {
@@ -118,7 +123,7 @@ pub fn open_ground() -> Scenario {
         terrain: TerrainSpec {
             size_xy_m: [200.0, 200.0],
             resolution_m: 0.2,
-            origin_xy_m: [-100.0, -100.0],
+            origin_xy_m: Some([-100.0, -100.0]),
             undulation_amplitude_m: 0.2,
             undulation_wavelength_m: 30.0,
             slope_xy: [0.0, 0.0],
@@ -236,7 +241,7 @@ pub fn q2() -> Scenario {
         terrain: TerrainSpec {
             size_xy_m: [240.0, 50.0],
             resolution_m: 0.1,
-            origin_xy_m: [-15.0, -25.0],
+            origin_xy_m: Some([-15.0, -25.0]),
             undulation_amplitude_m: 0.15,
             undulation_wavelength_m: 25.0,
             slope_xy: [0.0, 0.0],
@@ -440,7 +445,7 @@ pub fn q3() -> Scenario {
         terrain: TerrainSpec {
             size_xy_m: [140.0, 70.0],
             resolution_m: 0.1,
-            origin_xy_m: [-70.0, -35.0],
+            origin_xy_m: Some([-70.0, -35.0]),
             undulation_amplitude_m: 0.05,
             undulation_wavelength_m: 30.0,
             slope_xy: [0.0, 0.0],
@@ -463,6 +468,294 @@ pub fn q3() -> Scenario {
         // 830 m of centreline: three laps at the 5.5 m/s a closed-loop drive averages.
         max_episode_secs: 200.0,
         laps: LAPS,
+    }
+}
+
+// ---- the scenario file ------------------------------------------------------------
+
+/// The `[course]` table of a scenario file: a [`Course`] whose goal defaults to the
+/// centreline's last point, and the banks along its corridor edges
+/// (`bank_width_m`, none when omitted). Missing fields deserialize to
+/// [`CourseSpec::default`]'s (no centreline: `validate` refuses it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CourseSpec {
+    /// At least 2 points; first == last for a loop.
+    pub centreline_xy_m: Vec<[f32; 2]>,
+    /// Leaving the corridor ends the episode.
+    pub half_width_m: f32,
+    /// Default: the centreline's last point.
+    pub goal_xy_m: Option<[f32; 2]>,
+    pub goal_radius_m: f32,
+    /// The goal counts only after driving this far.
+    pub goal_min_travel_m: f32,
+    /// Banks following the corridor's edges, this wide (none when `None`).
+    pub bank_width_m: Option<f32>,
+    pub bank_height_m: f32,
+}
+
+impl Default for CourseSpec {
+    fn default() -> Self {
+        Self {
+            centreline_xy_m: Vec::new(),
+            half_width_m: 10.0,
+            goal_xy_m: None,
+            goal_radius_m: 3.0,
+            goal_min_travel_m: 0.0,
+            bank_width_m: None,
+            bank_height_m: 3.0,
+        }
+    }
+}
+
+impl CourseSpec {
+    /// The goal: `goal_xy_m`, or the centreline's last point.
+    pub fn goal_or_end(&self) -> [f32; 2] {
+        self.goal_xy_m
+            .or_else(|| self.centreline_xy_m.last().copied())
+            .unwrap_or([0.0, 0.0])
+    }
+
+    /// The course the simulator drives.
+    pub fn course(&self) -> Course {
+        Course {
+            centreline_xy_m: self.centreline_xy_m.clone(),
+            half_width_m: self.half_width_m,
+            goal_xy_m: self.goal_or_end(),
+            goal_radius_m: self.goal_radius_m,
+            goal_min_travel_m: self.goal_min_travel_m,
+        }
+    }
+
+    /// The banks along the corridor's edges, as the terrain builds them.
+    pub fn corridor(&self) -> Option<CorridorSpec> {
+        self.bank_width_m.map(|bank_width_m| CorridorSpec {
+            centreline_xy_m: self.centreline_xy_m.clone(),
+            half_width_m: self.half_width_m,
+            bank_width_m,
+            bank_height_m: self.bank_height_m,
+        })
+    }
+
+    /// The course's checks ([`Course::validate`]) and its banks'; errors name
+    /// `course.<field>`.
+    pub fn validate(&self) -> Result<()> {
+        self.course().validate()?;
+        if let Some(width) = self.bank_width_m {
+            ensure_positive("course.bank_width_m", width)?;
+            ensure_finite("course.bank_height_m", &[self.bank_height_m])?;
+        }
+        Ok(())
+    }
+}
+
+fn default_terrain_seed() -> Option<u64> {
+    Some(0)
+}
+
+fn default_max_episode_secs() -> f32 {
+    60.0
+}
+
+fn default_laps() -> u32 {
+    1
+}
+
+/// `terrain_seed` as files write it: an integer, negative (-1) for a fresh terrain per
+/// episode seed; the dict form also takes None.
+mod terrain_seed {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(seed: &Option<u64>, s: S) -> Result<S::Ok, S::Error> {
+        match seed {
+            Some(v) => s.serialize_u64(*v),
+            None => s.serialize_i64(-1),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
+        Ok(Option::<i64>::deserialize(d)?.and_then(|v| u64::try_from(v).ok()))
+    }
+}
+
+/// `vehicle` as files write it: overrides of [`VehicleParams::default`]'s fields by
+/// name; serialized as the fields that differ from the defaults.
+mod vehicle_overrides {
+    use serde::Serializer;
+
+    use crate::vehicle::VehicleParams;
+
+    pub fn serialize<S: Serializer>(params: &VehicleParams, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::{Error as _, SerializeMap};
+        let of = |p: &VehicleParams| match serde_json::to_value(p) {
+            Ok(serde_json::Value::Object(map)) => Ok(map),
+            _ => Err(S::Error::custom("vehicle parameters are not a table")),
+        };
+        let (given, defaults) = (of(params)?, of(&VehicleParams::default())?);
+        let changed: Vec<_> = given
+            .iter()
+            .filter(|(k, v)| defaults.get(k.as_str()) != Some(v))
+            .collect();
+        let mut map = s.serialize_map(Some(changed.len()))?;
+        for (k, v) in changed {
+            map.serialize_entry(k, v)?;
+        }
+        map.end()
+    }
+}
+
+/// A scenario file (TOML; the same form as dicts from Python): a name, a terrain, a
+/// course, a start pose, vehicle overrides and episode settings. Only `name` and
+/// `course` are required; every other key keeps its default. Ranges are checked by
+/// [`ScenarioSpec::validate`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioSpec {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// The terrain's seed, `None` (-1 in a file) for a fresh terrain every episode.
+    #[serde(default = "default_terrain_seed", with = "terrain_seed")]
+    pub terrain_seed: Option<u64>,
+    #[serde(default = "default_max_episode_secs")]
+    pub max_episode_secs: f32,
+    /// Laps of a closed centreline (first point == last).
+    #[serde(default = "default_laps")]
+    pub laps: u32,
+    /// The terrain without the course's banks (those are `course.bank_width_m`).
+    #[serde(default)]
+    pub terrain: TerrainSpec,
+    pub course: CourseSpec,
+    #[serde(default)]
+    pub start: StartPose,
+    #[serde(default, serialize_with = "vehicle_overrides::serialize")]
+    pub vehicle: VehicleParams,
+}
+
+impl ScenarioSpec {
+    /// A scenario of `name` on `course` with every other key at its default.
+    pub fn new(name: &str, course: CourseSpec) -> Self {
+        Self {
+            name: name.to_owned(),
+            description: String::new(),
+            terrain_seed: default_terrain_seed(),
+            max_episode_secs: default_max_episode_secs(),
+            laps: default_laps(),
+            terrain: TerrainSpec::default(),
+            course,
+            start: StartPose::default(),
+            vehicle: VehicleParams::default(),
+        }
+    }
+
+    /// Reads a scenario TOML and validates it. Every error is `Error::Config` (bad
+    /// TOML, an unknown key, a wrong type, named by its key path and line) or the
+    /// validation's own, its name prefixed by `source` (the file's name).
+    pub fn from_toml(text: &str, source: &str) -> Result<Self> {
+        let line = |span: Option<std::ops::Range<usize>>| {
+            span.map(|s| {
+                let at = s.start.min(text.len());
+                let line = text.as_bytes()[..at]
+                    .iter()
+                    .filter(|b| **b == b'\n')
+                    .count()
+                    + 1;
+                format!(" (line {line})")
+            })
+            .unwrap_or_default()
+        };
+        let de = toml::Deserializer::parse(text).map_err(|e| {
+            Error::config(
+                source,
+                format!("not valid TOML: {}{}", e.message(), line(e.span())),
+            )
+        })?;
+        let spec: Self = serde_path_to_error::deserialize(de).map_err(|e| {
+            let name = match e.path().to_string() {
+                path if path == "." => source.to_owned(),
+                path => format!("{source}: {path}"),
+            };
+            let inner = e.into_inner();
+            Error::config(&name, format!("{}{}", inner.message(), line(inner.span())))
+        })?;
+        spec.validate()
+            .map_err(|e| e.prefixed(&format!("{source}: ")))?;
+        Ok(spec)
+    }
+
+    /// The terrain the simulator generates: `terrain` with the course's banks.
+    pub fn terrain_spec(&self) -> TerrainSpec {
+        TerrainSpec {
+            corridor: self.course.corridor(),
+            ..self.terrain.clone()
+        }
+    }
+
+    /// Checks every part; errors name the key path (`terrain.resolution_m`,
+    /// `course.half_width_m`, `vehicle.mass_kg`).
+    pub fn validate(&self) -> Result<()> {
+        if !(self.max_episode_secs.is_finite() && self.max_episode_secs > 0.0) {
+            return Err(Error::config(
+                "max_episode_secs",
+                format!("must be > 0, got {}", self.max_episode_secs),
+            ));
+        }
+        if self.laps == 0 {
+            return Err(Error::config("laps", "must be >= 1, got 0"));
+        }
+        if self.terrain.corridor.is_some() {
+            return Err(Error::config(
+                "terrain.corridor",
+                "banks along the course are course.bank_width_m and course.bank_height_m",
+            ));
+        }
+        self.course.validate()?;
+        let line = &self.course.centreline_xy_m;
+        if self.laps > 1 && line.first() != line.last() {
+            return Err(Error::config(
+                "laps",
+                "laps > 1 needs a closed centreline (first point == last)",
+            ));
+        }
+        self.terrain
+            .validate()
+            .map_err(|e| e.prefixed("terrain."))?;
+        self.vehicle.validate().map_err(|e| e.prefixed("vehicle."))
+    }
+}
+
+impl Scenario {
+    /// The scenario in its file form (the corridor as the course's banks).
+    pub fn spec(&self) -> Result<ScenarioSpec> {
+        let banks = self.course_banks();
+        if self.terrain.corridor.is_some() && banks.is_none() {
+            return Err(Error::config(
+                self.name,
+                "its corridor does not follow its course",
+            ));
+        }
+        Ok(ScenarioSpec {
+            name: self.name.to_owned(),
+            description: self.description.to_owned(),
+            terrain_seed: self.terrain_seed,
+            max_episode_secs: self.max_episode_secs,
+            laps: self.laps,
+            terrain: TerrainSpec {
+                corridor: None,
+                ..self.terrain.clone()
+            },
+            course: CourseSpec {
+                centreline_xy_m: self.course.centreline_xy_m.clone(),
+                half_width_m: self.course.half_width_m,
+                goal_xy_m: Some(self.course.goal_xy_m),
+                goal_radius_m: self.course.goal_radius_m,
+                goal_min_travel_m: self.course.goal_min_travel_m,
+                bank_width_m: banks.map(|b| b.0),
+                bank_height_m: banks.map_or(CourseSpec::default().bank_height_m, |b| b.1),
+            },
+            start: self.start,
+            vehicle: VehicleParams::default(),
+        })
     }
 }
 

@@ -311,7 +311,7 @@ mod tests {
 
     fn flat() -> Arc<Terrain> {
         let spec = TerrainSpec {
-            origin_xy_m: [-20.0, -20.0],
+            origin_xy_m: Some([-20.0, -20.0]),
             ..TerrainSpec::flat([120.0, 40.0], 0.2)
         };
         Arc::new(Terrain::generate(&spec, 0).unwrap())

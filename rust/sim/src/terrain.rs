@@ -21,7 +21,9 @@ pub const MAX_FEATURES: usize = 10_000;
 pub const MAX_FEATURE_NODE_PAIRS: u128 = 1 << 30;
 
 /// Environment families: each draws class properties from its own distributions.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Serde names them as [`EnvironmentFamily::name`] does (`"profiled_road"`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum EnvironmentFamily {
     Unpaved,
     Rough,
@@ -290,7 +292,6 @@ impl Params<'_> {
                 ),
             ));
         }
-        shape.validate()?;
         Ok(shape)
     }
 }
@@ -311,8 +312,17 @@ impl BumpShape {
     ];
 
     /// A shape from its snake-case name and named parameters (the field names of the
-    /// variant), as scenario files give them; unknown or missing keys are errors.
+    /// variant), as scenario files give them; unknown or missing keys are errors, and
+    /// so are values [`BumpShape::validate`] refuses.
     pub fn from_named(shape: &str, params: &[(String, f32)]) -> Result<Self> {
+        let built = Self::from_named_unchecked(shape, params)?;
+        built.validate()?;
+        Ok(built)
+    }
+
+    /// [`BumpShape::from_named`] without the range checks (a spec's `validate` makes
+    /// them): only the name, the keys and `num_steps`'s wholeness are checked.
+    fn from_named_unchecked(shape: &str, params: &[(String, f32)]) -> Result<Self> {
         let mut p = Params {
             shape,
             params,
@@ -364,7 +374,7 @@ impl BumpShape {
                 length_m: p.get("length_m")?,
             },
             "ledges" => BumpShape::Ledges {
-                num_steps: whole_count("bump.num_steps", p.get("num_steps")?, MAX_STEPS)?,
+                num_steps: whole_number("bump.num_steps", p.get("num_steps")?)?,
                 step_height_m: p.get("step_height_m")?,
                 step_length_m: p.get("step_length_m")?,
                 width_m: p.get("width_m")?,
@@ -480,7 +490,9 @@ impl BumpShape {
         }
     }
 
-    fn validate(&self) -> Result<()> {
+    /// Every size > 0 (a ramp's plateau >= 0), a whole number of ledges; errors name
+    /// `bump.<parameter>`.
+    pub fn validate(&self) -> Result<()> {
         if let BumpShape::Ledges { num_steps, .. } = *self {
             // A struct literal can bypass `from_named`'s check.
             whole_count("bump.num_steps", num_steps as f32, MAX_STEPS)?;
@@ -762,12 +774,97 @@ fn whole_count(name: &str, value: f32, max: u32) -> Result<u32> {
     }
 }
 
+/// A count given as a number (scenario files carry only numbers): a whole number
+/// that fits a `u32` (its range is [`BumpShape::validate`]'s), or `Error::Config`
+/// naming `name`: a fraction is the wrong type, not a value out of range.
+fn whole_number(name: &str, value: f32) -> Result<u32> {
+    if value.is_finite() && value.fract() == 0.0 && value >= 0.0 && value <= u32::MAX as f32 {
+        Ok(value as u32)
+    } else {
+        Err(Error::config(
+            name,
+            format!("must be a whole number, got {value}"),
+        ))
+    }
+}
+
 /// One placed bump: `yaw_rad` turns its local x axis from the world x axis.
+///
+/// Its serde form is one flat table, as scenario files give it: `shape` (one of
+/// [`BumpShape::NAMES`]), `center_xy_m`, `yaw_rad` (default 0) and the shape's
+/// parameters by name ([`BumpShape::named`]). Ranges are checked by
+/// [`TerrainSpec::validate`] (or [`BumpShape::validate`]), not when deserializing.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Bump {
     pub shape: BumpShape,
     pub center_xy_m: [f32; 2],
     pub yaw_rad: f32,
+}
+
+impl Serialize for Bump {
+    fn serialize<S: serde::Serializer>(
+        &self,
+        serializer: S,
+    ) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let (shape, params) = self.shape.named();
+        let mut map = serializer.serialize_map(Some(3 + params.len()))?;
+        map.serialize_entry("shape", shape)?;
+        map.serialize_entry("center_xy_m", &self.center_xy_m)?;
+        map.serialize_entry("yaw_rad", &self.yaw_rad)?;
+        for (name, value) in params {
+            map.serialize_entry(name, &value)?;
+        }
+        map.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for Bump {
+    fn deserialize<D: serde::Deserializer<'de>>(
+        deserializer: D,
+    ) -> std::result::Result<Self, D::Error> {
+        struct BumpVisitor;
+        impl<'de> serde::de::Visitor<'de> for BumpVisitor {
+            type Value = Bump;
+
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a bump table (shape, center_xy_m, yaw_rad and the shape's parameters)")
+            }
+
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> std::result::Result<Bump, A::Error> {
+                use serde::de::Error as _;
+                let mut shape: Option<String> = None;
+                let mut center_xy_m: Option<[f32; 2]> = None;
+                let mut yaw_rad = 0.0;
+                let mut params: Vec<(String, f32)> = Vec::new();
+                while let Some(key) = map.next_key::<String>()? {
+                    match key.as_str() {
+                        "shape" => shape = Some(map.next_value()?),
+                        "center_xy_m" => center_xy_m = Some(map.next_value()?),
+                        "yaw_rad" => yaw_rad = map.next_value()?,
+                        _ => {
+                            let value: f32 = map.next_value()?;
+                            params.push((key, value));
+                        }
+                    }
+                }
+                let shape = shape.ok_or_else(|| A::Error::missing_field("shape"))?;
+                let center_xy_m =
+                    center_xy_m.ok_or_else(|| A::Error::missing_field("center_xy_m"))?;
+                let shape =
+                    BumpShape::from_named_unchecked(&shape, &params).map_err(A::Error::custom)?;
+                Ok(Bump {
+                    shape,
+                    center_xy_m,
+                    yaw_rad,
+                })
+            }
+        }
+        deserializer.deserialize_map(BumpVisitor)
+    }
 }
 
 impl Bump {
@@ -848,7 +945,7 @@ impl Default for CorridorSpec {
 /// A centreline: at least 2 points, all finite; errors name `name[i]`.
 pub(crate) fn validate_polyline(name: &str, points: &[[f32; 2]]) -> Result<()> {
     if points.len() < 2 {
-        return Err(Error::value(
+        return Err(Error::config(
             name,
             format!("needs at least 2 points, got {}", points.len()),
         ));
@@ -860,7 +957,7 @@ pub(crate) fn validate_polyline(name: &str, points: &[[f32; 2]]) -> Result<()> {
 }
 
 impl CorridorSpec {
-    fn validate(&self) -> Result<()> {
+    pub fn validate(&self) -> Result<()> {
         validate_polyline("corridor.centreline_xy_m", &self.centreline_xy_m)?;
         ensure_positive("corridor.half_width_m", self.half_width_m)?;
         ensure_positive("corridor.bank_width_m", self.bank_width_m)?;
@@ -886,13 +983,18 @@ pub fn distance_to_polyline_m(polyline: &[[f32; 2]], x_m: f32, y_m: f32) -> f32 
         .fold(f32::INFINITY, f32::min)
 }
 
-/// Everything the generator needs besides the seed.
-#[derive(Debug, Clone, PartialEq)]
+/// Everything the generator needs besides the seed; the `[terrain]` table of a
+/// scenario file. Missing fields deserialize to [`TerrainSpec::default`]'s (a
+/// 100 m x 100 m flat synthetic plane at 0.2 m, its class drawn from the family); the
+/// class override is named `classes`, and `corridor` is serialized only when set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TerrainSpec {
     pub size_xy_m: [f32; 2],
     pub resolution_m: f32,
-    /// World position of grid node (0, 0), the map's min corner.
-    pub origin_xy_m: [f32; 2],
+    /// World position of grid node (0, 0), the map's min corner; `None` centres the
+    /// map on the world origin ([`TerrainSpec::origin_or_centred`]).
+    pub origin_xy_m: Option<[f32; 2]>,
     /// Standard deviation of the base undulation, metres.
     pub undulation_amplitude_m: f32,
     pub undulation_wavelength_m: f32,
@@ -902,24 +1004,26 @@ pub struct TerrainSpec {
     pub rough_patches: Option<RoughPatchSpec>,
     pub bank: Option<BankSpec>,
     /// Banks that follow a course's centreline.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub corridor: Option<CorridorSpec>,
     pub family: EnvironmentFamily,
     /// Number of distinct classes drawn from the family.
     pub num_classes: u32,
     /// Explicit class properties (exactly `num_classes` of them) instead of draws
     /// from the family: test grounds and hand-made scenarios.
+    #[serde(rename = "classes")]
     pub class_override: Option<Vec<ClassProperties>>,
     /// Typical size of one class region (jittered Voronoi cells), metres.
     pub class_region_size_m: f32,
 }
 
-impl TerrainSpec {
-    /// A flat, class-uniform plane with ideal grip: the test ground.
-    pub fn flat(size_xy_m: [f32; 2], resolution_m: f32) -> Self {
+impl Default for TerrainSpec {
+    /// The defaults of every missing key of a scenario file's `[terrain]` table.
+    fn default() -> Self {
         Self {
-            size_xy_m,
-            resolution_m,
-            origin_xy_m: [-size_xy_m[0] / 2.0, -size_xy_m[1] / 2.0],
+            size_xy_m: [100.0, 100.0],
+            resolution_m: 0.2,
+            origin_xy_m: None,
             undulation_amplitude_m: 0.0,
             undulation_wavelength_m: 20.0,
             slope_xy: [0.0, 0.0],
@@ -929,9 +1033,29 @@ impl TerrainSpec {
             corridor: None,
             family: EnvironmentFamily::Synthetic,
             num_classes: 1,
-            class_override: Some(vec![ClassProperties::ideal()]),
+            class_override: None,
             class_region_size_m: 10.0,
         }
+    }
+}
+
+impl TerrainSpec {
+    /// A flat, class-uniform plane with ideal grip, centred on the origin: the test
+    /// ground.
+    pub fn flat(size_xy_m: [f32; 2], resolution_m: f32) -> Self {
+        Self {
+            size_xy_m,
+            resolution_m,
+            class_override: Some(vec![ClassProperties::ideal()]),
+            ..Self::default()
+        }
+    }
+
+    /// World position of grid node (0, 0): `origin_xy_m`, or the map centred on the
+    /// world origin when it is `None`.
+    pub fn origin_or_centred(&self) -> [f32; 2] {
+        self.origin_xy_m
+            .unwrap_or([-self.size_xy_m[0] / 2.0, -self.size_xy_m[1] / 2.0])
     }
 
     /// Number of grid nodes along x and y (of a validated spec).
@@ -951,7 +1075,7 @@ impl TerrainSpec {
         ensure_positive("resolution_m", self.resolution_m)?;
         ensure_positive("size_xy_m[0]", self.size_xy_m[0])?;
         ensure_positive("size_xy_m[1]", self.size_xy_m[1])?;
-        ensure_finite("origin_xy_m", &self.origin_xy_m)?;
+        ensure_finite("origin_xy_m", &self.origin_or_centred())?;
         ensure_finite("slope_xy", &self.slope_xy)?;
         ensure_non_negative("undulation_amplitude_m", self.undulation_amplitude_m)?;
         ensure_positive("undulation_wavelength_m", self.undulation_wavelength_m)?;
@@ -1006,7 +1130,9 @@ impl TerrainSpec {
         for (i, bump) in self.bumps.iter().enumerate() {
             ensure_finite(&format!("bumps[{i}].center_xy_m"), &bump.center_xy_m)?;
             ensure_finite(&format!("bumps[{i}].yaw_rad"), &[bump.yaw_rad])?;
-            bump.shape.validate()?;
+            bump.shape
+                .validate()
+                .map_err(|e| e.prefixed(&format!("bumps[{i}]: ")))?;
         }
         let nodes = nx * ny;
         let work = |count: usize| count as u128 * nodes as u128;
@@ -1125,7 +1251,7 @@ impl Terrain {
         spec.validate()?;
         let (nx, ny) = spec.grid_shape();
         let res = spec.resolution_m;
-        let [ox, oy] = spec.origin_xy_m;
+        let [ox, oy] = spec.origin_or_centred();
         let size_x = (nx - 1) as f32 * res;
         let size_y = (ny - 1) as f32 * res;
 
@@ -1258,7 +1384,7 @@ impl Terrain {
             nx,
             ny,
             resolution_m: res,
-            origin_xy_m: spec.origin_xy_m,
+            origin_xy_m: spec.origin_or_centred(),
             heights_m,
             class_ids,
             classes,
@@ -1525,7 +1651,7 @@ mod tests {
     #[test]
     fn a_spec_whose_heights_overflow_is_an_error() {
         let mut spec = TerrainSpec::flat([1.0, 1.0], 0.3);
-        spec.origin_xy_m = [-3.0, 2.0];
+        spec.origin_xy_m = Some([-3.0, 2.0]);
         spec.slope_xy = [f32::MAX, 0.0];
         assert!(spec.validate().is_ok());
         let err = Terrain::generate(&spec, 0).unwrap_err();
@@ -1818,7 +1944,7 @@ mod tests {
             pairs.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect()
         };
         type Case<'a> = (&'a str, Vec<(String, f32)>, &'a str);
-        let cases: [Case; 7] = [
+        let cases: [Case; 6] = [
             (
                 "log",
                 named(&[("radius_m", 0.0), ("length_m", 8.0)]),
@@ -1856,16 +1982,6 @@ mod tests {
             (
                 "ledges",
                 named(&[
-                    ("num_steps", 2.5),
-                    ("step_height_m", 0.05),
-                    ("step_length_m", 1.0),
-                    ("width_m", 8.0),
-                ]),
-                "num_steps",
-            ),
-            (
-                "ledges",
-                named(&[
                     ("num_steps", 0.0),
                     ("step_height_m", 0.05),
                     ("step_length_m", 1.0),
@@ -1890,10 +2006,23 @@ mod tests {
                 other => panic!("{shape} {field}: {other:?}"),
             }
         }
-        // A missing parameter is a config error; so is a struct literal's bad count.
+        // A missing parameter is a config error, and so is a count that is not a
+        // whole number (the wrong type); a whole count out of range is a value error.
         assert!(matches!(
             BumpShape::from_named("log", &named(&[("radius_m", 0.1)])),
             Err(Error::Config { .. })
+        ));
+        let ledges = |n: f32| {
+            named(&[
+                ("num_steps", n),
+                ("step_height_m", 0.05),
+                ("step_length_m", 1.0),
+                ("width_m", 8.0),
+            ])
+        };
+        assert!(matches!(
+            BumpShape::from_named("ledges", &ledges(2.5)),
+            Err(Error::Config { ref name, .. }) if name == "bump.num_steps"
         ));
         let literal = BumpShape::Ledges {
             num_steps: 0,
@@ -2240,7 +2369,7 @@ mod props {
             let spec = TerrainSpec {
                 size_xy_m: [size_xy.0, size_xy.1],
                 resolution_m: resolution,
-                origin_xy_m: origin,
+                origin_xy_m: Some(origin),
                 undulation_amplitude_m: undulation.0,
                 undulation_wavelength_m: undulation.1,
                 slope_xy: slope,

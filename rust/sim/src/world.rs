@@ -890,7 +890,7 @@ mod tests {
 
     fn flat_terrain(size_x: f32, size_y: f32) -> Arc<Terrain> {
         let spec = TerrainSpec {
-            origin_xy_m: [-20.0, -size_y / 2.0],
+            origin_xy_m: Some([-20.0, -size_y / 2.0]),
             ..TerrainSpec::flat([size_x, size_y], 0.2)
         };
         Arc::new(Terrain::generate(&spec, 0).unwrap())
@@ -1018,7 +1018,7 @@ mod tests {
 
     fn bump_peak(speed: f32) -> f32 {
         let spec = TerrainSpec {
-            origin_xy_m: [-20.0, -10.0],
+            origin_xy_m: Some([-20.0, -10.0]),
             bumps: vec![Bump {
                 shape: BumpShape::SpeedBump {
                     height_m: 0.1,
@@ -1190,7 +1190,7 @@ mod tests {
     #[test]
     fn the_same_seed_gives_a_bit_identical_trajectory() {
         let spec = TerrainSpec {
-            origin_xy_m: [-20.0, -15.0],
+            origin_xy_m: Some([-20.0, -15.0]),
             undulation_amplitude_m: 0.15,
             rough_patches: Some(RoughPatchSpec {
                 count: 10,
@@ -1307,7 +1307,7 @@ mod tests {
     fn a_car_that_cannot_move_is_stuck() {
         // A wall of a bank in front: the car pushes against it and stops.
         let spec = TerrainSpec {
-            origin_xy_m: [-20.0, -10.0],
+            origin_xy_m: Some([-20.0, -10.0]),
             bumps: vec![Bump {
                 shape: BumpShape::Ramp {
                     height_m: 3.0,

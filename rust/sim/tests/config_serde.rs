@@ -5,8 +5,11 @@
 use proptest::prelude::*;
 use safenav_sim::imu::ImuConfig;
 use safenav_sim::lidar::LidarConfig;
+use safenav_sim::scenario::{self, CourseSpec, ScenarioSpec};
 use safenav_sim::sim::SimulatorConfig;
-use safenav_sim::terrain::{BankSpec, ClassProperties, CorridorSpec, RoughPatchSpec};
+use safenav_sim::terrain::{
+    BankSpec, ClassProperties, CorridorSpec, RoughPatchSpec, Terrain, TerrainSpec,
+};
 use safenav_sim::vehicle::VehicleParams;
 use safenav_sim::world::{EpisodeLimits, SimConfig, StartPose};
 use serde::de::DeserializeOwned;
@@ -147,13 +150,15 @@ proptest! {
 
     #[test]
     fn deserializing_any_field_never_panics(
-        which in 0usize..6,
+        which in 0usize..8,
         vehicle in any_name::<VehicleParams>(),
         imu in any_name::<ImuConfig>(),
         lidar in any_name::<LidarConfig>(),
         limits in any_name::<EpisodeLimits>(),
         sim in any_name::<SimConfig>(),
         class in any_name::<Class>(),
+        terrain in any_name::<TerrainSpec>(),
+        course in any_name::<CourseSpec>(),
         value in number(),
     ) {
         match which {
@@ -162,7 +167,100 @@ proptest! {
             2 => check(&lidar, value, LidarConfig::validate)?,
             3 => check(&limits, value, EpisodeLimits::validate)?,
             4 => check(&sim, value, SimConfig::validate)?,
+            5 => check(&terrain, value, TerrainSpec::validate)?,
+            6 => check(&course, value, CourseSpec::validate)?,
             _ => check(&class, value, |c: &Class| c.0.validate())?,
         }
     }
+}
+
+// ---- scenario files -----------------------------------------------------------------
+
+#[test]
+fn every_builtin_round_trips_through_its_toml_and_dict_forms() {
+    for name in scenario::NAMES {
+        let s = scenario::builtin(name).unwrap();
+        let spec = s.spec().unwrap();
+        spec.validate().unwrap();
+        let text = toml::to_string(&spec).unwrap();
+        let back = ScenarioSpec::from_toml(&text, "builtin.toml").unwrap();
+        assert_eq!(back, spec, "{name}");
+        // The file form rebuilds the scenario: banks back in the terrain's corridor.
+        assert_eq!(back.terrain_spec(), s.terrain, "{name}");
+        assert_eq!(back.course.course(), s.course, "{name}");
+        assert_eq!(back.terrain_seed, s.terrain_seed, "{name}");
+        let json: ScenarioSpec = from_json(serde_json::to_value(&spec).unwrap()).unwrap();
+        assert_eq!(json, spec, "{name}");
+    }
+}
+
+const BASE: &str = "name = \"x\"\n[course]\ncentreline_xy_m = [[0, 0], [10, 0]]\n[terrain]\n";
+
+fn load(extra: &str) -> String {
+    ScenarioSpec::from_toml(&format!("{BASE}{extra}"), "s.toml")
+        .unwrap_err()
+        .to_string()
+}
+
+#[test]
+fn malformed_files_name_the_file_the_key_path_and_the_line() {
+    let bumps = "[[terrain.bumps]]\nshape = \"rock\"\ncenter_xy_m = [1, 2]\nheight_m = 0.2\n\
+                 radius_m = 1\n[[terrain.bumps]]\nshape = \"rock\"\ncenter_xy_m = [3, 2]\n\
+                 height_m = \"x\"\nradius_m = 1\n";
+    for (extra, expected) in [
+        (
+            bumps,
+            "s.toml: terrain.bumps[1].height_m: invalid type: string \"x\", expected f32 (line 13)",
+        ),
+        (
+            "bumps = 5",
+            "s.toml: terrain.bumps: invalid type: integer `5`, expected a sequence (line 5)",
+        ),
+        (
+            "bumps = [5]",
+            "s.toml: terrain.bumps[0]: invalid type: integer `5`, expected a bump table \
+             (shape, center_xy_m, yaw_rad and the shape's parameters) (line 5)",
+        ),
+        (
+            "classes = 5",
+            "s.toml: terrain.classes: invalid type: integer `5`, expected a sequence (line 5)",
+        ),
+        (
+            "bank = \"x\"",
+            "s.toml: terrain.bank: invalid type: string \"x\", expected struct BankSpec (line 5)",
+        ),
+        (
+            "[terrain.rough_patches]\ncount = 1000000",
+            "s.toml: terrain.rough_patches.count: 1000000 patches on 251001 nodes is too many \
+             (at most 10000, and count x nodes at most 1073741824): generation time grows \
+             with their product",
+        ),
+        ("x = ", "s.toml: not valid TOML: string values must be quoted, expected literal string (line 5)"),
+    ] {
+        assert_eq!(load(extra), expected);
+    }
+    let empty = ScenarioSpec::from_toml("name = \"x\"\n[course]\ncentreline_xy_m = []\n", "s.toml");
+    assert_eq!(
+        empty.unwrap_err().to_string(),
+        "s.toml: course.centreline_xy_m: needs at least 2 points, got 0"
+    );
+    let missing = ScenarioSpec::from_toml("name = \"x\"\n", "s.toml").unwrap_err();
+    assert_eq!(
+        missing.to_string(),
+        "s.toml: missing field `course` (line 1)"
+    );
+}
+
+#[test]
+fn a_file_keeps_every_default_it_leaves_out_and_centres_its_map() {
+    let spec = ScenarioSpec::from_toml(BASE, "s.toml").unwrap();
+    let course = CourseSpec {
+        centreline_xy_m: vec![[0.0, 0.0], [10.0, 0.0]],
+        ..CourseSpec::default()
+    };
+    assert_eq!(spec, ScenarioSpec::new("x", course));
+    assert_eq!(spec.course.course().goal_xy_m, [10.0, 0.0]);
+    let terrain = Terrain::generate(&spec.terrain_spec(), 0).unwrap();
+    assert_eq!(terrain.origin_xy_m(), [-50.0, -50.0]);
+    assert_eq!(terrain.grid_shape_xy(), (501, 501));
 }
