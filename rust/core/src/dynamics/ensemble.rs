@@ -272,7 +272,9 @@ impl EnsembleModel {
     /// One forward pass of every member on a batch of raw (unnormalised) inputs.
     /// `inputs`: `(batch, history_steps * STEP_FEATURES)` row-major.
     /// Writes `mean` and `std`, each `(num_members, batch, PREDICTED_DIM)`, in raw
-    /// units: next velocities (residual applied) and their std.
+    /// units: next velocities (residual applied) and their std. A prediction that
+    /// overflows float32 is an `Error::Value` naming `inputs` (the buffers then
+    /// hold unspecified values): every `Ok` output is finite.
     pub fn forward(
         &self,
         inputs: &[f32],
@@ -323,6 +325,7 @@ impl EnsembleModel {
         ws.block_input(input_dim);
         self.forward_members(&mut ws, batch);
         let newest = (self.spec.history_steps - 1) * STEP_FEATURES;
+        let mut overflow = None;
         for m in 0..e {
             let out = &ws.out[m * OUTPUT_DIM * stride..(m + 1) * OUTPUT_DIM * stride];
             for d in 0..PREDICTED_DIM {
@@ -332,10 +335,26 @@ impl EnsembleModel {
                     let at = (m * batch + b) * PREDICTED_DIM + d;
                     mean[at] = inputs[b * input_dim + newest + d] + delta;
                     std[at] = out[(PREDICTED_DIM + d) * stride + b].exp() * os;
+                    if overflow.is_none() && !(mean[at].is_finite() && std[at].is_finite()) {
+                        overflow = Some((m, b, mean[at], std[at]));
+                    }
                 }
             }
         }
-        Ok(())
+        match overflow {
+            None => Ok(()),
+            // Finite weights and inputs can still overflow f32 on the way (an input
+            // near f32::MAX, a tiny input_std, large weights): an error rather than
+            // a NaN or inf prediction handed on as if it were one.
+            Some((m, b, mu, sigma)) => Err(Error::value(
+                "inputs",
+                format!(
+                    "the prediction for sample {b} overflows float32 (member {m}: mean {mu}, \
+                     std {sigma}); the inputs, once normalised by input_mean/input_std, or the \
+                     weights are too large"
+                ),
+            )),
+        }
     }
 
     /// Runs every member on the blocked, normalised `ws.input` of `samples` samples
