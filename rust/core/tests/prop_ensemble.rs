@@ -13,26 +13,12 @@ use safenav_core::dynamics::{Activation, EnsembleLayer, EnsembleModel, EnsembleS
 use safenav_core::simd::{supported_paths, with_path};
 use safenav_core::Error;
 
+use common::fill;
+
 #[global_allocator]
 static ALLOCATOR: common::Recording = common::Recording;
 
 const REGRESSIONS: &str = "proptest-regressions/prop_ensemble.txt";
-
-/// Deterministic values in `[lo, hi)` (splitmix64), so that a case's arrays come
-/// from one seed rather than thousands of separately shrunk draws.
-fn fill(seed: u64, len: usize, lo: f32, hi: f32) -> Vec<f32> {
-    let mut state = seed;
-    (0..len)
-        .map(|_| {
-            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = state;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
-            lo + (hi - lo) * ((z >> 40) as f32 / (1u64 << 24) as f32)
-        })
-        .collect()
-}
 
 /// A dimension: mostly small, sometimes 0 or big enough for products to overflow.
 fn dim() -> impl Strategy<Value = usize> {

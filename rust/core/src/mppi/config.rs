@@ -160,6 +160,12 @@ impl Default for ControllerConfig {
 /// Bytes of controller buffers per sample and horizon step: 6 states (with the
 /// rollout's extra row), 2 controls, a disagreement, and the reused scratch, in f32.
 const BYTES_PER_SAMPLE_STEP: usize = 4 * (6 + 2 + 1 + 1);
+/// Bytes per sample once, whatever the horizon: the cost pass's scratch rows
+/// (trigonometry, footprint point, layer samples, the path tracker's window: about
+/// 40 values), the term costs, costs and weights, with some room. Measured at
+/// about 155 (`tests/prop_controller_config.rs` checks the sum holds); at a
+/// horizon of 1 it is two thirds of the controller's memory.
+const BYTES_PER_SAMPLE: usize = 256;
 /// The most buffer memory one controller may ask for: 4 GiB, about 10^8
 /// sample-steps (65536 samples x 1600 steps), 500x the 2048 x 100 of Nav2's
 /// reference load. A cap rather than a fallible allocation: Linux overcommits, so
@@ -266,14 +272,15 @@ impl ControllerConfig {
         self.check_buffer_sizes()
     }
 
-    /// The controller's buffers grow with `num_samples x horizon_steps` (states,
-    /// controls and scratch, about 80 bytes per sample-step); a request that would
-    /// not fit is refused with its size before anything is allocated, where it
-    /// would otherwise abort the process ("memory allocation failed").
+    /// The controller's buffers grow with `num_samples x (horizon_steps + 1)`
+    /// (states, controls and scratch, 40 bytes per sample-step) plus 256 bytes per
+    /// sample; a request that would not fit is refused with its size before
+    /// anything is allocated, where it would otherwise abort the process ("memory
+    /// allocation failed").
     fn check_buffer_sizes(&self) -> Result<()> {
-        let bytes = (self.num_samples as u128)
-            * (self.horizon_steps as u128 + 1)
-            * BYTES_PER_SAMPLE_STEP as u128;
+        let samples = self.num_samples as u128;
+        let bytes = samples * (self.horizon_steps as u128 + 1) * BYTES_PER_SAMPLE_STEP as u128
+            + samples * BYTES_PER_SAMPLE as u128;
         if bytes > MAX_BUFFER_BYTES as u128 {
             return Err(Error::value(
                 "num_samples",

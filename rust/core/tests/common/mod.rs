@@ -32,6 +32,22 @@ pub fn config(default: u32, file: &'static str) -> ProptestConfig {
     }
 }
 
+/// Deterministic values in `[lo, hi)` (splitmix64), so that a case's arrays come
+/// from one seed rather than thousands of separately shrunk draws.
+pub fn fill(seed: u64, len: usize, lo: f32, hi: f32) -> Vec<f32> {
+    let mut state = seed;
+    (0..len)
+        .map(|_| {
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            lo + (hi - lo) * ((z >> 40) as f32 / (1u64 << 24) as f32)
+        })
+        .collect()
+}
+
 /// Any f32 a caller might pass: mostly ordinary, with the edges over-represented
 /// (zeros, NaN, infinities, the extremes, subnormals, arbitrary bit patterns).
 pub fn wild_f32() -> impl Strategy<Value = f32> {
