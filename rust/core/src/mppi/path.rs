@@ -8,6 +8,10 @@ use crate::fastmath::{clamp, fma};
 /// The most distinct waypoints a path may have: the batch tracker indexes segments
 /// with `u32`.
 pub const MAX_POINTS: usize = 1 << 30;
+/// The largest waypoint coordinate in magnitude. float32 spacing there is 64 m, so
+/// no real path lies beyond; and far beyond it (~1e19 m) squared segment lengths
+/// overflow, which made projections of finite points NaN (a waypoint at 3.4e38 m).
+pub const MAX_ABS_COORD_M: f32 = 1.0e9;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReferencePath {
@@ -95,13 +99,22 @@ pub struct Projection {
 }
 
 impl ReferencePath {
-    /// `points`: `(N, 2)` world-frame waypoints, N >= 1; repeated points are dropped.
+    /// `points`: `(N, 2)` world-frame waypoints, N >= 1, each coordinate finite and
+    /// within [`MAX_ABS_COORD_M`]; repeated points are dropped.
     pub fn new(points: &[[f32; 2]]) -> Result<Self> {
         if points.is_empty() {
             return Err(Error::shape("waypoints_xy", "(N, 2) with N >= 1", "(0, 2)"));
         }
-        for p in points {
+        for (i, p) in points.iter().enumerate() {
             ensure_finite("waypoints_xy", p)?;
+            if p.iter().any(|v| v.abs() > MAX_ABS_COORD_M) {
+                return Err(Error::value(
+                    "waypoints_xy",
+                    format!(
+                        "coordinates must be within +-{MAX_ABS_COORD_M:e} m, got {p:?} at point {i}"
+                    ),
+                ));
+            }
         }
         let mut kept: Vec<[f32; 2]> = vec![points[0]];
         let mut arc_m = vec![0.0];

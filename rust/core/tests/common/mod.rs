@@ -50,7 +50,7 @@ pub fn fill(seed: u64, len: usize, lo: f32, hi: f32) -> Vec<f32> {
 
 /// Any f32 a caller might pass: mostly ordinary, with the edges over-represented
 /// (zeros, NaN, infinities, the extremes, subnormals, arbitrary bit patterns).
-pub fn wild_f32() -> impl Strategy<Value = f32> {
+pub fn wild_f32() -> impl Strategy<Value = f32> + Clone {
     prop_oneof![
         8 => -10.0f32..10.0,
         1 => Just(0.0f32),
@@ -68,7 +68,7 @@ pub fn wild_f32() -> impl Strategy<Value = f32> {
 }
 
 /// Like `wild_f32` but finite.
-pub fn wild_finite_f32() -> impl Strategy<Value = f32> {
+pub fn wild_finite_f32() -> impl Strategy<Value = f32> + Clone {
     wild_f32().prop_map(|v| if v.is_finite() { v } else { 0.5 })
 }
 
