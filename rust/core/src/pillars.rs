@@ -19,7 +19,8 @@
 //!
 //! Per-point features (`NUM_FEATURES = 9`, in `FEATURE_NAMES` order): `x, y, z,
 //! intensity`, the offsets to the mean of the pillar's kept points `(x - x̄, y - ȳ,
-//! z - z̄)` and the offsets to the pillar centre in the plane `(x - x_c, y - y_c)`. The
+//! z - z̄)` and the offsets to the pillar centre in the plane `(x - x_c, y - y_c)`, with
+//! `x_c = x_min + (col + 0.5) * res` in float32 (float64 where that overflows). The
 //! means are summed in float64 in input order, so results do not depend on the number
 //! of threads.
 //!
@@ -344,6 +345,18 @@ fn cell_ids_kernel(
 }
 }
 
+/// The centre `origin + (index + 0.5) * res` of a cell, in float32 (as numpy
+/// computes it); in float64 where that overflows, as it does for cells of a huge
+/// resolution near f32::MAX whose centre is finite (it lies inside the window).
+fn cell_centre(origin: f32, index: f32, res: f32) -> f32 {
+    let centre = origin + (index + 0.5) * res;
+    if centre.is_finite() {
+        centre
+    } else {
+        (f64::from(origin) + (f64::from(index) + 0.5) * f64::from(res)) as f32
+    }
+}
+
 fn run(
     points: &[f32],
     config: &PillarConfig,
@@ -511,8 +524,8 @@ fn run(
             (sum[0] / num) as f32,
             (sum[1] / num) as f32,
             (sum[2] / num) as f32,
-            geometry.x0 + (col + 0.5) * geometry.res,
-            geometry.y0 + (row + 0.5) * geometry.res,
+            cell_centre(geometry.x0, col, geometry.res),
+            cell_centre(geometry.y0, row, geometry.res),
         ]
     };
     // An indexed collect writes in place (no zero-fill) and splits into `parts` runs.
