@@ -17,7 +17,9 @@ use safenav_core::dynamics::{
     Activation, Dynamics, EnsembleLayer, EnsembleModel, EnsembleSpec, KinematicBicycle, Propagation,
 };
 use safenav_core::mppi::config::MAX_BUFFER_BYTES;
-use safenav_core::mppi::{Controller, ControllerConfig, CostWeights, Mode, ReferencePath};
+use safenav_core::mppi::{
+    Controller, ControllerConfig, CostWeights, Mode, ReferencePath, CHUNK_SAMPLES,
+};
 use safenav_core::Error;
 
 use common::fill;
@@ -141,12 +143,15 @@ fn arbitrary_config() -> impl Strategy<Value = ControllerConfig> {
         )
 }
 
-/// Bytes the controller's buffers take per sample and per sample-step, as
-/// `validate` counts them (`MAX_BUFFER_BYTES`): states, controls and disagreement
-/// per step, the per-sample scratch once.
+/// Bytes the controller's buffers take, as `validate` counts them against
+/// `MAX_BUFFER_BYTES`: per sample-step (states, controls, disagreement, scratch),
+/// per sample (the cost pass's rows), per chunk-step (its per-step rows), with the
+/// optimal sequence's one-sample chunk.
 fn buffer_bytes(num_samples: usize, horizon_steps: usize) -> u128 {
-    let samples = num_samples as u128;
-    samples * (horizon_steps as u128 + 1) * 40 + samples * 256
+    let samples = num_samples as u128 + 1;
+    let chunks = num_samples.div_ceil(CHUNK_SAMPLES) as u128 + 1;
+    let steps = horizon_steps as u128 + 1;
+    samples * (steps * 40 + 256) + chunks * steps * 48
 }
 
 /// The fields the documented rules find bad (named as `validate` names them).
@@ -492,8 +497,12 @@ proptest! {
     /// horizons where the per-sample scratch dominates as well as long ones.
     #[test]
     fn controller_buffers_fit_the_counted_budget(
-        num_samples in prop_oneof![1usize..300, 300usize..5000],
-        horizon_steps in prop_oneof![1usize..4, 4usize..200],
+        (num_samples, horizon_steps) in prop_oneof![
+            (1usize..300, prop_oneof![1usize..4, 4usize..200]),
+            (300usize..5000, prop_oneof![1usize..4, 4usize..200]),
+            // A few samples and a long horizon: the per-chunk rows dominate.
+            (1usize..4, 200usize..3000),
+        ],
     ) {
         let config = ControllerConfig {
             num_samples,
@@ -518,7 +527,7 @@ proptest! {
 /// `buffer_bytes` passes `MAX_BUFFER_BYTES`.
 #[test]
 fn validate_refuses_where_the_counted_buffers_pass_the_limit() {
-    for horizon_steps in [1usize, 2, 30, 1600, 1 << 20] {
+    for horizon_steps in [1usize, 2, 30, 1600, 1 << 20, 1 << 24] {
         let accepts = |num_samples: usize| {
             ControllerConfig {
                 num_samples,

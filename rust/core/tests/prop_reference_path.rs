@@ -142,7 +142,9 @@ proptest! {
                 .map(|i| segment_distance_sq(kept[i], kept[(i + 1).min(kept.len() - 1)], q))
                 .fold(f64::INFINITY, |m, (d, _)| m.min(d));
             let extent = scale.max(f(q[0].abs())).max(f(q[1].abs()));
-            let tol = 64.0 * eps * 4.0 * extent * extent;
+            // Relative to the extent squared; squares below f32's normal range
+            // underflow (a path within 1e-19 m of the query reads 0).
+            let tol = 64.0 * eps * 4.0 * extent * extent + 4.0 * f64::from(f32::MIN_POSITIVE);
             if best + tol <= f(f32::MAX) {
                 prop_assert!(got.distance_sq_m2.is_finite(), "{:?}: {:?}", q, got);
             }

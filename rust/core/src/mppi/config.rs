@@ -1,5 +1,6 @@
 //! Controller configuration: sampling, bounds, cost weights. Validated once.
 
+use super::CHUNK_SAMPLES;
 use crate::dynamics::ACTION_DIM;
 use crate::error::{ensure_finite, ensure_positive, Error, Result};
 
@@ -166,6 +167,10 @@ const BYTES_PER_SAMPLE_STEP: usize = 4 * (6 + 2 + 1 + 1);
 /// about 155 (`tests/prop_controller_config.rs` checks the sum holds); at a
 /// horizon of 1 it is two thirds of the controller's memory.
 const BYTES_PER_SAMPLE: usize = 256;
+/// Bytes per chunk of samples and horizon step: the cost pass's per-step rows of
+/// one sample (10 f32 and a flag), held by every chunk whatever its size; they
+/// dominate at a few samples and a long horizon.
+const BYTES_PER_CHUNK_STEP: usize = 48;
 /// The most buffer memory one controller may ask for: 4 GiB, about 10^8
 /// sample-steps (65536 samples x 1600 steps), 500x the 2048 x 100 of Nav2's
 /// reference load. A cap rather than a fallible allocation: Linux overcommits, so
@@ -273,14 +278,17 @@ impl ControllerConfig {
     }
 
     /// The controller's buffers grow with `num_samples x (horizon_steps + 1)`
-    /// (states, controls and scratch, 40 bytes per sample-step) plus 256 bytes per
-    /// sample; a request that would not fit is refused with its size before
-    /// anything is allocated, where it would otherwise abort the process ("memory
-    /// allocation failed").
+    /// (states, controls and scratch, 40 bytes per sample-step), plus 256 bytes per
+    /// sample and 48 per chunk and step, counting the one-sample chunk of the
+    /// optimal sequence; a request that would not fit is refused with its size
+    /// before anything is allocated, where it would otherwise abort the process
+    /// ("memory allocation failed").
     fn check_buffer_sizes(&self) -> Result<()> {
-        let samples = self.num_samples as u128;
-        let bytes = samples * (self.horizon_steps as u128 + 1) * BYTES_PER_SAMPLE_STEP as u128
-            + samples * BYTES_PER_SAMPLE as u128;
+        let samples = self.num_samples as u128 + 1;
+        let chunks = self.num_samples.div_ceil(CHUNK_SAMPLES) as u128 + 1;
+        let steps = self.horizon_steps as u128 + 1;
+        let bytes = samples * (steps * BYTES_PER_SAMPLE_STEP as u128 + BYTES_PER_SAMPLE as u128)
+            + chunks * steps * BYTES_PER_CHUNK_STEP as u128;
         if bytes > MAX_BUFFER_BYTES as u128 {
             return Err(Error::value(
                 "num_samples",
