@@ -562,11 +562,13 @@ def test_experiment_table1_cli_writes_the_table_and_resumes(tmp_path: Path) -> N
     assert main(argv) == 0
     assert [m.stat().st_mtime_ns for m in models] == stamps
     assert (tmp_path / "t1" / "table1.csv").read_text() == before
-    # Other settings train anew.
+    # Other settings evaluate and train anew, every seed.
+    seed0 = tmp_path / "t1" / "seeds" / "seed0.json"
+    stamp = seed0.stat().st_mtime_ns
     other = [*argv[:-2], "--learning-rate", "0.005", "--out", str(tmp_path / "t1")]
-    (tmp_path / "t1" / "seeds" / "seed1.json").unlink()
     assert main([*other, "--sweep-steps", "0", "2"]) == 0
     assert models[1].stat().st_mtime_ns != stamps[1]
+    assert seed0.stat().st_mtime_ns != stamp
     # Held-out data from a training course is refused, naming the option.
     save_cost_dataset(train[:3], tmp_path / "bad.npz", pillar_config=SMALL_GRID, horizon_secs=2.0)
     bad = [a if a != str(tmp_path / "held.npz") else str(tmp_path / "bad.npz") for a in argv]

@@ -173,6 +173,15 @@ def _table1_settings(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def _evaluated(path: Path, settings: dict[str, Any]) -> bool:
+    """Whether `path` holds a seed's evaluation made with `settings`."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return bool(record.get("settings") == json.loads(json.dumps(settings, default=str)))
+
+
 def _keep_model(
     out: Path, name: str, seed: int, settings: dict[str, Any], best_epoch: int, secs: float
 ) -> None:
@@ -253,10 +262,10 @@ def _table1(args: argparse.Namespace) -> int:
     seeds_dir = out / "seeds"
     seeds_dir.mkdir(exist_ok=True)
     for seed in args.seeds:
-        if (seeds_dir / f"seed{seed}.json").exists():
+        settings = _table1_settings(args)
+        if _evaluated(seeds_dir / f"seed{seed}.json", settings):
             print(f"seed {seed}: already evaluated in {seeds_dir}, skipped")
             continue
-        settings = _table1_settings(args)
         t0 = time.perf_counter()
         kept = _kept_model(out, "baseline", seed, settings)
         if kept is None:
@@ -327,8 +336,10 @@ def _table1(args: argparse.Namespace) -> int:
             "secs": {"baseline": baseline_secs, "meta": meta_secs, "evaluate": t3 - t2},
             "best_epoch": {"baseline": baseline_epoch, "meta": meta_epoch},
             "command": command,
+            "settings": settings,
         }
-        atomic_write_text(seeds_dir / f"seed{seed}.json", json.dumps(record, indent=2) + "\n")
+        text = json.dumps(record, indent=2, default=str) + "\n"
+        atomic_write_text(seeds_dir / f"seed{seed}.json", text)
     records = [json.loads(p.read_text()) for p in sorted(seeds_dir.glob("seed*.json"))]
     if not records:
         print(f"no seed evaluated yet in {seeds_dir}")
