@@ -87,3 +87,17 @@ def test_table2_command_writes_every_row_and_column(tmp_path, capsys) -> None:
     text = (out / "table2.md").read_text()
     assert "paper: Slope Based | 6/15" in text and "safenav: ours" in text
     assert (out / "table2_trajectories.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_track_lethal_flag_reaches_every_runs_controller() -> None:
+    from safenav.cli import build_parser
+    from safenav.cli.navigation import _controller_overrides
+    from safenav.workflows.navigation_runs import RunSettings, navigator_config
+
+    for command in ("table2", "q3"):
+        args = build_parser().parse_args(["experiment", command, "--track-lethal", "0.99"])
+        settings = RunSettings(controller=_controller_overrides(args))
+        assert navigator_config(settings).controller.weights.track_lethal == 0.99
+        default = build_parser().parse_args(["experiment", command])
+        assert _controller_overrides(default) == ()
+    assert navigator_config(RunSettings()).controller.weights.track_lethal is None

@@ -389,14 +389,14 @@ def _face_cells_entered(config: safenav.ControllerConfig) -> tuple[int, float]:
     return entered, float(state[0])
 
 
-def test_the_navigation_weights_never_cross_a_band_of_unfamiliar_terrain() -> None:
-    # The soft `track` term alone costs a rollout only the few steps it spends on a
-    # thin band, less than braking or driving on the flagged road: it takes the
-    # bank's face to the familiar top (Q2, seed 3). The lethal level forbids that.
-    config = NavigatorConfig().controller.replace(num_samples=512, seed=0)
-    assert config.weights.track_lethal == 0.99
-    entered, final_x_m = _face_cells_entered(config)
+def test_a_lethal_track_level_keeps_the_navigator_off_a_band_of_unfamiliar_terrain() -> None:
+    # The soft `track` term alone (the default) costs a rollout only the few steps it
+    # spends on a thin band, less than braking or driving on the flagged road: it
+    # takes the bank's face to the familiar top (Q2, seed 3). A lethal level forbids it.
+    soft = NavigatorConfig().controller.replace(num_samples=512, seed=0)
+    assert soft.weights.track_lethal is None
+    assert _face_cells_entered(soft)[0] > 0
+    lethal = soft.replace(weights=dataclasses.replace(soft.weights, track_lethal=0.99))
+    entered, final_x_m = _face_cells_entered(lethal)
     # It drives on along the flagged road (a cost below the level), not to a stop.
     assert entered == 0 and final_x_m > 25.0, (entered, final_x_m)
-    soft = config.replace(weights=dataclasses.replace(config.weights, track_lethal=None))
-    assert _face_cells_entered(soft)[0] > 0

@@ -203,6 +203,7 @@ def _table2(args: argparse.Namespace) -> int:
             max_steps=args.max_steps,
             workers=args.workers,
             runs_dir=None if args.fresh else out / "runs",
+            controller=_controller_overrides(args),
             on_run=on_run,
         )
     command = typed_command(args)
@@ -212,6 +213,11 @@ def _table2(args: argparse.Namespace) -> int:
     for path in paths:
         print(f"wrote {path}")
     return 0
+
+
+def _controller_overrides(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
+    """`RunSettings.controller` from the flags (none: the navigator's defaults)."""
+    return () if args.track_lethal is None else (("track_lethal", args.track_lethal),)
 
 
 def _q3(args: argparse.Namespace) -> int:
@@ -225,6 +231,7 @@ def _q3(args: argparse.Namespace) -> int:
         lidar_columns=args.lidar_columns,
         num_threads=args.num_threads,
         max_steps=args.max_steps,
+        controller=_controller_overrides(args),
     )
     try:
         with run_progress(args.runs * len(args.methods), quiet=args.quiet) as on_run:
@@ -298,6 +305,12 @@ def add_experiment_commands(commands: Any) -> None:
         help="drive every run again (default: reuse the runs in OUT/runs made by the "
         "same settings and weights)",
     )
+    table2.add_argument(
+        "--track-lethal",
+        type=float,
+        default=None,
+        help="a track level no rollout may touch (default: none, NAVIGATION_WEIGHTS)",
+    )
     table2.add_argument("--quiet", action="store_true", help="no progress bar")
     table2.set_defaults(run=_table2)
 
@@ -321,6 +334,12 @@ def add_experiment_commands(commands: Any) -> None:
     q3.add_argument("--address", default=None, help="Ray cluster address")
     q3.add_argument("--max-steps", type=int, default=None, help="cut every run short")
     q3.add_argument("--fresh", action="store_true", help="drive every run again")
+    q3.add_argument(
+        "--track-lethal",
+        type=float,
+        default=None,
+        help="a track level no rollout may touch (default: none, NAVIGATION_WEIGHTS)",
+    )
     q3.add_argument("--quiet", action="store_true", help="no progress bar")
     q3.set_defaults(run=_q3)
 

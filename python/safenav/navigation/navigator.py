@@ -83,7 +83,7 @@ NAVIGATION_WEIGHTS = CostWeights(
     speed=1.0,
     target_speed_mps=8.33,
     path=0.5,
-    track_lethal=0.99,
+    track_lethal=None,
 )
 """The paper's running cost `q = a1 Track + a2 Stable + a3 Speed` with a1 = 100
 (per step and footprint point, on the `track` layer: for "ours" the anomaly model's
@@ -95,17 +95,17 @@ cell, mean 0.5 and std 0.5, costs as much as a known cell of cost 0.75), a3 = 1 
 `(vx - 8.33 m/s)^2` (30 km/h), plus the path (0.5 per m^2 off the reference) and
 progress terms the core uses to follow a route. The paper gives no values.
 
-`track_lethal` = 0.99: the paper's anomalous regions "are designated for avoidance",
-and a soft term alone cannot do that. Its cost is bounded by the steps a rollout
-spends on flagged cells, so a thin band of them, such as the face of a bank, costs
-a rollout less than braking does: on Q2 (seed 3) the car crossed a bank's face
-towards the flat (and familiar) ground on top and stuck against it. With the
-calibration, `track` >= 0.99 means less familiar than all but alpha / 100 = 0.05 %
-of the driven validation cells, so the level rejects almost nothing the car has
-driven on; a lower score stays a cost. When every rollout touches such a cell the
-controller brakes to a stop (its infeasible fallback). For the geometric baselines
-the level makes their blocked cells (slope or step past the critical value)
-infeasible as well, the same setting for every method.
+No `track_lethal` by default, a measured trade-off. The paper's anomalous regions
+"are designated for avoidance", and the soft term's cost is bounded by the steps a
+rollout spends on flagged cells, so a thin band of them, such as a bank's face,
+costs less than braking: on Q2 (seed 3) the plan crossed a bank's face towards its
+flat, familiar top and the car stuck against it. `track_lethal=0.99` (`track` >=
+0.99 is less familiar than all but alpha / 100 = 0.05 % of the driven validation
+cells) forbids that and took "ours" on Q2 from 10 to 13 of 15 runs
+(`results/table2_lethal`), but on seed 0, the demo's, the car then brakes to a stop
+facing the same bank (it cannot reverse) instead of reaching the goal. Enable it
+with `--track-lethal 0.99` (`safenav experiment table2` / `q3`) or `[navigation]
+track_lethal` (`safenav reproduce`).
 
 Before the anomaly layer was calibrated, a1 = 1000 made a soft score of 0.5 on a
 speed bump cost 100 times a whole stable layer's range, and the car swerved from the

@@ -91,7 +91,7 @@ class NavigationSettings:
     num_samples: int = _NAV.num_samples
     horizon_steps: int = _NAV.horizon_steps
     track: float = _NAV.weights.track
-    # Shipped as a float (TOML has no null): the default 0.99; above 1 it never applies.
+    # A float (TOML has no null): above 1 (the default, 2) no `track` value reaches it.
     track_lethal: float = float(_NAV.weights.track_lethal or 2.0)
     stable: float = _NAV.weights.stable
     speed: float = _NAV.weights.speed
@@ -100,8 +100,9 @@ class NavigationSettings:
     disagreement: float = _NAV.weights.disagreement
 
     def overrides(self) -> tuple[tuple[str, Any], ...]:
-        """As `RunSettings.controller` pairs."""
-        return tuple((f.name, getattr(self, f.name)) for f in dataclasses.fields(self))
+        """As `RunSettings.controller` pairs (`track_lethal` above 1 as None: never)."""
+        pairs = [(f.name, getattr(self, f.name)) for f in dataclasses.fields(self)]
+        return tuple((k, None if k == "track_lethal" and v > 1.0 else v) for k, v in pairs)
 
 
 @dataclass(frozen=True, kw_only=True)
