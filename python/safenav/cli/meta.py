@@ -16,6 +16,7 @@ import dataclasses
 import functools
 import json
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -173,13 +174,18 @@ def _table1_settings(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def _same_settings(record: Mapping[str, Any], settings: dict[str, Any]) -> bool:
+    """Whether a stored record was made with `settings` (compared as JSON reads them)."""
+    return bool(record.get("settings") == json.loads(json.dumps(settings, default=str)))
+
+
 def _evaluated(path: Path, settings: dict[str, Any]) -> bool:
     """Whether `path` holds a seed's evaluation made with `settings`."""
     try:
         record = json.loads(path.read_text())
     except (OSError, ValueError):
         return False
-    return bool(record.get("settings") == json.loads(json.dumps(settings, default=str)))
+    return _same_settings(record, settings)
 
 
 def _keep_model(
@@ -204,8 +210,7 @@ def _kept_model(
         record = json.loads((out / "models" / f"{name}-seed{seed}.json").read_text())
     except (OSError, ValueError):
         return None
-    expected = json.loads(json.dumps(settings, sort_keys=True, default=str))
-    if not model.is_file() or record.get("settings") != expected:
+    if not model.is_file() or not _same_settings(record, settings):
         return None
     print(f"seed {seed}: {name} model kept from {model}")
     return CostmapPredictor.from_checkpoint(model), int(record["best_epoch"]), float(record["secs"])
