@@ -400,3 +400,63 @@ def test_a_lethal_track_level_keeps_the_navigator_off_a_band_of_unfamiliar_terra
     entered, final_x_m = _face_cells_entered(lethal)
     # It drives on along the flagged road (a cost below the level), not to a stop.
     assert entered == 0 and final_x_m > 25.0, (entered, final_x_m)
+
+
+GOAL_BESIDE_THE_ROUTE = """
+name = "goal_beside_the_route"
+description = "A straight route that runs on past a goal 5.5 m to its side (tests only)."
+terrain_seed = 3
+max_episode_secs = 14.0
+
+[terrain]
+size_xy_m = [100.0, 40.0]
+origin_xy_m = [-15.0, -20.0]
+undulation_amplitude_m = 0.03
+
+[course]
+centreline_xy_m = [[-5.0, 0.0], [75.0, 0.0]]
+half_width_m = 12.0
+goal_xy_m = [40.0, 5.5]
+goal_radius_m = 2.5
+"""
+
+
+def test_the_navigator_turns_to_a_goal_beside_its_route(tmp_path: Path) -> None:
+    # Told the goal, the navigator follows the route to the goal's projection and then
+    # the goal; on the route alone it drives on past the goal (Q2's two misses).
+    course = tmp_path / "goal_beside_the_route.toml"
+    course.write_text(GOAL_BESIDE_THE_ROUTE)
+    env = OffroadEnv(str(course), config=FAST)
+    log = run_episode(env, small("elevation"), seed=0)
+    assert log.reached_goal, log.outcome
+
+    navigator = small("elevation")
+    obs, _ = env.reset(seed=0)
+    navigator.reset(reference_path=env.reference_path)  # no goal
+    closest = math.inf
+    for _ in range(90):  # 9 s: past x = 40 m at the route's speed
+        obs, _, terminated, _, _ = env.step(navigator.act(obs))
+        closest = min(closest, math.dist(obs["state"][:2], (40.0, 5.5)))
+        assert not terminated
+    assert closest > 2.5, closest
+
+
+def test_route_to_goal_cuts_the_route_at_the_goals_last_projection() -> None:
+    from safenav.navigation.navigator import route_to_goal
+
+    line = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]])
+    np.testing.assert_array_equal(
+        route_to_goal(line, np.array([15.0, 0.0])), [[0, 0], [10, 0], [15, 0]]
+    )
+    beside = route_to_goal(line, np.array([15.0, 4.0]))
+    np.testing.assert_array_equal(beside, [[0, 0], [10, 0], [15, 0], [15, 4]])
+    # A loop whose goal is its start line keeps every lap.
+    lap = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 0.0]])
+    laps = np.concatenate([lap, lap[1:], lap[1:]])
+    np.testing.assert_array_equal(route_to_goal(laps, np.array([0.0, 0.0])), laps)
+    # Beyond the route's end: the route, then the goal.
+    np.testing.assert_array_equal(
+        route_to_goal(line, np.array([25.0, 3.0]))[-2:], [[20, 0], [25, 3]]
+    )
+    with pytest.raises(ShapeError, match="goal_xy_m"):
+        small("slope").reset(reference_path=line, goal_xy_m=[1.0, 2.0, 3.0])

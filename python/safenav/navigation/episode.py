@@ -84,7 +84,7 @@ def run_episode(
     max_steps: int | None = None,
     on_step: Callable[[int, dict[str, Any]], None] | None = None,
 ) -> NavigationLog:
-    """Resets `env` (`seed`) and `navigator` (the env's reference path) and drives
+    """Resets `env` (`seed`) and `navigator` (the env's reference path and goal) and drives
     until the episode ends or `max_steps`. `on_step(step, info)` is called after each
     env step (progress bars)."""
     import time
@@ -93,7 +93,7 @@ def run_episode(
         raise ConfigError(f"max_steps: must be >= 1 or None, got {max_steps}")
     start = time.perf_counter()
     obs, info = env.reset(seed=seed)
-    navigator.reset(reference_path=env.reference_path)
+    navigator.reset(reference_path=env.reference_path, goal_xy_m=env.scenario.goal_xy_m)
     states = [np.asarray(obs["state"], np.float32)]
     commands: list[_F32] = []
     truth: list[_F32] = []

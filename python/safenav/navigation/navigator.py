@@ -59,6 +59,7 @@ __all__ = [
     "NavigatorConfig",
     "NavigatorInfo",
     "Perception",
+    "route_to_goal",
 ]
 
 _Mask = npt.NDArray[np.bool_]
@@ -110,6 +111,29 @@ track_lethal` (`safenav reproduce`).
 Before the anomaly layer was calibrated, a1 = 1000 made a soft score of 0.5 on a
 speed bump cost 100 times a whole stable layer's range, and the car swerved from the
 bumps into a bank; at 100 it reached the goal at the baselines' speed."""
+
+
+def route_to_goal(path: npt.NDArray[np.float64], goal_xy_m: npt.NDArray[np.float64]) -> Any:
+    """`path` `(N, 2)` up to the goal's last projection onto it, then the goal: the
+    route a controller should follow to stop at `goal_xy_m`. The last of the nearest
+    projections (within 1 cm) is taken, so a loop whose goal is its start line keeps
+    every lap."""
+    start, end = path[:-1], path[1:]
+    seg = end - start
+    length_sq = np.einsum("ij,ij->i", seg, seg)
+    t = np.clip(
+        np.einsum("ij,ij->i", goal_xy_m - start, seg) / np.maximum(length_sq, 1e-18), 0.0, 1.0
+    )
+    foot = start + t[:, None] * seg
+    distance = np.hypot(*(foot - goal_xy_m).T)
+    k = int(np.flatnonzero(distance <= distance.min() + 0.01)[-1])
+    route = [path[: k + 1]]
+    if np.hypot(*(foot[k] - path[k])) > 1e-6:
+        route.append(foot[k][None])
+    if distance[k] > 1e-6:
+        route.append(goal_xy_m[None])
+    cut = np.concatenate(route)
+    return cut if len(cut) >= 2 else path[:2]  # the goal is the route's first point
 
 
 def _navigation_controller() -> ControllerConfig:
@@ -278,14 +302,23 @@ class Navigator:
 
     # The loop -----------------------------------------------------------------------
 
-    def reset(self, *, reference_path: Any) -> None:
+    def reset(self, *, reference_path: Any, goal_xy_m: Any = None) -> None:
         """Starts a new drive along `reference_path` `(N, 2)` world waypoints (N >= 2):
-        forgets the map, the controller's warm start and history, and the IMU."""
+        forgets the map, the controller's warm start and history, and the IMU.
+
+        `goal_xy_m` `(2,)`, the mission's goal where the route runs on past it (Q2's
+        does, by 10 m): the controller then follows the route only to the goal's
+        last projection onto it and from there to the goal itself, so a car that
+        swerved round an obstacle beside the goal turns back to it instead of
+        driving on to the route's end (`route_to_goal`)."""
         path = as_f32(
             "reference_path", reference_path, (None, 2), finite=True, describe="(N, 2)"
         ).astype(np.float64)
         if len(path) < 2:
             raise InvalidValueError(f"reference_path: needs >= 2 waypoints, got {len(path)}")
+        if goal_xy_m is not None:
+            goal = as_f32("goal_xy_m", goal_xy_m, (2,), finite=True, describe="(2,)")
+            path = route_to_goal(path, goal.astype(np.float64))
         self._path = path
         self._arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
         self._progress = None
