@@ -102,7 +102,7 @@ rollout spends on flagged cells, so a thin band of them, such as a bank's face,
 costs less than braking: on Q2 (seed 3) the plan crossed a bank's face towards its
 flat, familiar top and the car stuck against it. `track_lethal=0.99` (`track` >=
 0.99 is less familiar than all but alpha / 100 = 0.05 % of the driven validation
-cells) forbids that and took "ours" on Q2 from 10 to 13 of 15 runs
+cells) forbids that and took "ours" on Q2 from 12 to 14 of 15 runs
 (`results/table2_lethal`), but on seed 0, the demo's, the car then brakes to a stop
 facing the same bank (it cannot reverse) instead of reaching the goal. Enable it
 with `--track-lethal 0.99` (`safenav experiment table2` / `q3`) or `[navigation]
