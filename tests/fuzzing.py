@@ -6,11 +6,16 @@ before a release or after touching a boundary)."""
 
 from __future__ import annotations
 
+import contextlib
+import faulthandler
 import os
+from collections.abc import Iterator
 
 from hypothesis import HealthCheck, settings
 
 LONG_EXAMPLES = 10_000
+CALL_TIMEOUT_SECS = 60.0
+"""One fuzzed call longer than this is a hang: `watchdog` ends the run."""
 PROFILES = ("short", "long")
 
 
@@ -30,3 +35,16 @@ def fuzz(max_examples: int) -> settings:
         deadline=None,
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
     )
+
+
+@contextlib.contextmanager
+def watchdog(secs: float = CALL_TIMEOUT_SECS) -> Iterator[None]:
+    """Ends the process with every thread's traceback if the block runs past `secs`:
+    a hung call fails the run at once, naming where it hung, instead of stalling CI
+    until its time limit (hypothesis's deadline is checked only after a call returns).
+    """
+    faulthandler.dump_traceback_later(secs, exit=True)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import safenav
-from fuzzing import fuzz
+from fuzzing import fuzz, watchdog
 from safenav import errors
 
 FUZZ = fuzz(150)
@@ -116,10 +116,16 @@ def test_ensemble_weights_that_disagree() -> None:
 
 
 def assert_safenav_error_or_ok(call) -> None:
+    """`call()` raises a SafenavError or returns an array of finite numbers (None for
+    nothing to check), within the watchdog's time."""
     try:
-        call()
+        with watchdog():
+            out = call()
     except BaseException as error:  # PanicException is a BaseException
         assert isinstance(error, safenav.SafenavError), f"{type(error).__name__}: {error}"
+        return
+    if out is not None:
+        assert np.all(np.isfinite(out)), out
 
 
 float_arrays = st.sampled_from([np.float32, np.float64, np.int32]).flatmap(
@@ -155,7 +161,7 @@ def test_fuzz_costmap(layer, other, resolution, origin, x, y) -> None:
         costmap.sample([[x, y]])
         c = ctrl()
         c.set_costmap(costmap)
-        c.command([x if np.isfinite(x) else 0.0, 0, 0, 1, 0, 0])
+        return c.command([x if np.isfinite(x) else 0.0, 0, 0, 1, 0, 0])
 
     assert_safenav_error_or_ok(build_and_use)
 
@@ -167,7 +173,7 @@ def test_fuzz_reference_path(path) -> None:
 
     def use() -> None:
         c.set_reference_path(path)
-        c.command([0, 0, 0, 1, 0, 0])
+        return c.command([0, 0, 0, 1, 0, 0])
 
     assert_safenav_error_or_ok(use)
 
@@ -175,7 +181,12 @@ def test_fuzz_reference_path(path) -> None:
 @FUZZ
 @given(means=float_arrays, variances=float_arrays)
 def test_fuzz_jrd(means, variances) -> None:
-    assert_safenav_error_or_ok(lambda: safenav.jensen_renyi_divergence(means, variances))
+    def divergence() -> np.ndarray:
+        jrd = safenav.jensen_renyi_divergence(means, variances)
+        assert np.all(jrd >= -1e-5), jrd  # a divergence: >= 0 up to rounding
+        return jrd
+
+    assert_safenav_error_or_ok(divergence)
 
 
 @FUZZ
@@ -203,10 +214,11 @@ def test_fuzz_ensemble(members, widths, history, log_std, inputs) -> None:
             log_std_min=log_std[0],
             log_std_max=log_std[1],
         )
-        model.forward(inputs)
+        mean, std = model.forward(inputs)
+        assert np.all(np.isfinite(mean)) and np.all(np.isfinite(std)) and np.all(std > 0)
         c = safenav.Controller(
             model, config=safenav.ControllerConfig(num_samples=8, horizon_steps=3)
         )
-        c.command([0, 0, 0, 1, 0, 0])
+        return c.command([0, 0, 0, 1, 0, 0])
 
     assert_safenav_error_or_ok(build_and_use)

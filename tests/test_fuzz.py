@@ -15,7 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import safenav
-from fuzzing import fuzz
+from fuzzing import fuzz, watchdog
 from safenav.sim import OffroadEnv, SimConfig
 from safenav.sim.scenarios import SimScenario, get_scenario, load_scenario
 
@@ -103,8 +103,13 @@ paths = st.sampled_from(
 @fuzz(150)
 @given(path=paths, value=values)
 def test_fuzz_scenario_values(path: tuple[str, ...], value: Any) -> None:
-    with contextlib.suppress(safenav.SafenavError):
-        SimScenario.from_dict(_set(BASE, path, value))
+    try:
+        with watchdog():
+            scenario = SimScenario.from_dict(_set(BASE, path, value))
+    except safenav.SafenavError:
+        return
+    # Whatever is accepted is what a saved scenario file rebuilds.
+    assert SimScenario.from_dict(scenario.to_dict()) == scenario
 
 
 @fuzz(40)
@@ -120,7 +125,7 @@ def test_fuzz_scenario_toml_bytes(tmp_path_factory: pytest.TempPathFactory, data
         raw[at] = byte
     path = tmp_path_factory.mktemp("toml") / "s.toml"
     path.write_bytes(bytes(raw))
-    with contextlib.suppress(safenav.SafenavError):
+    with contextlib.suppress(safenav.SafenavError), watchdog():
         load_scenario(path)
 
 
@@ -150,5 +155,9 @@ def test_fuzz_checkpoint_bytes(
         raw[at] = byte
     path = tmp_path_factory.mktemp("c") / "m.st"
     path.write_bytes(bytes(raw[:cut]))
-    with contextlib.suppress(safenav.CheckpointError):
-        load_checkpoint(path)
+    try:
+        with watchdog():
+            model, _ = load_checkpoint(path)
+    except safenav.CheckpointError:
+        return
+    assert all(bool(p.isfinite().all()) for p in model.state_dict().values())
