@@ -201,7 +201,6 @@ def _table2_bytes(logs: list[Any], out: Path) -> bytes:
     return (out / "table2.csv").read_bytes() + (out / "table2_runs.csv").read_bytes()
 
 
-@pytest.mark.slow
 def _start_local_ray(ray_bin: Path, attempts: int = 3) -> int:
     """Starts a Ray head on 127.0.0.1 and returns its port. On a loaded machine `ray
     start` can give up waiting for its own processes (exit 1): it is stopped and
@@ -219,10 +218,18 @@ def _start_local_ray(ray_bin: Path, attempts: int = 3) -> int:
     pytest.fail(f"ray start failed {attempts} times; the last said:\n{output}")
 
 
-def test_every_executor_gives_the_same_csv_bytes(short_course: Path, tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_every_executor_gives_the_same_csv_bytes(
+    short_course: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The same seeds in this process, in two local processes and as Ray tasks on a
     Ray instance started here on 127.0.0.1: byte-identical CSVs."""
     pytest.importorskip("ray")
+    import secrets
+
+    # `ray start --head` (Ray >= 2.59) requires token authentication; the head it
+    # starts and this process's client share the token, as a cluster's nodes would.
+    monkeypatch.setenv("RAY_AUTH_TOKEN", secrets.token_hex(32))
     settings = RunSettings(scenario=str(short_course), max_steps=12, lidar_columns=512)
     kwargs: dict[str, Any] = {"methods": ["slope", "ours"], "runs": 2}
     here = drive_runs(settings, executor=LocalExecutor(1), **kwargs)
@@ -299,3 +306,21 @@ def test_local_workers_end_when_the_process_that_spawned_them_is_killed(tmp_path
     for pid in left:
         os.kill(pid, signal.SIGKILL)
     assert not left, "workers outlived the killed parent"
+
+
+@pytest.mark.slow
+def test_table1_seeds_trained_side_by_side_give_the_sequential_table(
+    quick_run: tuple[Path, ReproduceConfig], tmp_path: Path
+) -> None:
+    # The quick run trains its two Table I seeds in two processes (workers = 2); one
+    # process training them in turn writes the same bytes.
+    first, config = quick_run
+    assert config.pipeline.workers == 2 and len(config.table1.seeds) == 2
+    out = tmp_path / "sequential"
+    shutil.copytree(first, out)
+    shutil.rmtree(next((out / "stages").glob("table1-*")))
+    sequential = dataclasses.replace(
+        config, pipeline=dataclasses.replace(config.pipeline, workers=1)
+    )
+    reproduce(sequential, out, executor=LocalExecutor(1), quiet=True, log=lambda _: None)
+    assert (out / "table1.csv").read_bytes() == (first / "table1.csv").read_bytes()

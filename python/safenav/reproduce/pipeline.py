@@ -11,7 +11,8 @@ inputs' keys:
 3. `table1`: meta-training and Table I, `safenav experiment table1` on the dataset
    and the held-out drives: per seed of `[table1]`, the Baseline (the globally
    trained network) and the meta model (MAML, Algorithm 1), both from scratch on
-   the same data, evaluated without and with adaptation.
+   the same data, evaluated without and with adaptation; with `workers` > 1 the
+   seeds train side by side in local processes.
 4. `weights`: the PENN, the cost model and Table I's meta model of the pipeline's
    seed (for "ours_adapt") together, laid out like `safenav.pretrained`.
 5. `table2`: every method on Q2 through the navigator, paired seeds.
@@ -34,7 +35,7 @@ from typing import Any
 
 from safenav import pretrained
 from safenav.errors import SafenavError
-from safenav.executor import make_executor
+from safenav.executor import LocalExecutor, make_executor
 from safenav.io import atomic_copy
 from safenav.reproduce.config import ReproduceConfig
 from safenav.reproduce.report import write_report
@@ -168,22 +169,29 @@ def reproduce(
         return options + (["--quiet"] if quiet else [])
 
     def table1_work(folder: Path) -> dict[str, Any]:
-        _command(
-            [
-                "experiment",
-                "table1",
-                "--data",
-                str(cost / "cost_dataset.npz"),
-                "--held-out-data",
-                str(cost / "held_out_dataset.npz"),
-                "--out",
-                str(folder),
-                "--seeds",
-                *map(str, config.table1.seeds),
-                f"--batch-size={config.pretrain.batch_size}",
-                *meta_options(),
-            ]
-        )
+        argv = [
+            "experiment",
+            "table1",
+            "--data",
+            str(cost / "cost_dataset.npz"),
+            "--held-out-data",
+            str(cost / "held_out_dataset.npz"),
+            "--out",
+            str(folder),
+            f"--batch-size={config.pretrain.batch_size}",
+            *meta_options(),
+        ]
+        seeds = [str(seed) for seed in config.table1.seeds]
+        if p.workers > 1 and len(seeds) > 1:
+            # Seeds train independently and one training keeps about one core busy:
+            # each seed in its own local process (same torch threads, so the same
+            # models as in sequence); the pass below reuses their models and records.
+            log(f"[table1] training seeds {', '.join(seeds)} in {p.workers} processes")
+            quiet_argv = [*argv, "--quiet"] if "--quiet" not in argv else argv
+            jobs = [[*quiet_argv, "--seeds", seed] for seed in seeds]
+            for _ in LocalExecutor(p.workers).map(_command, jobs):
+                pass
+        _command([*argv, "--seeds", *seeds])
         return {}
 
     stages["table1"] = store.run(
