@@ -2,7 +2,7 @@
 //! of the portable version, so the hot path does not depend on its heuristics.
 //!
 //! AVX-512 intrinsics (and `target_feature(enable = "avx512f")`, which `multiversion`
-//! emits too) are stable since Rust 1.89, above the workspace's declared 1.80.
+//! emits too) are stable since Rust 1.89, the workspace's declared `rust-version`.
 
 use std::arch::x86_64::{
     __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_max_ps, _mm512_set1_ps, _mm512_setzero_ps,
