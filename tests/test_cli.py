@@ -15,6 +15,7 @@ from safenav.cli import main
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
+@pytest.mark.slow
 def test_simulator_demo_reaches_the_goal_and_reports_table_ii_motion(tmp_path, capsys) -> None:
     out = tmp_path / "sim.png"
     code = main(["demo", "--out", str(out), "--num-samples", "512"])
@@ -36,6 +37,7 @@ def test_version_flag() -> None:
     assert result.stdout.startswith("safenav ")
 
 
+@pytest.mark.slow
 def test_readme_python_examples_run() -> None:
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
     assert blocks, "the README has no python example"
@@ -62,6 +64,7 @@ def test_demo_rejects_a_bad_step_count_before_driving(tmp_path, capsys) -> None:
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_table2_command_writes_every_row_and_column(tmp_path, capsys) -> None:
     import csv
 

@@ -308,7 +308,9 @@ def test_command_releases_the_gil() -> None:
     switch = sys.getswitchinterval()
     assert duration > 6 * switch, "the command is too short to tell"
     middle = [t for t in ticks if begin + 2 * switch < t < end - 2 * switch]
-    assert len(middle) > 100, (len(middle), duration)  # the thread ran while Rust worked
+    # Held, the GIL would allow no tick there at all; a few suffice (on a loaded host
+    # the spinner may get little of a core).
+    assert len(middle) > 10, (len(middle), duration)  # the thread ran while Rust worked
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")

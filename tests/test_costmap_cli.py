@@ -32,6 +32,7 @@ def pipeline(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"root": root, "data": data, "model": model, "report": report}
 
 
+@pytest.mark.slow
 def test_quick_pipeline_writes_dataset_checkpoint_metrics_and_figures(
     pipeline: dict[str, Path],
 ) -> None:
@@ -68,6 +69,7 @@ def test_quick_pipeline_writes_dataset_checkpoint_metrics_and_figures(
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_reported_network_metrics_match_a_direct_recomputation(pipeline: dict[str, Path]) -> None:
     """The table's network MSE and sigma coverage, recomputed here from the checkpoint
     and the split (quick mode thins the held-out block to 6 evenly spaced sweeps)."""
@@ -91,6 +93,7 @@ def test_reported_network_metrics_match_a_direct_recomputation(pipeline: dict[st
     assert row["within_2_sigma"] == pytest.approx(np.mean(np.abs(error) <= 2 * sigma), abs=1e-6)
 
 
+@pytest.mark.slow
 def test_calibrate_anomaly_flags_the_false_alarm_rate_of_validation_driven_cells(
     pipeline: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -131,6 +134,7 @@ def test_missing_dataset_is_an_error_naming_the_file(
         load_cost_dataset(missing)
 
 
+@pytest.mark.slow
 def test_corrupted_checkpoint_raises_checkpoint_error(
     pipeline: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -159,6 +163,7 @@ def test_empty_dataset_is_rejected(tmp_path: Path, capsys: pytest.CaptureFixture
         train_cost_model([], pillar_config=PillarConfig())
 
 
+@pytest.mark.slow
 def test_checkpoint_of_another_kind_is_rejected(pipeline: dict[str, Path], tmp_path: Path) -> None:
     from safenav.perception.anomaly import AnomalyModel
 
@@ -192,6 +197,7 @@ def test_the_cli_registers_every_command_without_importing_torch() -> None:
     assert result.stdout.strip().splitlines()[-1] == "[]", result.stdout[-500:]
 
 
+@pytest.mark.slow
 def test_sigma_scale_is_the_validation_nll_minimiser(pipeline: dict[str, Path]) -> None:
     """The checkpoint's `sigma_scale` is sqrt(mean(r^2 / sigma^2)) over the validation
     cells of the raw network, and no other scale gives a lower validation NLL."""

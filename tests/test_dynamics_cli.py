@@ -109,6 +109,7 @@ def test_errors_exit_2_with_a_message(tmp_path, capsys) -> None:
     assert main(["dynamics", "evaluate", "--checkpoint", missing, "--data", str(tmp_path)]) == 2
 
 
+@pytest.mark.slow
 def test_learning_curves_at_a_tiny_budget(tmp_path) -> None:
     result = run_learning_curves(
         budget_steps=80,

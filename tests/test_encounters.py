@@ -107,6 +107,7 @@ def test_encounters_check_their_input() -> None:
         q3_obstacle_encounters("q9", truth)
 
 
+@pytest.mark.slow
 def test_a_closed_loop_drive_of_q3_crosses_every_unseen_obstacle_on_every_lap() -> None:
     # The PRIVILEGED ground-truth drive (kinematic MPPI) at its cruise speed: it meets
     # every unseen obstacle on every lap, none stops it, and it finishes three laps.

@@ -28,6 +28,7 @@ def small(method: str = "ours", *, seed: int = 0) -> Navigator:
     return Navigator.pretrained(method, config=config)  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_the_navigator_reaches_the_goal_from_its_lidar_alone(
     short_course: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -181,6 +182,7 @@ def test_table2_rows_pool_every_physics_step_of_every_run() -> None:
     assert row.cycle_p50_ms == pytest.approx(20.0)
 
 
+@pytest.mark.slow
 def test_concurrent_perception_is_the_sequential_loop_one_sweep_late(short_course: Path) -> None:
     """With `concurrent_perception` each sweep is fused one cycle later; replaying the
     same observations into the sequential loop with every sweep (after the first)
@@ -221,6 +223,7 @@ def test_concurrent_perception_is_the_sequential_loop_one_sweep_late(short_cours
         np.testing.assert_array_equal(sequential.act(observation), want, err_msg=f"cycle {k}")
 
 
+@pytest.mark.slow
 def test_table2_runs_are_the_same_in_worker_processes(short_course: Path) -> None:
     """Runs are seeded and independent: two worker processes give the same drives
     (states, commands, motion) as one process, run for run."""
@@ -236,6 +239,7 @@ def test_table2_runs_are_the_same_in_worker_processes(short_course: Path) -> Non
     assert rows_1[0].motion == rows_2[0].motion
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("family", ["rough"])
 def test_the_shipped_weights_drive_a_held_out_course(family: str) -> None:
     """A generated course from the held-out seeds (never in any training data), its
@@ -258,6 +262,7 @@ def test_the_shipped_weights_drive_a_held_out_course(family: str) -> None:
     assert log.reached_goal, log.outcome
 
 
+@pytest.mark.slow
 def test_table2_keeps_finished_runs_and_reuses_only_matching_ones(
     short_course: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -331,6 +336,7 @@ def test_the_ground_truth_drive_runs_the_navigator_on_the_flat_plane() -> None:
     assert log.states[-1, 3] > 4.0 and abs(log.states[-1, 1]) < 3.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [2, 7])
 def test_the_ground_truth_drive_of_q3_passes_the_first_bend(seed: int) -> None:
     # Before the costmap's `track` covered the chassis overhang, MPPI (which samples
@@ -421,6 +427,7 @@ goal_radius_m = 2.5
 """
 
 
+@pytest.mark.slow
 def test_the_navigator_turns_to_a_goal_beside_its_route(tmp_path: Path) -> None:
     # Told the goal, the navigator follows the route to the goal's projection and then
     # the goal; on the route alone it drives on past the goal (Q2's two misses).

@@ -119,6 +119,7 @@ def test_wrong_inputs_raise() -> None:
         _core.pillarize(good, x_range_m=(1, 0), y_range_m=(0, 1), z_range_m=(0, 1), resolution_m=1)
 
 
+@pytest.mark.slow
 def test_ten_million_points() -> None:
     """Bounded memory: O(N) scratch, no dense (pillars, max_points, features) tensor."""
     rng = np.random.default_rng(0)

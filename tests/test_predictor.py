@@ -244,6 +244,7 @@ print(status("VmHWM") - before, stats.num_points, stats.num_non_finite, stats.nu
 """
 
 
+@pytest.mark.slow
 def test_ten_million_points_run_in_bounded_memory() -> None:
     """10 M points (5 M kept) through pillarisation, the network and the anomaly
     (track) layer add under 480 MiB to the process's peak RSS (measured ~355 MiB: ~52

@@ -29,6 +29,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_quick_pretrain_writes_loadable_weights_and_a_manifest(run: Path) -> None:
     from safenav.perception import CostmapPredictor
 
@@ -50,6 +51,7 @@ def test_quick_pretrain_writes_loadable_weights_and_a_manifest(run: Path) -> Non
     assert manifest["penn"]["held_out"]["held_out_episodes"] >= 1
 
 
+@pytest.mark.slow
 def test_training_data_comes_from_training_seeds_and_evaluation_from_held_out(run: Path) -> None:
     train, _ = load_cost_dataset(run / "cost_dataset.npz")
     held, _ = load_cost_dataset(run / "held_out_dataset.npz")
