@@ -8,11 +8,11 @@ inputs' keys:
 2. `costmodel`: the costmap dataset on training courses, the cost network and the
    anomaly model, their held-out evaluation against the baselines (`pretrain`
    stages `cost`, `evaluate`; the held-out drives are reused by Table I).
-3. `table1`: meta-training and Table I, `safenav experiment table1` on the dataset
-   and the held-out drives: per seed of `[table1]`, the Baseline (the globally
-   trained network) and the meta model (MAML, Algorithm 1), both from scratch on
-   the same data, evaluated without and with adaptation; with `workers` > 1 the
-   seeds train side by side in local processes.
+3. `table1`: meta-training and Table I (`workflows.table1.run_table1`, what
+   `safenav experiment table1` runs) on the dataset and the held-out drives: per seed
+   of `[table1]`, the Baseline (the globally trained network) and the meta model
+   (MAML, Algorithm 1), both from scratch on the same data, evaluated without and
+   with adaptation; with `workers` > 1 the seeds train side by side in local processes.
 4. `weights`: the PENN, the cost model and Table I's meta model of the pipeline's
    seed (for "ours_adapt") together, laid out like `safenav.pretrained`.
 5. `table2`: every method on Q2 through the navigator, paired seeds.
@@ -29,12 +29,12 @@ reads Q2 or Q3 for training: the training courses are generated from
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from safenav import pretrained
-from safenav.errors import SafenavError
 from safenav.executor import LocalExecutor, make_executor
 from safenav.io import atomic_copy
 from safenav.reproduce.config import ReproduceConfig
@@ -43,6 +43,7 @@ from safenav.reproduce.stages import Stage, StageStore
 from safenav.workflows.navigation_runs import RunSettings, RunStore, drive_runs, run_progress
 from safenav.workflows.pretrain import pretrain
 from safenav.workflows.q3 import plot_q3, write_q3
+from safenav.workflows.table1 import Table1RunSettings, run_table1
 from safenav.workflows.table2 import plot_table2, summarise, write_table2
 
 __all__ = ["STAGES", "reproduce"]
@@ -71,17 +72,10 @@ def _pretrain_settings(config: ReproduceConfig, *, dynamics: bool) -> dict[str, 
     }
 
 
-def _command(argv: Sequence[str]) -> None:
-    """Runs a `safenav` command in this process; errors propagate."""
-    # Upwards, by name in pyproject.toml's layer contract: Table I's training loop
-    # lives in its command (`safenav.cli.meta`), which `safenav reproduce` registers.
-    from safenav.cli import build_parser
-
-    args = build_parser().parse_args(list(argv))
-    args.command_line = list(argv)
-    rc = int(args.run(args))
-    if rc != 0:
-        raise SafenavError(f"safenav {' '.join(argv)}: exit status {rc}")
+def _table1_seed(table1: Callable[..., Any], seed: int) -> None:
+    """Seed `seed` of `table1` (a `run_table1` partial), quietly, in a worker process
+    (module level: the executor pickles it)."""
+    table1(seeds=[seed], quiet=True)
 
 
 def reproduce(
@@ -147,51 +141,47 @@ def reproduce(
     cost = stages["costmodel"].folder
     meta = config.meta
 
-    def meta_options() -> list[str]:
-        net = config.pretrain
-        options = [
-            f"--inner-steps={meta.inner_steps}",
-            f"--inner-learning-rate={meta.inner_learning_rate!r}",
-            f"--support-sweeps={meta.support_sweeps}",
-            f"--query-sweeps={meta.query_sweeps}",
-            f"--tasks-per-batch={meta.tasks_per_batch}",
-            f"--learning-rate={meta.outer_learning_rate!r}",
-            f"--epochs={meta.epochs}",
-            f"--patience={meta.patience}",
-            f"--pillar-channels={net.pillar_channels}",
-            f"--head-channels={net.head_channels}",
-            f"--unet-depth={net.unet_depth}",
-            f"--validation-fraction={net.validation_fraction!r}",
-            f"--anomaly-steps={net.anomaly_steps}",
-            f"--torch-threads={p.train_torch_threads}",
-        ]
-        options += ["--first-order"] if meta.first_order else []
-        return options + (["--quiet"] if quiet else [])
+    net = config.pretrain
+    # The held-out drives come from the cost model's stage: the settings that would
+    # drive them keep `safenav experiment table1`'s defaults.
+    table1_settings = Table1RunSettings(
+        inner_steps=meta.inner_steps,
+        inner_learning_rate=meta.inner_learning_rate,
+        support_sweeps=meta.support_sweeps,
+        query_sweeps=meta.query_sweeps,
+        tasks_per_batch=meta.tasks_per_batch,
+        learning_rate=meta.outer_learning_rate,
+        first_order=meta.first_order,
+        epochs=meta.epochs,
+        patience=meta.patience,
+        pillar_channels=net.pillar_channels,
+        head_channels=net.head_channels,
+        unet_depth=net.unet_depth,
+        validation_fraction=net.validation_fraction,
+        anomaly_steps=net.anomaly_steps,
+        batch_size=net.batch_size,
+    )
 
     def table1_work(folder: Path) -> dict[str, Any]:
-        argv = [
-            "experiment",
-            "table1",
-            "--data",
-            str(cost / "cost_dataset.npz"),
-            "--held-out-data",
-            str(cost / "held_out_dataset.npz"),
-            "--out",
-            str(folder),
-            f"--batch-size={config.pretrain.batch_size}",
-            *meta_options(),
-        ]
-        seeds = [str(seed) for seed in config.table1.seeds]
+        table1 = functools.partial(
+            run_table1,
+            cost / "cost_dataset.npz",
+            held_out_data=cost / "held_out_dataset.npz",
+            out=folder,
+            command=command,
+            settings=table1_settings,
+            torch_threads=p.train_torch_threads,
+        )
+        seeds = list(config.table1.seeds)
         if p.workers > 1 and len(seeds) > 1:
             # Seeds train independently and one training keeps about one core busy:
             # each seed in its own local process (same torch threads, so the same
             # models as in sequence); the pass below reuses their models and records.
-            log(f"[table1] training seeds {', '.join(seeds)} in {p.workers} processes")
-            quiet_argv = [*argv, "--quiet"] if "--quiet" not in argv else argv
-            jobs = [[*quiet_argv, "--seeds", seed] for seed in seeds]
-            for _ in LocalExecutor(p.workers).map(_command, jobs):
+            log(f"[table1] training seeds {', '.join(map(str, seeds))} in {p.workers} processes")
+            one_seed = functools.partial(_table1_seed, table1)
+            for _ in LocalExecutor(p.workers).map(one_seed, seeds):
                 pass
-        _command([*argv, "--seeds", *seeds])
+        table1(seeds=seeds, quiet=quiet)
         return {}
 
     stages["table1"] = store.run(

@@ -13,15 +13,21 @@ at alpha, from the meta-parameters each time) before predicting `q`;
 "Baseline + adaptation" (not in the paper) adapts the Baseline the same way, to tell
 meta-learning from fine-tuning. The paper's "Simulation" column is the `synthetic`
 family. `mu` is not clipped (the predictor clips `stable` to [0, 1]).
+
+`run_table1` is the whole experiment (what `safenav experiment table1` and the
+`table1` stage of `safenav reproduce` run): it trains, evaluates, resumes and writes
+the table; the functions before it are its parts.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import json
 import math
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,10 +35,12 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from safenav.errors import InvalidValueError
 from safenav.io import atomic_write_text
-from safenav.perception.dataset import CostDatasetSample
+from safenav.perception.anomaly import AnomalyConfig
+from safenav.perception.dataset import CostDatasetSample, load_cost_dataset, save_cost_dataset
 from safenav.perception.meta import (
     CellHead,
     InnerLoopConfig,
@@ -40,20 +48,31 @@ from safenav.perception.meta import (
     adapt,
     build_tasks,
     head_parameters,
+    meta_train_cost_model,
 )
 from safenav.perception.network import CostNetwork, collate_pillars
 from safenav.perception.pillars import PillarConfig, pillarize
+from safenav.perception.predictor import CostmapPredictor
+from safenav.perception.training import CostTrainingConfig, train_cost_model
 from safenav.sim.courses import FAMILIES, HELD_OUT_SEEDS, held_out_courses
-from safenav.workflows.costmap_collection import DriveJob
+from safenav.workflows.costmap_collection import DriveJob, run_drive_jobs
+from safenav.workflows.meta_training import (
+    MetaTrainingSettings,
+    checkpoint_extra,
+    dataset_horizon_secs,
+    split_for_training,
+)
 
 __all__ = [
     "PAPER_TABLE1",
     "ROWS",
     "FamilyErrors",
+    "Table1RunSettings",
     "adaptation_sweep",
     "check_split",
     "evaluate_adaptation",
     "held_out_drive_jobs",
+    "run_table1",
     "summarise_sweep",
     "summarise_table1",
     "write_sweep",
@@ -484,3 +503,320 @@ def write_table1(summary: dict[str, Any], out: Path, *, command: str, info: dict
         out / "table1.json",
         json.dumps({"summary": summary, "command": command, **info}, indent=2) + "\n",
     )
+
+
+@dataclass(frozen=True, kw_only=True)
+class Table1RunSettings(MetaTrainingSettings):
+    """What decides a seed's models and evaluation besides the data, for `run_table1`:
+    the meta-training settings (`MetaTrainingSettings`, also the Baseline's epochs,
+    patience, rate, network and anomaly model) and these. The field names are
+    `safenav experiment table1`'s flags; the defaults are its.
+
+    Attributes:
+        batch_size: the Baseline's sweeps per step.
+        held_out_courses_per_family, steps, sweep_stride, lidar_columns: the held-out
+            drives `run_table1` makes when it is given none (courses per family, most
+            control steps per drive, control steps per recorded sweep, LiDAR columns).
+        sweep_steps: also write `adaptation_sweep.csv/md`, the MSE after each of these
+            N_A (none: no sweep).
+        sweep_support: and these M (none: `support_sweeps`).
+    """
+
+    batch_size: int = 4
+    held_out_courses_per_family: int = 2
+    steps: int = 900
+    sweep_stride: int = 10
+    lidar_columns: int = 1024
+    sweep_steps: tuple[int, ...] = ()
+    sweep_support: tuple[int, ...] = ()
+
+
+def _recorded_settings(
+    settings: Table1RunSettings, *, data: str | Path, held_out_data: str | Path | None
+) -> dict[str, Any]:
+    """The settings a seed's models and evaluation are recorded with: one is reused only
+    when its record holds the same. The keys are those the command's parsed arguments
+    gave before this function (`experiment` is the subcommand's name among them), so
+    earlier results still match."""
+    record = {
+        **dataclasses.asdict(settings),
+        "data": str(data),
+        "held_out_data": None if held_out_data is None else str(held_out_data),
+        "experiment": "table1",
+    }
+    return dict(sorted(record.items()))
+
+
+def _same_settings(record: Mapping[str, Any], settings: dict[str, Any]) -> bool:
+    """Whether a stored record was made with `settings` (compared as JSON reads them)."""
+    return bool(record.get("settings") == json.loads(json.dumps(settings, default=str)))
+
+
+def _evaluated(path: Path, settings: dict[str, Any]) -> bool:
+    """Whether `path` holds a seed's evaluation made with `settings`."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return _same_settings(record, settings)
+
+
+def _keep_model(
+    out: Path, name: str, seed: int, settings: dict[str, Any], best_epoch: int, secs: float
+) -> None:
+    """The record beside a trained model, written after it: an interrupted Table I
+    resumes from the models it finished (the seed's JSON comes only after evaluation)."""
+    record = {"settings": settings, "best_epoch": best_epoch, "secs": secs}
+    text = json.dumps(record, indent=1, sort_keys=True, default=str) + "\n"
+    atomic_write_text(out / "models" / f"{name}-seed{seed}.json", text)
+
+
+def _kept_model(
+    out: Path, name: str, seed: int, settings: dict[str, Any]
+) -> tuple[CostmapPredictor, int, float] | None:
+    """`(predictor, best_epoch, secs)` of a model a previous run trained with the same
+    settings, or None."""
+    model = out / "models" / f"{name}-seed{seed}.safetensors"
+    try:
+        record = json.loads((out / "models" / f"{name}-seed{seed}.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not model.is_file() or not _same_settings(record, settings):
+        return None
+    print(f"seed {seed}: {name} model kept from {model}")
+    return CostmapPredictor.from_checkpoint(model), int(record["best_epoch"]), float(record["secs"])
+
+
+def _held_out_samples(
+    path: Path,
+    settings: Table1RunSettings,
+    *,
+    pillar_config: PillarConfig,
+    horizon_secs: float,
+    workers: int,
+    quiet: bool,
+) -> list[CostDatasetSample]:
+    """The held-out drives at `path`, driven first (`held_out_drive_jobs`) when absent;
+    refused unless on the training data's grid and label horizon."""
+    if not path.exists():
+        jobs = held_out_drive_jobs(
+            settings.held_out_courses_per_family,
+            max_steps=settings.steps,
+            lidar_columns=settings.lidar_columns,
+        )
+        results = run_drive_jobs(
+            jobs,
+            pillar_config=pillar_config,
+            horizon_secs=horizon_secs,
+            sweep_stride=settings.sweep_stride,
+            workers=workers,
+            progress=lambda r, n: tqdm(r, total=n, desc="held-out drives", disable=quiet),
+        )
+        save_cost_dataset(
+            [s for r in results for s in r.samples],
+            path,
+            pillar_config=pillar_config,
+            horizon_secs=horizon_secs,
+        )
+    held, held_config = load_cost_dataset(path)
+    if held_config != pillar_config or abs(dataset_horizon_secs(path) - horizon_secs) > 1e-9:
+        raise InvalidValueError("--held-out-data: its grid or label horizon is not --data's")
+    return list(held)
+
+
+def run_table1(
+    data: str | Path,
+    *,
+    out: str | Path,
+    seeds: Sequence[int],
+    command: str,
+    settings: Table1RunSettings | None = None,
+    held_out_data: str | Path | None = None,
+    workers: int = 1,
+    torch_threads: int | None = None,
+    quiet: bool = False,
+) -> Path | None:
+    """Table I (module docs) on the cost dataset at `data` into `out`, what
+    `safenav experiment table1` runs; returns the path of `table1.md`, or None while no
+    seed is evaluated.
+
+    Per seed of `seeds`: the Baseline and the meta model (`models/<name>-seed<N>
+    .safetensors`, each with a `.json` record of its settings) and their evaluation
+    (`seeds/seed<N>.json`); a model or an evaluation a previous run made with the same
+    settings and data is kept. Then `table1.csv/md/json` over every evaluated seed in
+    `out`, and with `settings.sweep_steps` the adaptation sweep. `held_out_data`: the
+    held-out drives (None: `out/held_out_dataset.npz`, driven here with `workers`
+    processes when absent). `command` is recorded in the results; `torch_threads`
+    (None: torch's own) and `quiet` (no progress bars) change how fast, not what.
+    """
+    settings = Table1RunSettings() if settings is None else settings
+    if torch_threads is not None:
+        torch.set_num_threads(max(1, int(torch_threads)))
+    out = Path(out)
+    (out / "models").mkdir(parents=True, exist_ok=True)
+    samples, pillar_config = load_cost_dataset(data)
+    horizon = dataset_horizon_secs(data)
+    held_path = Path(held_out_data) if held_out_data else out / "held_out_dataset.npz"
+    held = _held_out_samples(
+        held_path,
+        settings,
+        pillar_config=pillar_config,
+        horizon_secs=horizon,
+        workers=workers,
+        quiet=quiet,
+    )
+    check_split(samples, held)
+    train, validation = split_for_training(
+        samples, validation_fraction=settings.validation_fraction, horizon_secs=horizon
+    )
+    recorded = _recorded_settings(settings, data=data, held_out_data=held_out_data)
+    seeds_dir = out / "seeds"
+    seeds_dir.mkdir(exist_ok=True)
+    for seed in seeds:
+        if _evaluated(seeds_dir / f"seed{seed}.json", recorded):
+            print(f"seed {seed}: already evaluated in {seeds_dir}, skipped")
+            continue
+        t0 = time.perf_counter()
+        kept = _kept_model(out, "baseline", seed, recorded)
+        if kept is None:
+            baseline = train_cost_model(
+                train,
+                validation=validation,
+                pillar_config=pillar_config,
+                config=CostTrainingConfig(
+                    epochs=settings.epochs,
+                    batch_size=settings.batch_size,
+                    learning_rate=settings.learning_rate,
+                    patience=settings.patience,
+                    seed=seed,
+                    network=settings.network_config(),
+                    anomaly=AnomalyConfig(num_steps=settings.anomaly_steps),
+                    progress=not quiet,
+                ),
+            )
+            baseline_model, baseline_epoch = baseline.predictor, baseline.best_epoch
+            baseline_model.save(out / "models" / f"baseline-seed{seed}.safetensors")
+            baseline_secs = time.perf_counter() - t0
+            _keep_model(out, "baseline", seed, recorded, baseline_epoch, baseline_secs)
+        else:
+            baseline_model, baseline_epoch, baseline_secs = kept
+        t1 = time.perf_counter()
+        config = settings.training_config(seed=seed, progress=not quiet)
+        kept = _kept_model(out, "meta", seed, recorded)
+        if kept is None:
+            result = meta_train_cost_model(
+                train,
+                validation=validation,
+                pillar_config=pillar_config,
+                horizon_secs=horizon,
+                config=config,
+            )
+            # Same data, seed and settings as the Baseline's anomaly model: reuse it.
+            meta = CostmapPredictor(
+                result.network, pillar_config=pillar_config, anomaly=baseline_model.anomaly
+            )
+            meta.save(
+                out / "models" / f"meta-seed{seed}.safetensors",
+                extra=checkpoint_extra(settings, config, result, horizon_secs=horizon, data=data),
+            )
+            meta_network, meta_epoch = result.network, result.best_epoch
+            meta_secs = time.perf_counter() - t1
+            _keep_model(out, "meta", seed, recorded, meta_epoch, meta_secs)
+        else:
+            meta_model, meta_epoch, meta_secs = kept
+            meta_network = meta_model.network
+        t2 = time.perf_counter()
+        errors = evaluate_adaptation(
+            baseline_model.network,
+            meta_network,
+            held,
+            pillar_config=pillar_config,
+            horizon_secs=horizon,
+            inner=config.inner,
+            progress=functools.partial(tqdm, desc=f"evaluate seed {seed}", disable=quiet),
+        )
+        t3 = time.perf_counter()
+        print(
+            f"seed {seed}: baseline {baseline_secs:.0f} s (best epoch {baseline_epoch}), "
+            f"meta {meta_secs:.0f} s (best epoch {meta_epoch}), evaluate {t3 - t2:.0f} s"
+        )
+        record = {
+            "seed": seed,
+            "errors": dataclasses.asdict(errors),
+            "secs": {"baseline": baseline_secs, "meta": meta_secs, "evaluate": t3 - t2},
+            "best_epoch": {"baseline": baseline_epoch, "meta": meta_epoch},
+            "command": command,
+            "settings": recorded,
+        }
+        text = json.dumps(record, indent=2, default=str) + "\n"
+        atomic_write_text(seeds_dir / f"seed{seed}.json", text)
+    records = [json.loads(p.read_text()) for p in sorted(seeds_dir.glob("seed*.json"))]
+    if not records:
+        print(f"no seed evaluated yet in {seeds_dir}")
+        return None
+    per_seed = [FamilyErrors(**r["errors"]) for r in records]
+    info = {
+        "seeds": [r["seed"] for r in records],
+        "per-seed commands": sorted({r["command"] for r in records}),
+        "training sweeps": f"{len(train)} train, {len(validation)} validation",
+        "held-out sweeps": len(held),
+        "inner loop": dataclasses.asdict(settings.inner_loop()),
+        "first order in meta-training": settings.first_order,
+        "epochs": settings.epochs,
+        "seconds per seed (baseline, meta, evaluate)": {
+            r["seed"]: {k: round(v) for k, v in r["secs"].items()} for r in records
+        },
+        "best epochs": {r["seed"]: r["best_epoch"] for r in records},
+        "torch threads": torch_threads,
+    }
+    write_table1(summarise_table1(per_seed), out, command=command, info=info)
+    print((out / "table1.md").read_text())
+    if settings.sweep_steps:
+        _write_adaptation_sweep(
+            settings,
+            seeds,
+            out,
+            held,
+            pillar_config=pillar_config,
+            horizon_secs=horizon,
+            command=command,
+        )
+    return out / "table1.md"
+
+
+def _write_adaptation_sweep(
+    settings: Table1RunSettings,
+    seeds: Sequence[int],
+    out: Path,
+    held: Sequence[CostDatasetSample],
+    *,
+    pillar_config: PillarConfig,
+    horizon_secs: float,
+    command: str,
+) -> None:
+    """`adaptation_sweep.csv/md` over `seeds`, each seed's rows kept in
+    `seeds/sweep<N>.json` once computed."""
+    per_seed = []
+    for seed in seeds:
+        path = out / "seeds" / f"sweep{seed}.json"
+        if not path.exists():
+            networks = {
+                name: CostmapPredictor.from_checkpoint(
+                    out / "models" / f"{name}-seed{seed}.safetensors"
+                ).network
+                for name in ("meta", "baseline")
+            }
+            rows = adaptation_sweep(
+                networks,
+                held,
+                pillar_config=pillar_config,
+                horizon_secs=horizon_secs,
+                learning_rate=settings.inner_learning_rate,
+                steps=settings.sweep_steps,
+                support_sweeps=settings.sweep_support or [settings.support_sweeps],
+            )
+            atomic_write_text(path, json.dumps(rows, indent=1) + "\n")
+            print(f"seed {seed}: adaptation sweep written to {path}")
+        per_seed.append(json.loads(path.read_text()))
+    write_sweep(summarise_sweep(per_seed), out, command=command)
+    print((out / "adaptation_sweep.md").read_text())
