@@ -284,9 +284,20 @@ def test_command_releases_the_gil() -> None:
     """A spinning Python thread runs while one long command is inside Rust. Only its
     ticks in the middle of the command count: between calls, and in the first GIL
     switch interval after the call starts, it would run even if Rust held the GIL."""
-    cfg = safenav.ControllerConfig(num_samples=16384, horizon_steps=150, num_threads=1)
-    ctrl = safenav.Controller(safenav.KinematicBicycle(), config=cfg)
-    ctrl.command(STATE)
+    switch = sys.getswitchinterval()
+
+    def controller(samples: int) -> tuple[safenav.Controller, float]:
+        cfg = safenav.ControllerConfig(num_samples=samples, horizon_steps=150, num_threads=1)
+        ctrl = safenav.Controller(safenav.KinematicBicycle(), config=cfg)
+        start = time.perf_counter()
+        ctrl.command(STATE)
+        return ctrl, time.perf_counter() - start
+
+    # Long enough on any CPU (22 ms for 16384 samples on an AVX-512 EPYC): scaled to
+    # about 12 switch intervals.
+    ctrl, secs = controller(16384)
+    if secs < 12 * switch:
+        ctrl, _ = controller(min(2**17, int(16384 * 12 * switch / secs) + 1))
     ticks: list[float] = []
     stop = threading.Event()
 
@@ -305,7 +316,6 @@ def test_command_releases_the_gil() -> None:
         stop.set()
         thread.join()
     duration = end - begin
-    switch = sys.getswitchinterval()
     assert duration > 6 * switch, "the command is too short to tell"
     middle = [t for t in ticks if begin + 2 * switch < t < end - 2 * switch]
     # Held, the GIL would allow no tick there at all; a few suffice (on a loaded host
