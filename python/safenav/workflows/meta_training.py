@@ -44,6 +44,10 @@ __all__ = [
 ]
 
 
+_INNER = InnerLoopConfig()
+_TRAINING = MetaTrainingConfig()
+
+
 @dataclass(frozen=True, kw_only=True)
 class MetaTrainingSettings:
     """What decides a meta-trained model besides its data and seed. The field names are
@@ -64,20 +68,22 @@ class MetaTrainingSettings:
         anomaly_steps: the anomaly model's training steps.
     """
 
-    inner_steps: int = 5
-    inner_learning_rate: float = 0.01
-    support_sweeps: int = 4
-    query_sweeps: int = 4
-    tasks_per_batch: int = 2
-    learning_rate: float = 2e-3
-    first_order: bool = False
-    epochs: int = 10
+    # Algorithm 1's settings default to the perception layer's own defaults; the
+    # network is the commands' smaller one.
+    inner_steps: int = _INNER.steps
+    inner_learning_rate: float = _INNER.learning_rate
+    support_sweeps: int = _INNER.support_sweeps
+    query_sweeps: int = _INNER.query_sweeps
+    tasks_per_batch: int = _TRAINING.tasks_per_batch
+    learning_rate: float = _TRAINING.learning_rate
+    first_order: bool = _TRAINING.first_order
+    epochs: int = _TRAINING.epochs
     patience: int = 4
     pillar_channels: int = 8
     head_channels: int = 16
     unet_depth: int = 2
     validation_fraction: float = 0.15
-    anomaly_steps: int = 400
+    anomaly_steps: int = AnomalyConfig().num_steps
 
     def inner_loop(self) -> InnerLoopConfig:
         return InnerLoopConfig(
