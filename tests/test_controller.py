@@ -289,15 +289,18 @@ def test_command_releases_the_gil() -> None:
     def controller(samples: int) -> tuple[safenav.Controller, float]:
         cfg = safenav.ControllerConfig(num_samples=samples, horizon_steps=150, num_threads=1)
         ctrl = safenav.Controller(safenav.KinematicBicycle(), config=cfg)
+        ctrl.command(STATE)  # the first call also allocates: time a warm one
         start = time.perf_counter()
         ctrl.command(STATE)
         return ctrl, time.perf_counter() - start
 
-    # Long enough on any CPU (22 ms for 16384 samples on an AVX-512 EPYC): scaled to
-    # about 12 switch intervals.
-    ctrl, secs = controller(16384)
-    if secs < 12 * switch:
-        ctrl, _ = controller(min(2**17, int(16384 * 12 * switch / secs) + 1))
+    # Long enough on any CPU (22 ms for 16384 samples on an AVX-512 EPYC): grown until a
+    # warm command takes about 20 switch intervals.
+    samples = 16384
+    ctrl, secs = controller(samples)
+    while secs < 20 * switch and samples < 2**18:
+        samples = min(2**18, max(2 * samples, int(samples * 20 * switch / secs) + 1))
+        ctrl, secs = controller(samples)
     ticks: list[float] = []
     stop = threading.Event()
 
