@@ -9,12 +9,14 @@
 //! [`Terrain::generate`] and [`Terrain::from_grid`] in `generate`, and the queries of
 //! a terrain (heights, normals, classes) in `query`.
 
+mod bump;
 mod generate;
 mod query;
 mod shapes;
 mod spec;
 
-pub use shapes::{Bump, BumpShape, STEP_BEVEL_M};
+pub use bump::Bump;
+pub use shapes::{BumpShape, STEP_BEVEL_M};
 pub(crate) use spec::validate_polyline;
 pub use spec::{
     distance_to_polyline_m, BankSpec, ClassProperties, CorridorSpec, EnvironmentFamily,
