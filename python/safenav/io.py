@@ -153,6 +153,15 @@ def _current_umask() -> int:
 MAX_SAFETENSORS_HEADER_BYTES = 100_000_000
 
 
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """The SHA-256 of a file's bytes, read in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def tensors_digest(tensors: Mapping[str, npt.NDArray[Any]]) -> str:
     """sha256 over names, dtypes, shapes and bytes: catches flipped bits in the data,
     which the safetensors header does not."""

@@ -18,8 +18,6 @@ override its fields.
 from __future__ import annotations
 
 import argparse
-import hashlib
-import math
 import sys
 import time
 from pathlib import Path
@@ -28,7 +26,6 @@ from typing import Any
 from safenav.cli.common import set_torch_threads
 from safenav.cli.meta import add_meta_commands
 from safenav.errors import ConfigError, InvalidValueError
-from safenav.io import decoded_field, load_safetensors
 from safenav.sim.courses import FAMILIES
 from safenav.sim.recorder import read_episode
 from safenav.sim.scenarios import get_scenario
@@ -54,25 +51,18 @@ def _cost_method(args: argparse.Namespace) -> Any:
     return CwtCost(**overrides)
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 # --- build-dataset --------------------------------------------------------------------
 
 
 def _build_dataset(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
-    from safenav.perception.dataset import CostDatasetSample, episode_samples, save_cost_dataset
+    from safenav.perception.dataset import save_cost_dataset
     from safenav.perception.pillars import PillarConfig
     from safenav.workflows.costmap_collection import (
-        DriveJob,
+        label_recordings,
         run_drive_jobs,
+        scenario_drive_jobs,
         summarise,
         total_hours,
         training_drive_jobs,
@@ -87,8 +77,6 @@ def _build_dataset(args: argparse.Namespace) -> int:
     config.grid_shape  # noqa: B018 - validates the window before any driving
     method = _cost_method(args)
     start = time.perf_counter()
-    samples: list[CostDatasetSample] = []
-    table: dict[str, dict[str, float]]
     low, high = args.speed_range_mps
     if not 0 < low <= high:
         raise ConfigError(f"--speed-range-mps: need 0 < low <= high, got {low} {high}")
@@ -96,52 +84,28 @@ def _build_dataset(args: argparse.Namespace) -> int:
         files = sorted(Path(args.recordings).glob("*.npz"))
         if not files:
             raise FileNotFoundError(2, "no recorded episodes (*.npz) in", str(args.recordings))
-        table = {}
-        for file in files:
-            episode = read_episode(file)
-            found = episode_samples(
-                episode,
-                pillar_config=config,
-                horizon_secs=args.horizon_secs,
-                cost_method=method,
-                sweep_stride=args.sweep_stride,
-                crop_to_window=True,
-            )
-            samples.extend(found)
-            family = found[0].env_family if found else "?"
-            row = table.setdefault(
-                family, {"episodes": 0, "hours": 0.0, "sweeps": 0, "samples": 0, "cells": 0}
-            )
-            row["episodes"] += 1
-            row["hours"] += episode.num_steps * episode.dt_secs / 3600.0
-            row["sweeps"] += episode.num_sweeps
-            row["samples"] += len(found)
-            row["cells"] += sum(s.num_labelled for s in found)
-        hours = sum(row["hours"] for row in table.values())
+        results = label_recordings(
+            files,
+            pillar_config=config,
+            horizon_secs=args.horizon_secs,
+            cost_method=method,
+            sweep_stride=args.sweep_stride,
+        )
     else:
         if args.episodes < 1 or args.steps < 1:
             raise ConfigError("--episodes and --steps: need at least one each")
-        jobs: list[DriveJob] = []
         if args.scenarios:
             # Named built-ins (q2, q3 are evaluation courses: never the default).
             names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
-            for k, name in enumerate(names):
-                scenario = get_scenario(name)
-                # Weave across a third of the corridor so the wheels cover more ground.
-                amplitude = min(6.0, scenario.course.half_width_m / 3.0)
-                for e in range(args.episodes):
-                    speed = low + (high - low) * (e / max(1, args.episodes - 1))
-                    jobs.append(
-                        DriveJob(
-                            scenario=scenario,
-                            seed=args.seed + 100 * k + e,
-                            num_steps=args.steps,
-                            target_speed_mps=speed,
-                            speed_swing_mps=min(args.speed_swing_mps, 0.5 * speed),
-                            lateral_amplitude_m=amplitude,
-                            lidar_columns=args.lidar_columns,
-                        )
-                    )
+            jobs = scenario_drive_jobs(
+                [get_scenario(name) for name in names],
+                episodes_per_scenario=args.episodes,
+                speed_range_mps=(low, high),
+                speed_swing_mps=args.speed_swing_mps,
+                num_steps=args.steps,
+                seed=args.seed,
+                lidar_columns=args.lidar_columns,
+            )
         else:
             families = [f.strip() for f in args.families.split(",") if f.strip()]
             unknown = sorted(set(families) - set(FAMILIES))
@@ -171,9 +135,8 @@ def _build_dataset(args: argparse.Namespace) -> int:
             workers=args.workers,
             progress=bar,
         )
-        for result in results:
-            samples.extend(result.samples)
-        table, hours = summarise(results), total_hours(results)
+    samples = [s for result in results for s in result.samples]
+    table, hours = summarise(results), total_hours(results)
     if not samples:
         raise InvalidValueError("the drives gave no labelled sweep; drive longer (--steps)")
     path = save_cost_dataset(
@@ -207,40 +170,17 @@ def _network_config(args: argparse.Namespace) -> Any:
     )
 
 
-def _split(samples: Any, settings: dict[str, Any]) -> Any:
-    from safenav.perception.training import split_samples
-
-    return split_samples(
-        samples,
-        validation_fraction=float(settings["validation_fraction"]),
-        held_out_fraction=float(settings["held_out_fraction"]),
-        gap_secs=float(settings["gap_secs"]),
-    )
-
-
 def _train(args: argparse.Namespace) -> int:
     from safenav.perception.anomaly import AnomalyConfig
-    from safenav.perception.dataset import load_cost_dataset
-    from safenav.perception.evaluation import nan_to_none
-    from safenav.perception.training import CostTrainingConfig, describe, train_cost_model
+    from safenav.perception.training import CostTrainingConfig
+    from safenav.workflows.cost_model import DatasetSplit, train_checkpoint
 
     set_torch_threads(args.torch_threads)
     if args.quick:
         args.epochs, args.patience, args.anomaly_steps = 2, None, 40
         args.validation_fraction, args.held_out_fraction, args.gap_secs = 0.2, 0.3, 1.0
     start = time.perf_counter()
-    samples, config = load_cost_dataset(args.data)
-    if not samples:
-        raise InvalidValueError(f"--data: {args.data} holds no samples; nothing to train on")
-    settings = {
-        "validation_fraction": args.validation_fraction,
-        "held_out_fraction": args.held_out_fraction,
-        "gap_secs": args.gap_secs,
-    }
-    split = _split(samples, settings)
-    train = [samples[i] for i in split.train]
-    validation = [samples[i] for i in split.validation]
-    training_config = CostTrainingConfig(
+    training = CostTrainingConfig(
         epochs=args.epochs,
         batch_size=args.batch_size,
         learning_rate=args.learning_rate,
@@ -251,37 +191,21 @@ def _train(args: argparse.Namespace) -> int:
         anomaly=AnomalyConfig(num_steps=args.anomaly_steps),
         progress=not args.quiet,
     )
-    result = train_cost_model(
-        train, validation=validation, pillar_config=config, config=training_config
+    split = DatasetSplit(
+        validation_fraction=args.validation_fraction,
+        held_out_fraction=args.held_out_fraction,
+        gap_secs=args.gap_secs,
     )
-    data = Path(args.data).resolve()
-    extra = {
-        "dataset": str(data),
-        "dataset_sha256": _sha256(data),
-        "split": settings,
-        "num_samples": {
-            "train": len(split.train),
-            "validation": len(split.validation),
-            "held_out": len(split.held_out),
-        },
-        "training": describe(training_config),
-        "train_nll": result.train_nll,
-        "validation_nll": result.validation_nll,
-        "best_epoch": result.best_epoch,
-        "sigma_scale": result.sigma_scale,
-        "calibrated_validation_nll": result.calibrated_validation_nll,
-    }
-    # NaN (an empty validation block's NLL) as None: the checkpoint's JSON is strict.
-    path = result.predictor.save(args.out, extra=nan_to_none(extra))
+    trained = train_checkpoint(args.data, args.out, split=split, training=training)
+    result, blocks = trained.result, trained.split
     secs = time.perf_counter() - start
-    epochs = len(result.train_nll)
     print(
-        f"samples         {len(split.train)} train, {len(split.validation)} validation, "
-        f"{len(split.held_out)} held out ({result.num_train_cells} labelled train cells)"
+        f"samples         {len(blocks.train)} train, {len(blocks.validation)} validation, "
+        f"{len(blocks.held_out)} held out ({result.num_train_cells} labelled train cells)"
     )
     best = result.best_epoch
     early = ", stopped early" if result.stopped_early else ""
-    line = f"epochs          {epochs} (best {best}{early})"
+    line = f"epochs          {len(result.train_nll)} (best {best}{early})"
     print(f"{line}, network {result.network_secs:.1f} s, anomaly {result.anomaly_secs:.1f} s")
     print(f"train NLL       {result.train_nll[best]:.4f}")
     if result.validation_nll:
@@ -290,121 +214,49 @@ def _train(args: argparse.Namespace) -> int:
             f"sigma scale     {result.sigma_scale:.4f} (validation NLL after it "
             f"{result.calibrated_validation_nll:.4f})"
         )
-    print(f"checkpoint      {path} ({secs:.1f} s in all)")
+    print(f"checkpoint      {trained.path} ({secs:.1f} s in all)")
     return 0
 
 
 # --- evaluate -------------------------------------------------------------------------
 
 
-def _checkpoint_with_extra(checkpoint: str) -> tuple[Any, dict[str, Any], Path]:
-    """The predictor of `checkpoint`, the `extra` its training stored and the path."""
-    from safenav.perception.predictor import FORMAT_VERSION, KIND, CostmapPredictor
-
-    predictor = CostmapPredictor.from_checkpoint(checkpoint)
-    _, metadata, where = load_safetensors(checkpoint, kind=KIND, format_version=FORMAT_VERSION)
-    return predictor, dict(decoded_field(metadata, "extra", path=where) or {}), where
-
-
-def _dataset_of(predictor: Any, extra: dict[str, Any], data: str | None) -> tuple[Path, Any, Any]:
-    """`(path, samples, grid)` of `data`, default the dataset the checkpoint was trained
-    on; its grid must be the checkpoint's."""
-    from safenav.perception.dataset import load_cost_dataset
-
-    path = Path(data) if data is not None else Path(str(extra.get("dataset", "")))
-    samples, config = load_cost_dataset(path)
-    if config != predictor.pillar_config:
-        raise ConfigError(
-            f"--data: the dataset grid {config} is not the checkpoint's {predictor.pillar_config}"
-        )
-    return path, samples, config
-
-
 def _evaluate(args: argparse.Namespace) -> int:
-    import numpy as np
     from tqdm.auto import tqdm
 
-    from safenav.perception.dataset import load_cost_dataset
-    from safenav.perception.evaluation import evaluate_predictor, plot_sample, write_report
+    from safenav.workflows.cost_model import evaluate_checkpoint
 
     set_torch_threads(args.torch_threads)
     start = time.perf_counter()
-    predictor, extra, where = _checkpoint_with_extra(args.checkpoint)
-    settings = extra.get("split")
-    if not isinstance(settings, dict):
-        raise ConfigError(f"--checkpoint: {where} stores no split; train it with `costmap train`")
-    data, samples, config = _dataset_of(predictor, extra, args.data)
-    if extra.get("dataset_sha256") not in (None, _sha256(data)):
-        print(
-            f"safenav: warning: {data} is not the dataset the checkpoint was trained on; "
-            "its held-out block may overlap the training data",
-            file=sys.stderr,
-        )
-    split = _split(samples, settings)
-    held_out = [int(i) for i in split.held_out]
-    train = [samples[i] for i in split.train]
-    if args.held_out_data is not None:
-        # A dataset of other courses (held-out seeds): every sweep of it is evaluated,
-        # the baselines are still fitted on the training block of the checkpoint's data.
-        evaluated, other_config = load_cost_dataset(args.held_out_data)
-        if other_config != config:
-            raise ConfigError(
-                f"--held-out-data: its grid {other_config} is not the checkpoint's {config}"
-            )
-        shared = sorted({s.scenario for s in evaluated} & {s.scenario for s in samples})
-        if shared:
-            raise ConfigError(
-                f"--held-out-data: courses {shared[:5]} are in the training dataset too"
-            )
-        samples, held_out = evaluated, list(range(len(evaluated)))
     if args.quick:
         args.max_samples, args.baseline_fit_samples = 6, 8
-    if args.max_samples is not None:
-        held_out = held_out[:: max(1, math.ceil(len(held_out) / args.max_samples))]
-    if not held_out:
-        raise InvalidValueError(f"--data: {data} has no held-out samples under the split")
-
-    # The figure per scenario: its held-out sweep with the most label mass (the sum of
-    # the labelled costs: long drives over rough ground, not just long drives).
-    def mass(i: int) -> float:
-        return float(np.nansum(samples[i].label_cost))
-
-    best: dict[str, int] = {}
-    for i in held_out:
-        s = samples[i]
-        if s.scenario not in best or mass(i) > mass(best[s.scenario]):
-            best[s.scenario] = i
-    report = evaluate_predictor(
-        predictor,
-        samples,
-        train=train,
-        held_out=held_out,
+    evaluation = evaluate_checkpoint(
+        args.checkpoint,
+        args.out,
+        data=args.data,
+        held_out_data=args.held_out_data,
+        max_samples=args.max_samples,
         baseline_fit_samples=args.baseline_fit_samples,
-        keep_predictions=list(best.values()),
         progress=lambda items: tqdm(items, desc="evaluate", unit="sweep", disable=args.quiet),
     )
-    out = Path(args.out)
-    csv_path, json_path = write_report(report, out)
-    figures = [
-        plot_sample(
-            samples[i],
-            report.predictions[i],
-            config=config,
-            path=out / "figures" / f"{scenario}.png",
+    if evaluation.other_dataset:
+        print(
+            f"safenav: warning: {evaluation.dataset} is not the dataset the checkpoint was "
+            "trained on; its held-out block may overlap the training data",
+            file=sys.stderr,
         )
-        for scenario, i in sorted(best.items())
-    ]
-    secs = time.perf_counter() - start
+    report = evaluation.report
     print(report.table())
     maps = ", ".join(
         f"{name}: {m.intercept:.3f} + {m.slope:.3f} s (no cost: {m.no_cost:.3f})"
         for name, m in report.baseline_maps.items()
     )
     print(f"baseline maps   {maps}; constant = train mean {report.train_mean_label:.3f}")
-    print(f"metrics         {csv_path}, {json_path}")
-    for figure in figures:
+    print(f"metrics         {evaluation.csv_path}, {evaluation.json_path}")
+    for figure in evaluation.figures:
         print(f"figure          {figure}")
-    print(f"time            {secs:.1f} s for {len(held_out)} held-out sweeps")
+    secs = time.perf_counter() - start
+    print(f"time            {secs:.1f} s for {evaluation.num_held_out} held-out sweeps")
     return 0
 
 
@@ -412,63 +264,32 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _calibrate_anomaly(args: argparse.Namespace) -> int:
-    import numpy as np
+    from safenav.workflows.cost_model import DatasetSplit, calibrate_anomaly
 
-    from safenav.perception.training import driven_and_other_cells
-
-    if not 0.0 < args.false_alarm_rate < 1.0:
-        raise ConfigError(f"--false-alarm-rate: must be in (0, 1), got {args.false_alarm_rate}")
     start = time.perf_counter()
-    predictor, extra, where = _checkpoint_with_extra(args.checkpoint)
-    if predictor.anomaly is None:
-        raise ConfigError(f"--checkpoint: {args.checkpoint} holds no anomaly model")
-    settings = extra.get("split")
-    given = {
-        "validation_fraction": args.validation_fraction,
-        "held_out_fraction": args.held_out_fraction,
-        "gap_secs": args.gap_secs,
-    }
-    if any(v is not None for v in given.values()):
-        if any(v is None for v in given.values()):
+    given = (args.validation_fraction, args.held_out_fraction, args.gap_secs)
+    split = None
+    if any(v is not None for v in given):
+        if any(v is None for v in given):
             raise ConfigError(
                 "--validation-fraction, --held-out-fraction, --gap-secs: give all three or none"
             )
-        settings = given
-    if not isinstance(settings, dict):
-        raise ConfigError(
-            f"--checkpoint: {where} stores no split; give --validation-fraction, "
-            "--held-out-fraction and --gap-secs (the split it was trained with)"
+        split = DatasetSplit(
+            validation_fraction=args.validation_fraction,
+            held_out_fraction=args.held_out_fraction,
+            gap_secs=args.gap_secs,
         )
-    data, samples, config = _dataset_of(predictor, extra, args.data)
-    validation = [samples[i] for i in _split(samples, settings).validation]
-    anomaly = predictor.anomaly
-    driven, other = driven_and_other_cells(
-        validation, pillar_config=config, window_cells=anomaly.config.window_cells
+    calibration = calibrate_anomaly(
+        args.checkpoint,
+        false_alarm_rate=args.false_alarm_rate,
+        out=args.out,
+        data=args.data,
+        split=split,
     )
-    if len(driven) == 0:
-        raise InvalidValueError(f"--data: the validation block of {data} has no driven cell")
-    raw_other = anomaly.unfamiliar(other) if anomaly.calibration is None else None
-    anomaly.calibrate(driven, false_alarm_rate=args.false_alarm_rate)
-    track_driven, track_other = anomaly.unfamiliar(driven), anomaly.unfamiliar(other)
-    report = {
-        "false_alarm_rate": args.false_alarm_rate,
-        "dataset": str(data.resolve()),
-        "split": settings,
-        "validation_sweeps": len(validation),
-        "driven_cells": len(driven),
-        "familiar_quantiles": {
-            str(q): float(np.quantile(anomaly.familiar(driven), q)) for q in (0.01, 0.05, 0.25, 0.5)
-        },
-        "flagged_driven": float(np.mean(track_driven > 0)),
-        "mean_track_undriven": float(np.mean(track_other)) if len(other) else None,
-        "mean_track_undriven_uncalibrated": (
-            None if raw_other is None or not len(other) else float(np.mean(raw_other))
-        ),
-    }
-    extra["anomaly_calibration"] = report
-    out = predictor.save(args.out or args.checkpoint, extra=extra)
+    report = calibration.report
     print(
-        f"calibration     {len(driven)} driven cells of {len(validation)} validation sweeps, "
+        f"calibration     {report['driven_cells']} driven cells of "
+        f"{report['validation_sweeps']} validation sweeps, "
         f"false-alarm rate {args.false_alarm_rate}"
     )
     print(f"flagged         {report['flagged_driven']:.3f} of the driven cells (track > 0)")
@@ -476,7 +297,7 @@ def _calibrate_anomaly(args: argparse.Namespace) -> int:
         before = report["mean_track_undriven_uncalibrated"]
         was = "" if before is None else f" (uncalibrated {before:.3f})"
         print(f"undriven cells  mean track {report['mean_track_undriven']:.3f}{was}")
-    print(f"checkpoint      {out} ({time.perf_counter() - start:.1f} s)")
+    print(f"checkpoint      {calibration.path} ({time.perf_counter() - start:.1f} s)")
     return 0
 
 

@@ -38,6 +38,7 @@ from typing import Any
 from safenav.errors import ConfigError
 from safenav.executor import EXECUTORS
 from safenav.navigation.navigator import METHODS, NavigatorConfig
+from safenav.workflows.meta_training import MetaTrainingSettings
 from safenav.workflows.pretrain import PROFILES, PretrainProfile
 
 __all__ = [
@@ -63,15 +64,21 @@ class PipelineSettings:
     address: str = ""
 
 
+_META = MetaTrainingSettings()
+
+
 @dataclass(frozen=True, kw_only=True)
 class MetaSettings:
-    inner_steps: int = 5
-    inner_learning_rate: float = 0.01
-    support_sweeps: int = 4
-    query_sweeps: int = 4
-    tasks_per_batch: int = 2
-    outer_learning_rate: float = 2e-3
-    first_order: bool = False
+    """Algorithm 1's settings, defaults from `MetaTrainingSettings` (the perception
+    layer's); the pipeline's meta-training is shorter than the command's."""
+
+    inner_steps: int = _META.inner_steps
+    inner_learning_rate: float = _META.inner_learning_rate
+    support_sweeps: int = _META.support_sweeps
+    query_sweeps: int = _META.query_sweeps
+    tasks_per_batch: int = _META.tasks_per_batch
+    outer_learning_rate: float = _META.learning_rate
+    first_order: bool = _META.first_order
     epochs: int = 5
     patience: int = 2
 

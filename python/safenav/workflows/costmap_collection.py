@@ -19,6 +19,7 @@ import multiprocessing
 import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -27,9 +28,18 @@ from safenav.perception.dataset import CostDatasetSample, episode_samples, recor
 from safenav.perception.labels import CwtCost, WelchCost
 from safenav.perception.pillars import PillarConfig
 from safenav.sim.courses import FAMILIES, training_courses
+from safenav.sim.recorder import read_episode
 from safenav.sim.scenarios import SimScenario
 
-__all__ = ["LIDAR_RATE_HZ", "DriveJob", "DriveResult", "run_drive_jobs", "training_drive_jobs"]
+__all__ = [
+    "LIDAR_RATE_HZ",
+    "DriveJob",
+    "DriveResult",
+    "label_recordings",
+    "run_drive_jobs",
+    "scenario_drive_jobs",
+    "training_drive_jobs",
+]
 
 LIDAR_RATE_HZ = 10.0
 """The sensor's sweep rate (the paper's and `SimConfig`'s); strides are counted in it."""
@@ -105,6 +115,81 @@ def training_drive_jobs(
             )
         )
     return jobs
+
+
+def scenario_drive_jobs(
+    scenarios: Sequence[SimScenario],
+    *,
+    episodes_per_scenario: int = 1,
+    speed_range_mps: tuple[float, float] = (2.0, 10.0),
+    speed_swing_mps: float = 0.0,
+    num_steps: int = 900,
+    seed: int = 0,
+    lidar_columns: int = 1024,
+) -> list[DriveJob]:
+    """`episodes_per_scenario` jobs on each of `scenarios` (named built-ins or the
+    user's own), at speeds evenly spaced over `speed_range_mps`, weaving across a third
+    of the corridor so the wheels cover more ground. Not for training data meant to be
+    evaluated on the same courses."""
+    low, high = speed_range_mps
+    if not 0 < low <= high:
+        raise ConfigError(f"speed_range_mps: need 0 < low <= high, got {low} {high}")
+    if episodes_per_scenario < 1 or num_steps < 1:
+        raise ConfigError(
+            "episodes_per_scenario and num_steps: need at least one each, got "
+            f"{episodes_per_scenario} and {num_steps}"
+        )
+    jobs = []
+    for k, scenario in enumerate(scenarios):
+        amplitude = min(6.0, scenario.course.half_width_m / 3.0)
+        for e in range(episodes_per_scenario):
+            speed = low + (high - low) * (e / max(1, episodes_per_scenario - 1))
+            jobs.append(
+                DriveJob(
+                    scenario=scenario,
+                    seed=seed + 100 * k + e,
+                    num_steps=num_steps,
+                    target_speed_mps=speed,
+                    speed_swing_mps=min(speed_swing_mps, 0.5 * speed),
+                    lateral_amplitude_m=amplitude,
+                    lidar_columns=lidar_columns,
+                )
+            )
+    return jobs
+
+
+def label_recordings(
+    files: Sequence[str | os.PathLike[str]],
+    *,
+    pillar_config: PillarConfig,
+    horizon_secs: float = 2.0,
+    cost_method: CwtCost | WelchCost | None = None,
+    sweep_stride: int = 5,
+) -> list[DriveResult]:
+    """The samples of recorded episodes (`safenav.sim.recorder` files, from the
+    simulator or a real vehicle), one result per file, as `run_drive_jobs` gives them."""
+    results = []
+    for index, file in enumerate(files):
+        episode = read_episode(file)
+        samples = episode_samples(
+            episode,
+            pillar_config=pillar_config,
+            horizon_secs=horizon_secs,
+            cost_method=cost_method,
+            sweep_stride=sweep_stride,
+            crop_to_window=True,
+        )
+        results.append(
+            DriveResult(
+                job_index=index,
+                scenario=samples[0].scenario if samples else Path(file).stem,
+                family=samples[0].env_family if samples else "?",
+                samples=samples,
+                driven_secs=float(episode.num_steps * episode.dt_secs),
+                num_sweeps=int(episode.num_sweeps),
+            )
+        )
+    return results
 
 
 def _run_one(item: tuple[int, DriveJob, _Labelling]) -> DriveResult:

@@ -28,7 +28,6 @@ and by the evaluation's never-driven mask.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import sys
@@ -45,7 +44,7 @@ from safenav import __version__
 from safenav.dynamics.checkpoint import save_checkpoint
 from safenav.dynamics.data import Episode, build_transitions
 from safenav.errors import ConfigError, InvalidValueError
-from safenav.io import atomic_copy, atomic_write
+from safenav.io import atomic_copy, atomic_write, file_sha256
 from safenav.perception.pillars import PillarConfig
 from safenav.sim.courses import (
     FAMILIES,
@@ -135,14 +134,6 @@ PROFILES: dict[str, PretrainProfile] = {
 }
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _pillar_config(profile: PretrainProfile) -> Any:
     x0, x1, y0, y1 = profile.window_m
     return PillarConfig(x_range_m=(x0, x1), y_range_m=(y0, y1))
@@ -192,15 +183,10 @@ def _cost_stage(
     out: Path, profile: PretrainProfile, *, seed: int, reuse: bool, quiet: bool, log: Any
 ) -> dict[str, Any]:
     from safenav.perception.anomaly import AnomalyConfig
-    from safenav.perception.dataset import load_cost_dataset
     from safenav.perception.evaluation import nan_to_none
     from safenav.perception.network import CostNetworkConfig
-    from safenav.perception.training import (
-        CostTrainingConfig,
-        describe,
-        split_samples,
-        train_cost_model,
-    )
+    from safenav.perception.training import CostTrainingConfig
+    from safenav.workflows.cost_model import DatasetSplit, train_checkpoint
     from safenav.workflows.costmap_collection import training_drive_jobs
 
     info: dict[str, Any] = {}
@@ -223,15 +209,6 @@ def _cost_stage(
             f"cost data       {d['driving_hours']:.2f} h driven, {d['labelled_sweeps']} labelled "
             f"sweeps, {d['size_mb']} MB in {d['build_secs']:.0f} s"
         )
-    samples, config = load_cost_dataset(data)
-    settings = {
-        "validation_fraction": profile.validation_fraction,
-        "held_out_fraction": profile.held_out_fraction,
-        "gap_secs": profile.horizon_secs,
-    }
-    split = split_samples(samples, **settings)
-    train = [samples[i] for i in split.train]
-    validation = [samples[i] for i in split.validation]
     training = CostTrainingConfig(
         epochs=profile.epochs,
         batch_size=profile.batch_size,
@@ -246,27 +223,19 @@ def _cost_stage(
         anomaly=AnomalyConfig(num_steps=profile.anomaly_steps),
         progress=not quiet,
     )
-    start = time.perf_counter()
-    result = train_cost_model(train, validation=validation, pillar_config=config, config=training)
-    secs = time.perf_counter() - start
-    extra = {
-        "dataset": str(data.resolve()),
-        "dataset_sha256": _sha256(data),
-        "split": settings,
-        "num_samples": {
-            "train": len(split.train),
-            "validation": len(split.validation),
-            "held_out": len(split.held_out),
-        },
-        "training": describe(training),
-        "train_nll": result.train_nll,
-        "validation_nll": result.validation_nll,
-        "best_epoch": result.best_epoch,
-        "sigma_scale": result.sigma_scale,
-        "calibrated_validation_nll": result.calibrated_validation_nll,
-        "made_by": "safenav pretrain",
-    }
-    result.predictor.save(out / "costmodel.safetensors", extra=nan_to_none(extra))
+    trained = train_checkpoint(
+        data,
+        out / "costmodel.safetensors",
+        split=DatasetSplit(
+            validation_fraction=profile.validation_fraction,
+            held_out_fraction=profile.held_out_fraction,
+            gap_secs=profile.horizon_secs,
+        ),
+        training=training,
+        made_by="safenav pretrain",
+    )
+    result, secs = trained.result, trained.training_secs
+    train, validation = trained.split.train, trained.split.validation
     info["training"] = {
         "train_sweeps": len(train),
         "validation_sweeps": len(validation),
@@ -601,7 +570,7 @@ def pretrain(
     for key, file in (("costmodel", "costmodel.safetensors"), ("penn", "penn.safetensors")):
         path = out / file
         if path.exists():
-            files[key] = {"file": file, "bytes": path.stat().st_size, "sha256": _sha256(path)}
+            files[key] = {"file": file, "bytes": path.stat().st_size, "sha256": file_sha256(path)}
     manifest["files"] = files
 
     def write(tmp: Path) -> None:
