@@ -104,3 +104,11 @@ def test_track_lethal_flag_reaches_every_runs_controller() -> None:
         default = build_parser().parse_args(["experiment", command])
         assert _controller_overrides(default) == ()
     assert navigator_config(RunSettings()).controller.weights.track_lethal is None
+
+
+def test_q3_adapts_after_three_impacts_unless_told_otherwise() -> None:
+    from safenav.cli import build_parser
+
+    assert build_parser().parse_args(["experiment", "q3"]).adapt_after_impacts == 3
+    args = build_parser().parse_args(["experiment", "q3", "--adapt-after-impacts", "0"])
+    assert args.adapt_after_impacts == 0

@@ -291,6 +291,34 @@ def test_table2_keeps_finished_runs_and_reuses_only_matching_ones(
     assert driven == [0, 1]
 
 
+def test_the_adaptation_settings_key_only_ours_adapts_runs_and_are_checked() -> None:
+    from safenav.workflows.navigation_runs import RunSettings, RunStore
+
+    plain = RunSettings(scenario="q3")
+    waiting = RunSettings(scenario="q3", adaptation=(("start_after_impacts", 3),))
+    # Runs of "ours" are the same runs either way; "ours_adapt" runs are not.
+    assert RunStore.key(plain, "ours", 0) == RunStore.key(waiting, "ours", 0)
+    assert RunStore.key(plain, "ours_adapt", 0) != RunStore.key(waiting, "ours_adapt", 0)
+    with pytest.raises(ConfigError, match="unknown settings"):
+        RunSettings(adaptation=(("start_after_bumps", 3),))
+    with pytest.raises(ConfigError, match="start_after_impacts"):
+        RunSettings(adaptation=(("start_after_impacts", -1),))
+
+
+def test_an_ours_adapt_drive_logs_when_its_adaptation_started(short_course: Path) -> None:
+    navigator = Navigator.pretrained(
+        "ours_adapt",
+        config=NavigatorConfig(controller=NavigatorConfig().controller.replace(num_samples=128)),
+        adaptation={"start_after_impacts": 1000},
+    )
+    log = run_episode(OffroadEnv(str(short_course), config=FAST), navigator, seed=0, max_steps=40)
+    assert log.adaptation is not None
+    assert log.adaptation["start_after_impacts"] == 1000
+    assert log.adaptation["adaptations"] == 0 and log.adaptation["adapting_since_secs"] is None
+    ours = run_episode(OffroadEnv(str(short_course), config=FAST), small(), seed=0, max_steps=5)
+    assert ours.adaptation is None
+
+
 # --- the PRIVILEGED ground-truth drive ------------------------------------------------
 
 

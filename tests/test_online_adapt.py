@@ -166,6 +166,77 @@ def test_config_rejects_a_window_shorter_than_the_horizon() -> None:
         OnlineAdaptationConfig(adapt_every_sweeps=0)
 
 
+# Jolts: pulses of +8 m/s^2 over 0.2 s (a wheel over a bump) on the base 2 m/s^2
+# vibration, at 4 m/s. The first two, 2 m apart, are one obstacle under the front and
+# then the rear wheels (closer than `impact_gap_m`); the third impact is the pulse at
+# 6 s.
+PULSES = (2.0, 2.5, 4.0, 6.0, 8.0)
+
+
+def bumpy_cycle(k: int, pulses: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    rows, state = cycle(k)
+    t = rows[:, IMU_COLUMNS.index("time_secs")].astype(np.float64)
+    for start in pulses:
+        inside = (t > start) & (t <= start + 0.2)
+        rows[inside, IMU_COLUMNS.index("specific_force_z_mps2")] += 8.0 * np.sin(
+            np.pi * (t[inside] - start) / 0.2
+        )
+    return rows, state
+
+
+def drive_bumps(model: AdaptiveCostmapPredictor, pulses: tuple[float, ...]) -> list[float]:
+    """Twelve seconds of driving; the IMU times of the adaptations."""
+    rng = np.random.default_rng(3)
+    times = []
+    for k in range(120):
+        rows, state = bumpy_cycle(k, pulses)
+        model.observe(rows, state)
+        before = model.adaptations
+        model.predict(ground(rng), speed_mps=SPEED, world_from_sensor=pose7(float(state[0])))
+        if model.adaptations > before:
+            times.append(model.now_secs)
+    return times
+
+
+def test_adaptation_starts_only_once_the_imu_has_felt_the_nth_impact() -> None:
+    waiting = adaptive(start_after_impacts=3)
+    times = drive_bumps(waiting, PULSES)
+    since = waiting.adapting_since_secs
+    assert waiting.impacts == 3
+    assert since is not None and 6.0 < since <= 6.2, since  # the pulse at 6 s
+    assert times and min(times) >= since  # nothing adapted before it
+    summary = waiting.adaptation_summary()
+    assert summary["impacts"] == 3 and summary["adaptations"] == len(times)
+    # Without the gap the front and rear wheels would be two impacts.
+    hasty = adaptive(start_after_impacts=3, impact_gap_m=0.0)
+    drive_bumps(hasty, PULSES)
+    assert hasty.adapting_since_secs is not None and 4.0 < hasty.adapting_since_secs <= 4.2
+    # From the start (the default), the same drive adapts long before.
+    eager = adaptive()
+    assert min(drive_bumps(eager, PULSES)) < 4.0
+    assert eager.adaptation_summary()["adapting_since_secs"] == 0.0
+    # Without the pulses the base vibration is no impact: it never starts.
+    calm = adaptive(start_after_impacts=1)
+    assert drive_bumps(calm, ()) == [] and calm.impacts == 0
+    assert calm.adaptation_summary()["adapting_since_secs"] is None
+    # reset() forgets the impacts too.
+    waiting.reset()
+    assert waiting.impacts == 0 and waiting.adapting_since_secs is None
+
+
+def test_impact_settings_are_checked() -> None:
+    with pytest.raises(ConfigError, match="start_after_impacts"):
+        OnlineAdaptationConfig(start_after_impacts=-1)
+    with pytest.raises(ConfigError, match="impact_accel_mps2"):
+        OnlineAdaptationConfig(impact_accel_mps2=0.0)
+    with pytest.raises(ConfigError, match="impact_gap_m"):
+        OnlineAdaptationConfig(impact_gap_m=math.nan)
+    with pytest.raises(ConfigError, match="only"):
+        Navigator.pretrained("ours", adaptation={"start_after_impacts": 3})
+    with pytest.raises(ConfigError, match="unknown settings"):
+        Navigator.pretrained("ours_adapt", adaptation={"start_after_bumps": 3})
+
+
 @pytest.mark.parametrize("concurrent", [False, True])
 def test_the_navigator_feeds_the_imu_and_adapts_while_driving(concurrent: bool) -> None:
     model = adaptive()

@@ -151,6 +151,7 @@ def test_the_config_file_changes_named_keys_and_rejects_unknown_ones(tmp_path: P
     assert config.table2.runs == 3 and config.table2.methods == ("ours",)
     assert config.navigation.track == 50.0
     assert config.q3 == ReproduceConfig().q3  # untouched sections keep the defaults
+    assert config.q3.adapt_after_impacts == 3  # the paper's: after three bumps
     for text, named in (
         ("[table3]\nruns = 1\n", "table3"),
         ("[table2]\nrunz = 1\n", "table2.runz"),
@@ -158,6 +159,8 @@ def test_the_config_file_changes_named_keys_and_rejects_unknown_ones(tmp_path: P
         ("[table2]\nmethods = ['teleport']\n", "table2.methods"),
         ("[pipeline]\nexecutor = 'slurm'\n", "pipeline.executor"),
         ("[navigation]\nstable = -1\n", "navigation.stable"),
+        ("[q3]\nadapt_after_impacts = -1\n", "q3.adapt_after_impacts"),
+        ("[table2]\nadapt_after_impacts = 3\n", "table2.adapt_after_impacts"),
     ):
         file.write_text(text)
         with pytest.raises(ConfigError, match=named.replace(".", r"\.")):

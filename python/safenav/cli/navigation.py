@@ -14,10 +14,9 @@ from safenav.cli.meta import add_table1_command
 from safenav.control import Controller, ControllerConfig
 from safenav.errors import ConfigError
 from safenav.executor import make_executor
-from safenav.io import save_figure
 from safenav.vehicle import WHEELBASE_M
 
-__all__ = ["add_experiment_commands", "navigator_demo", "plot_navigation"]
+__all__ = ["add_experiment_commands", "navigator_demo"]
 
 
 def _controller_config(args: argparse.Namespace) -> ControllerConfig:
@@ -46,7 +45,7 @@ def navigator_demo(args: argparse.Namespace) -> int:
     the kinematic bicycle (`navigation.ground_truth`); prints the outcome and writes
     a figure."""
     from safenav.navigation import Navigator, NavigatorConfig
-    from safenav.navigation.episode import motion_summary, run_episode
+    from safenav.navigation.episode import motion_summary, plot_navigation, run_episode
     from safenav.sim.env import OffroadEnv, SimConfig
 
     out = Path(args.out)
@@ -135,58 +134,6 @@ def _weights_used(method: str, manifest: dict[str, Any]) -> str:
     return "safenav.pretrained: " + " + ".join(parts)
 
 
-def plot_navigation(
-    log: Any, costmap: Any, path: str | Path, *, map_name: str = "final local map"
-) -> Path:
-    """The drive's path over `costmap`'s `stable` layer (the final fused local map,
-    or the map `map_name` says), coloured by |vertical accel|, and the vertical
-    acceleration over time."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from safenav.sim.env import TRUTH_COLUMNS
-
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(10, 7), height_ratios=(2, 1))
-    top.imshow(
-        costmap.layer("stable"),
-        origin="lower",
-        extent=costmap.extent,
-        cmap="Greens",
-        vmin=0.0,
-        vmax=1.0,
-        alpha=0.8,
-    )
-    track = np.ma.masked_less(costmap.layer("track"), 0.5)
-    top.imshow(track, origin="lower", extent=costmap.extent, cmap="autumn", alpha=0.6)
-    col = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
-    truth = log.truth
-    if len(truth):
-        scatter = top.scatter(
-            truth[:, col["x_m"]],
-            truth[:, col["y_m"]],
-            c=np.abs(truth[:, col["vertical_accel_mps2"]]),
-            s=1.5,
-            cmap="inferno",
-            vmin=0,
-            vmax=10,
-        )
-        fig.colorbar(scatter, ax=top, label="|vertical acc.| [m/s^2]")
-        bottom.plot(truth[:, col["time_secs"]], truth[:, col["vertical_accel_mps2"]], lw=0.6)
-    top.set_title(
-        f"{log.method} on {log.scenario} (seed {log.seed}): {log.outcome}; "
-        f"{map_name}'s stable layer",
-        fontsize=9,
-    )
-    top.set_xlabel("x [m]")
-    top.set_ylabel("y [m]")
-    bottom.set_xlabel("time [s]")
-    bottom.set_ylabel("vertical acc. [m/s^2]")
-    fig.tight_layout()
-    return save_figure(fig, path)
-
-
 def _table2(args: argparse.Namespace) -> int:
     from safenav.workflows.navigation_runs import run_progress
     from safenav.workflows.table2 import plot_table2, run_table2, write_table2
@@ -232,6 +179,7 @@ def _q3(args: argparse.Namespace) -> int:
         num_threads=args.num_threads,
         max_steps=args.max_steps,
         controller=_controller_overrides(args),
+        adaptation=(("start_after_impacts", args.adapt_after_impacts),),
     )
     try:
         with run_progress(args.runs * len(args.methods), quiet=args.quiet) as on_run:
@@ -339,6 +287,13 @@ def add_experiment_commands(commands: Any) -> None:
         type=float,
         default=None,
         help="a track level no rollout may touch (default: none, NAVIGATION_WEIGHTS)",
+    )
+    q3.add_argument(
+        "--adapt-after-impacts",
+        type=int,
+        default=3,
+        help="ours_adapt starts adapting once its IMU has felt this many impacts "
+        "(0: from the start; default: %(default)s, as the paper's vehicle)",
     )
     q3.add_argument("--quiet", action="store_true", help="no progress bar")
     q3.set_defaults(run=_q3)

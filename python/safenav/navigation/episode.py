@@ -4,18 +4,22 @@ simulator's ground truth beside it, for evaluation only."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from safenav.costmap import Costmap
 from safenav.errors import ConfigError
+from safenav.io import save_figure
 from safenav.navigation.navigator import Navigator
 from safenav.sim.env import TRUTH_COLUMNS, OffroadEnv
 
-__all__ = ["MOTION_COLUMNS", "NavigationLog", "motion_summary", "run_episode"]
+__all__ = ["MOTION_COLUMNS", "NavigationLog", "motion_summary", "plot_navigation", "run_episode"]
 
 MOTION_COLUMNS: tuple[str, ...] = (
     "vertical_velocity_mps",
@@ -34,7 +38,8 @@ class NavigationLog:
     """A drive: `states` `(steps + 1, 6)` (CoM, the simulator's), `commands`
     `(steps, 2)`, `truth` `(physics_steps, len(TRUTH_COLUMNS))`, the navigator's
     per-cycle `timings_ms` (`perception`, `map`, `control`, `total`, each `(steps,)`),
-    the faults it reported, how the episode ended and the env's steps per second."""
+    the faults it reported, how the episode ended and the env's steps per second;
+    `adaptation`, for a perception that adapts online, its `adaptation_summary()`."""
 
     method: str
     scenario: str
@@ -47,6 +52,7 @@ class NavigationLog:
     termination: str | None
     truncated: bool
     wall_secs: float
+    adaptation: dict[str, Any] | None = None
 
     @property
     def reached_goal(self) -> bool:
@@ -117,6 +123,7 @@ def run_episode(
         if terminated or truncated:
             termination = info["termination"]
             break
+    summary = getattr(navigator.perception, "adaptation_summary", None)
     return NavigationLog(
         method=navigator.method,
         scenario=env.scenario.name,
@@ -129,4 +136,59 @@ def run_episode(
         termination=termination,
         truncated=bool(truncated),
         wall_secs=time.perf_counter() - start,
+        adaptation=summary() if callable(summary) else None,
     )
+
+
+def plot_navigation(
+    log: NavigationLog,
+    costmap: Costmap,
+    path: str | os.PathLike[str],
+    *,
+    map_name: str = "final local map",
+) -> Path:
+    """The drive's path over `costmap`'s `stable` layer (the final fused local map,
+    or the map `map_name` says), coloured by |vertical accel|, and the vertical
+    acceleration over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(10, 7), height_ratios=(2, 1))
+    top.imshow(
+        costmap.layer("stable"),
+        origin="lower",
+        extent=costmap.extent,
+        cmap="Greens",
+        vmin=0.0,
+        vmax=1.0,
+        alpha=0.8,
+    )
+    track = np.ma.masked_less(costmap.layer("track"), 0.5)
+    top.imshow(track, origin="lower", extent=costmap.extent, cmap="autumn", alpha=0.6)
+    col = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
+    truth = log.truth
+    if len(truth):
+        scatter = top.scatter(
+            truth[:, col["x_m"]],
+            truth[:, col["y_m"]],
+            c=np.abs(truth[:, col["vertical_accel_mps2"]]),
+            s=1.5,
+            cmap="inferno",
+            vmin=0,
+            vmax=10,
+        )
+        fig.colorbar(scatter, ax=top, label="|vertical acc.| [m/s^2]")
+        bottom.plot(truth[:, col["time_secs"]], truth[:, col["vertical_accel_mps2"]], lw=0.6)
+    top.set_title(
+        f"{log.method} on {log.scenario} (seed {log.seed}): {log.outcome}; "
+        f"{map_name}'s stable layer",
+        fontsize=9,
+    )
+    top.set_xlabel("x [m]")
+    top.set_ylabel("y [m]")
+    bottom.set_xlabel("time [s]")
+    bottom.set_ylabel("vertical acc. [m/s^2]")
+    fig.tight_layout()
+    return save_figure(fig, path)

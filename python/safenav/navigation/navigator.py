@@ -257,6 +257,7 @@ class Navigator:
         config: NavigatorConfig | None = None,
         num_threads: int | None = None,
         weights_dir: str | os.PathLike[str] | None = None,
+        adaptation: Mapping[str, Any] | None = None,
     ) -> Navigator:
         """A navigator on the package's shipped weights (`safenav.pretrained`): the
         PENN dynamics for every method, and for `"ours"` the cost network with its
@@ -266,13 +267,16 @@ class Navigator:
         Wermelinger's filters) and `"slope"` (per-sweep plane slope) are the paper's
         geometric baselines. `num_threads` overrides the controller's threads;
         `weights_dir` loads the same files from another folder (`safenav.pretrained.path`),
-        e.g. weights `safenav reproduce` trained."""
+        e.g. weights `safenav reproduce` trained. `adaptation` sets fields of
+        `"ours_adapt"`'s `OnlineAdaptationConfig` (e.g. `{"start_after_impacts": 3}`)."""
         # Each perception loads when asked for: the networks import torch, the
         # baselines PyWavelets; a navigator built from parts needs neither.
         from safenav.perception.baselines import ElevationCostmap, SlopeCostmap
 
         if method not in METHODS:
             raise ConfigError(f"method: expected one of {METHODS}, got {method!r}")
+        if adaptation and method != "ours_adapt":
+            raise ConfigError(f'adaptation: only "ours_adapt" adapts, not {method!r}')
         config = NavigatorConfig() if config is None else config
         if num_threads is not None:
             config = dataclasses.replace(
@@ -289,7 +293,7 @@ class Navigator:
             from safenav.perception.online import AdaptiveCostmapPredictor
 
             perception = AdaptiveCostmapPredictor.from_checkpoint(
-                pretrained.path("costmodel_meta", weights_dir=weights_dir)
+                pretrained.path("costmodel_meta", weights_dir=weights_dir), overrides=adaptation
             )
         elif method == "elevation":
             perception = ElevationCostmap(persistent=True)

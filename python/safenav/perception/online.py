@@ -28,15 +28,26 @@ support set), and the adapted head serves the next predictions. `reset()` (a new
 drive) restores the meta-parameters and empties every buffer. The adaptation runs in
 the call to `predict` that triggers it (on the navigator's perception thread with
 `concurrent_perception`); `adapt_ms` lists every adaptation's wall time.
+
+With `start_after_impacts = n > 0` nothing adapts until the vehicle has felt n
+impacts (the paper's Q3: adaptation starts after meeting three bumps). An impact is
+read from the IMU alone: a z specific force at least `impact_accel_mps2` away from
+gravity, a new impact only once the vehicle has driven `impact_gap_m` since the last
+such jolt (so the front and then the rear wheels over one obstacle, a wheelbase apart,
+count once). Sweeps are kept and labelled meanwhile, so the first adaptation already
+has the last M labelled sweeps. `impacts` counts them up to the n-th, and
+`adapting_since_secs` is the IMU time of that one (None before it).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import threading
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,7 +69,7 @@ from safenav.perception.meta import (
     support_from_features,
 )
 from safenav.perception.predictor import FORMAT_VERSION, KIND, CostmapPredictor
-from safenav.sim.env import IMU_COLUMNS
+from safenav.sim.env import GRAVITY_MPS2, IMU_COLUMNS
 from safenav.vehicle import wheels_about_centre_of_mass
 
 __all__ = ["AdaptiveCostmapPredictor", "OnlineAdaptationConfig"]
@@ -79,6 +90,12 @@ class OnlineAdaptationConfig:
         imu_window_secs: IMU and pose history kept (and the CWT's window).
         cost_method: the traverse-cost recipe (default `CwtCost()`, as in training).
         min_labelled_cells: a labelled sweep with fewer cells is not used.
+        start_after_impacts: adapt only once this many impacts were felt (0: from
+            the start).
+        impact_accel_mps2: |f_z - g| from which an IMU sample is a jolt (a rough
+            trail at speed shakes by about 2 m/s^2; a bump at 5 m/s lifts the wheels).
+        impact_gap_m: jolts closer than this along the drive are one impact (more
+            than the 2.7 m wheelbase).
     """
 
     adapt_every_sweeps: int = 10
@@ -88,11 +105,23 @@ class OnlineAdaptationConfig:
     imu_window_secs: float = 12.0
     cost_method: CwtCost | WelchCost | None = None
     min_labelled_cells: int = 10
+    start_after_impacts: int = 0
+    impact_accel_mps2: float = 7.0
+    impact_gap_m: float = 3.5
 
     def __post_init__(self) -> None:
         if self.adapt_every_sweeps < 1:
             raise ConfigError(f"adapt_every_sweeps: must be >= 1, got {self.adapt_every_sweeps}")
-        for name in ("sweep_spacing_secs", "horizon_secs", "settle_secs", "imu_window_secs"):
+        if not 0 <= self.start_after_impacts <= 1_000_000:
+            raise ConfigError(
+                f"start_after_impacts: must be in 0..=1000000, got {self.start_after_impacts}"
+            )
+        if not (math.isfinite(self.impact_accel_mps2) and self.impact_accel_mps2 > 0):
+            raise ConfigError(
+                f"impact_accel_mps2: must be finite and > 0, got {self.impact_accel_mps2}"
+            )
+        names = ("sweep_spacing_secs", "horizon_secs", "settle_secs", "imu_window_secs")
+        for name in (*names, "impact_gap_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"{name}: must be finite and >= 0, got {value}")
@@ -163,10 +192,15 @@ class AdaptiveCostmapPredictor:
 
     @classmethod
     def from_checkpoint(
-        cls, path: Any, *, config: OnlineAdaptationConfig | None = None
+        cls,
+        path: Any,
+        *,
+        config: OnlineAdaptationConfig | None = None,
+        overrides: Mapping[str, Any] | None = None,
     ) -> AdaptiveCostmapPredictor:
         """From a `costmap meta-train` checkpoint (its inner loop, and its dataset's
-        label horizon unless `config` is given).
+        label horizon unless `config` is given); `overrides` replaces fields of the
+        config (e.g. `{"start_after_impacts": 3}`).
 
         Raises:
             CheckpointError: a checkpoint without an inner loop (not meta-trained).
@@ -178,6 +212,12 @@ class AdaptiveCostmapPredictor:
             _, metadata, _ = load_safetensors(path, kind=KIND, format_version=FORMAT_VERSION)
             meta = (json.loads(metadata.get("extra", "null")) or {}).get("meta") or {}
             config = OnlineAdaptationConfig(horizon_secs=float(meta.get("horizon_secs", 3.0)))
+        if overrides:
+            known = {f.name for f in dataclasses.fields(OnlineAdaptationConfig)}
+            unknown = sorted(set(overrides) - known)
+            if unknown:
+                raise ConfigError(f"adaptation: unknown settings {unknown}; known: {sorted(known)}")
+            config = dataclasses.replace(config, **overrides)
         return cls(CostmapPredictor.from_checkpoint(path), inner=inner, config=config)
 
     # What the navigator reads of a predictor.
@@ -204,6 +244,13 @@ class AdaptiveCostmapPredictor:
             self.adaptations = 0
             self.adapt_ms: list[float] = []
             self.last_support_cells = 0
+            self.impacts = 0
+            self._odometer_m = 0.0  # distance driven, from the state estimates
+            self._last_xy: tuple[float, float] | None = None
+            self._last_jolt_m = -math.inf  # the odometer at the latest jolt
+            self.adapting_since_secs: float | None = (
+                -math.inf if self.config.start_after_impacts == 0 else None
+            )
 
     @property
     def now_secs(self) -> float:
@@ -229,6 +276,7 @@ class AdaptiveCostmapPredictor:
                 if len(rows) == 0:
                     return
             self._imu.append(rows[:, [_TIME, _FORCE_Z]].copy())
+            self._count_impacts(rows, state)
             now = float(rows[-1, _TIME])
             speed = math.hypot(state[3], state[4])
             self._states.append(np.array([now, state[0], state[1], state[2], speed]))
@@ -265,7 +313,10 @@ class AdaptiveCostmapPredictor:
                 )
             self._forget()
             self._since_adapt += 1
-            if self._since_adapt >= self.config.adapt_every_sweeps:
+            if (
+                self._since_adapt >= self.config.adapt_every_sweeps
+                and self.adapting_since_secs is not None
+            ):
                 support = [s.support for s in self._kept if s.support and s.support.num_cells]
                 support = support[-self.inner.support_sweeps :]
         if support:
@@ -322,6 +373,23 @@ class AdaptiveCostmapPredictor:
                 sweep.features, labels.cost, speed_mps=sweep.speed_mps
             )
 
+    def _count_impacts(self, rows: npt.NDArray[np.float64], state: npt.NDArray[np.float64]) -> None:
+        """Advances the odometer to `state` and counts a new impact in `rows`."""
+        xy = (float(state[0]), float(state[1]))
+        if self._last_xy is not None:
+            self._odometer_m += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
+        self._last_xy = xy
+        if self.adapting_since_secs is not None:
+            return
+        jolts = np.abs(rows[:, _FORCE_Z] - GRAVITY_MPS2) >= self.config.impact_accel_mps2
+        if not jolts.any():
+            return
+        if self._odometer_m - self._last_jolt_m >= self.config.impact_gap_m:
+            self.impacts += 1
+            if self.impacts >= self.config.start_after_impacts:
+                self.adapting_since_secs = float(rows[jolts][0, _TIME])
+        self._last_jolt_m = self._odometer_m
+
     def _forget(self) -> None:
         """Drops sweeps no longer needed: labelled ones beyond the last M, and any
         whose IMU window has passed."""
@@ -344,6 +412,22 @@ class AdaptiveCostmapPredictor:
             self.adaptations += 1
             self.last_support_cells = sum(s.num_cells for s in support)
             self._since_adapt = 0
+
+    def adaptation_summary(self) -> dict[str, Any]:
+        """What adapted this drive: the adaptations, their wall times, the impacts
+        felt before the start and the IMU time it started (None: it never did; 0:
+        from the start). A `NavigationLog` keeps it."""
+        with self._lock:
+            ms = np.asarray(self.adapt_ms, np.float64)
+            since = self.adapting_since_secs
+            return {
+                "adaptations": self.adaptations,
+                "adapt_ms_median": float(np.median(ms)) if len(ms) else None,
+                "adapt_ms_max": float(ms.max()) if len(ms) else None,
+                "start_after_impacts": self.config.start_after_impacts,
+                "impacts": self.impacts,
+                "adapting_since_secs": None if since is None else max(since, 0.0),
+            }
 
     def labelled_sweeps(self) -> list[tuple[float, SupportSet]]:
         """`(time_secs, cells)` of the kept sweeps labelled so far (for tests and

@@ -23,7 +23,9 @@ Sections (TOML tables) and the paper's names:
   `target_speed_mps` (30 km/h), `disagreement` w_D while deploying.
 - `[table2]`: `runs` per method on Q2, `methods`, `max_steps` (0: the episode's own
   limit).
-- `[q3]`: `runs` per method on Q3 (three laps), `methods`, `max_steps`.
+- `[q3]`: `runs` per method on Q3 (three laps), `methods`, `max_steps`,
+  `adapt_after_impacts` ("ours_adapt" adapts once its IMU has felt this many
+  impacts: the paper's vehicle starts after meeting three bumps).
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ __all__ = [
     "MetaSettings",
     "NavigationSettings",
     "PipelineSettings",
+    "Q3Settings",
     "ReproduceConfig",
     "RunsSettings",
     "Table1Settings",
@@ -123,8 +126,15 @@ def _table2() -> RunsSettings:
     return RunsSettings(methods=("elevation", "slope", "ours", "ours_adapt"))
 
 
-def _q3() -> RunsSettings:
-    return RunsSettings(methods=("ours", "ours_adapt"))
+@dataclass(frozen=True, kw_only=True)
+class Q3Settings(RunsSettings):
+    # The paper's vehicle starts adapting after meeting three bumps (impacts felt by
+    # its IMU: `OnlineAdaptationConfig.start_after_impacts`).
+    adapt_after_impacts: int = 3
+
+
+def _q3() -> Q3Settings:
+    return Q3Settings(methods=("ours", "ours_adapt"))
 
 
 def _full_pretrain() -> PretrainProfile:
@@ -145,7 +155,7 @@ class ReproduceConfig:
     table1: Table1Settings = field(default_factory=Table1Settings)
     navigation: NavigationSettings = field(default_factory=NavigationSettings)
     table2: RunsSettings = field(default_factory=_table2)
-    q3: RunsSettings = field(default_factory=_q3)
+    q3: Q3Settings = field(default_factory=_q3)
 
     def __post_init__(self) -> None:
         p = self.pipeline
@@ -158,6 +168,10 @@ class ReproduceConfig:
             raise ConfigError(
                 f"table1.seeds: must include pipeline.seed ({p.seed}), whose meta model "
                 f"drives ours_adapt; got {list(self.table1.seeds)}"
+            )
+        if self.q3.adapt_after_impacts < 0:
+            raise ConfigError(
+                f"q3.adapt_after_impacts: must be >= 0, got {self.q3.adapt_after_impacts}"
             )
         for section in ("table2", "q3"):
             runs: RunsSettings = getattr(self, section)
@@ -278,6 +292,7 @@ def load_config(path: str | Path | None, *, quick: bool = False) -> ReproduceCon
 PAPER_VALUES: dict[str, tuple[Any, str]] = {
     "table2.runs": (15, "navigation is performed 15 times per method"),
     "q3.runs": (15, "navigation is performed 15 times per method"),
+    "q3.adapt_after_impacts": (3, "the vehicle starts adaptation after encountering three bumps"),
     "navigation.target_speed_mps": (8.33, "30 km/h target speed"),
     "pillar grid": (0.2, "PointPillars grid size 0.2 m"),
     "driving data hours": (5.0, "approximately five hours of driving data"),

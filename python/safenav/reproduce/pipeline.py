@@ -226,6 +226,9 @@ def reproduce(
             torch_threads=p.torch_threads,
             weights_dir=str(stages["weights"].folder.resolve()),
             controller=config.navigation.overrides(),
+            adaptation=(
+                (("start_after_impacts", config.q3.adapt_after_impacts),) if section == "q3" else ()
+            ),
         )
 
         def work(folder: Path) -> dict[str, Any]:

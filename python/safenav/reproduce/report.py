@@ -98,6 +98,7 @@ def _differences(config: ReproduceConfig, hours: float) -> list[str]:
     ours = {
         "table2.runs": config.table2.runs,
         "q3.runs": config.q3.runs,
+        "q3.adapt_after_impacts": config.q3.adapt_after_impacts,
         "navigation.target_speed_mps": config.navigation.target_speed_mps,
         "pillar grid": 0.2,
         "driving data hours": round(hours, 2),

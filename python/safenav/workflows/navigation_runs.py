@@ -70,7 +70,9 @@ class RunSettings:
     `controller` overrides: `(name, value)` pairs of `ControllerConfig` fields
     (`num_samples` K, `horizon_steps` T, `temperature`) or of its `CostWeights`
     (`track` a1, `stable` a2, `speed` a3, `stable_std`, `target_speed_mps`,
-    `disagreement` w_D)."""
+    `disagreement` w_D); `adaptation`: `(name, value)` pairs of "ours_adapt"'s
+    `OnlineAdaptationConfig` (`start_after_impacts`: Q3's vehicle adapts after
+    meeting three obstacles)."""
 
     scenario: str = "q2"
     lidar_columns: int = 1024
@@ -79,12 +81,22 @@ class RunSettings:
     torch_threads: int = 1
     weights_dir: str | None = None
     controller: tuple[tuple[str, Any], ...] = field(default=())
+    adaptation: tuple[tuple[str, Any], ...] = field(default=())
 
     def __post_init__(self) -> None:
         known = set(_CONTROLLER_KEYS) | set(_WEIGHT_KEYS)
         unknown = sorted(name for name, _ in self.controller if name not in known)
         if unknown:
             raise ConfigError(f"controller: unknown settings {unknown}; known: {sorted(known)}")
+        if self.adaptation:
+            # Deferred: the adapter's module imports torch.
+            from safenav.perception.online import OnlineAdaptationConfig
+
+            known = {f.name for f in dataclasses.fields(OnlineAdaptationConfig)}
+            unknown = sorted(name for name, _ in self.adaptation if name not in known)
+            if unknown:
+                raise ConfigError(f"adaptation: unknown settings {unknown}; known: {sorted(known)}")
+            OnlineAdaptationConfig(**dict(self.adaptation))  # the values checked
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError(f"max_steps: must be >= 1 or None, got {self.max_steps}")
         if self.torch_threads < 1:
@@ -123,6 +135,7 @@ def drive_run(job: tuple[RunSettings, str, int]) -> NavigationLog:
             method,  # type: ignore[arg-type]
             config=navigator_config(settings),
             weights_dir=settings.weights_dir,
+            adaptation=dict(settings.adaptation) if method == "ours_adapt" else None,
         )
     navigator = _NAVIGATORS[key]
     # The controller's noise seed for this run: a new controller, same settings.
@@ -233,6 +246,8 @@ class RunStore:
             "weights": digests,
             "version": safenav.__version__,
         }
+        if settings.adaptation and method == "ours_adapt":
+            described["adaptation"] = sorted(settings.adaptation)
         return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
 
     def load(self, settings: RunSettings, method: str, seed: int) -> NavigationLog | None:
@@ -259,6 +274,7 @@ class RunStore:
                     termination=meta["termination"],
                     truncated=bool(meta["truncated"]),
                     wall_secs=float(meta["wall_secs"]),
+                    adaptation=meta.get("adaptation"),
                 )
         except (OSError, ValueError, KeyError) as error:  # a damaged file: drive again
             print(f"safenav: ignoring {file} ({error})")
@@ -274,6 +290,7 @@ class RunStore:
             "termination": log.termination,
             "truncated": log.truncated,
             "wall_secs": log.wall_secs,
+            "adaptation": log.adaptation,
         }
         arrays: dict[str, Any] = {
             "states": log.states,

@@ -119,6 +119,16 @@ def summarise_q3(logs: Sequence[NavigationLog]) -> dict[str, Any]:
             "successes": sum(log.reached_goal for log in runs),
             "groups": {},
         }
+        adapted = [log.adaptation for log in runs if log.adaptation is not None]
+        if adapted:
+            starts = [a["adapting_since_secs"] for a in adapted]
+            started = [t for t in starts if t is not None]
+            entry["adaptation"] = {
+                "start_after_impacts": adapted[0]["start_after_impacts"],
+                "runs_started": len(started),
+                "start_secs_median": float(np.median(started)) if started else None,
+                "adaptations_mean": float(np.mean([a["adaptations"] for a in adapted])),
+            }
         for group in GROUPS:
             rows = [r for r in every if group == "all" or r["unseen"]]
             part: dict[str, Any] = {"laps": {}}
@@ -217,6 +227,18 @@ def markdown_q3(summary: dict[str, Any], *, command: str = "") -> str:
                 f"| {method} | {entry['successes']}/{entry['runs']} | {' | '.join(laps)} | "
                 f"{' | '.join(change)} |\n"
             )
+        if group == GROUPS[0]:
+            for method, entry in summary["methods"].items():
+                a = entry.get("adaptation")
+                if a is None:
+                    continue
+                start = a["start_secs_median"]
+                when = "never" if start is None else f"from t = {start:.1f} s (median)"
+                text += (
+                    f"\n{method} adapts once its IMU has felt {a['start_after_impacts']} "
+                    f"impacts: {when}, in {a['runs_started']}/{entry['runs']} runs; "
+                    f"{a['adaptations_mean']:.1f} adaptations per run\n"
+                )
         for k, label in zip(IMPACTS, ("vertical", "rotational"), strict=True):
             p = summary["compare"].get((group, k))
             if p is not None and math.isfinite(p):
