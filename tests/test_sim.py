@@ -169,67 +169,22 @@ def test_at_rest_the_car_settles_at_its_rest_height_and_the_imu_reads_plus_g() -
     assert truth[column["wheels_in_contact"]] == 4
 
 
-def test_steady_turning_radius_matches_the_steering_angle() -> None:
-    # Tolerance 5 %: at 2 m/s tyre slip is small, so the CoM circles at the kinematic
-    # radius sqrt(R^2 + b^2), R = wheelbase / tan(steer), b = 1.4 m (CoM ahead of the
-    # rear axle: wheelbase 2.7 m - 1.3 m CoM to front axle).
-    scenario = SimScenario(
-        name="turning_ground",
-        terrain=TerrainSpec(
-            size_xy_m=(100.0, 100.0), origin_xy_m=(-50.0, -50.0), classes=(IDEAL_CLASS,)
-        ),
-        course=Course(centreline_xy_m=((-40.0, 0.0), (40.0, 0.0)), half_width_m=60.0),
-        start=StartPose(xy_m=(0.0, -30.0), speed_mps=2.0),
-    )
-    env = OffroadEnv(scenario, config=NO_LIDAR_IDEAL)
-    for steer in (0.1, 0.25):
-        env.reset(seed=0)
-        radii = []
-        for k in range(150):
-            obs, _, terminated, _, _ = env.step([steer, 2.0])
-            assert not terminated
-            if k >= 100:
-                _, _, _, vx, vy, yaw_rate = obs["state"]
-                radii.append(math.hypot(vx, vy) / yaw_rate)
-        expected = math.hypot(2.7 / math.tan(steer), 1.4)
-        assert abs(np.mean(radii) - expected) < 0.05 * expected, (steer, np.mean(radii), expected)
-
-
-def test_straight_driving_reaches_the_commanded_speed() -> None:
+def test_the_observed_state_is_the_cores_state_of_the_last_physics_step() -> None:
+    """The vehicle's physics (speed tracking, the turning radius, a bump's z peak
+    growing with speed, determinism) is tested in the core (`rust/sim/src/world.rs`);
+    here only that the env's `state` is the core's `[x, y, yaw, vx, vy, yaw_rate]`
+    (body-frame velocities) of the step's last physics step, while turning."""
     env = OffroadEnv("flat", config=NO_LIDAR_IDEAL)
     env.reset(seed=0)
-    speeds = []
-    for _ in range(100):
-        obs, _, terminated, _, info = env.step([0.0, 8.33])
-        speeds.append(obs["state"][3])
+    column = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
+    names = ("x_m", "y_m", "yaw_rad", "vx_mps", "vy_mps", "yaw_rate_radps")
+    for _ in range(40):
+        obs, _, terminated, _, info = env.step([0.2, 4.0])
         assert not terminated
-    assert abs(np.mean(speeds[-10:]) - 8.33) < 0.1
-    assert abs(obs["state"][1]) < 0.1 and abs(obs["state"][2]) < 0.01
-    assert info["arc_length_m"] > 60.0
-
-
-def test_a_bump_gives_a_z_acceleration_peak_that_grows_with_speed() -> None:
-    scenario = small_flat(
-        bumps=(
-            Bump(
-                "speed_bump", (10.0, 0.0), 0.0, {"height_m": 0.1, "length_m": 0.6, "width_m": 6.0}
-            ),
-        )
-    )
-    env = OffroadEnv(scenario, config=NO_LIDAR_IDEAL)
-
-    def peak(speed: float) -> float:
-        env.reset(seed=0, options={"start": {"speed_mps": speed}})
-        best = 0.0
-        for _ in range(round(22.0 / speed / 0.1)):
-            obs, *_ = env.step([0.0, speed])
-            if obs["state"][0] > 5.0:
-                best = max(best, float(np.abs(obs["imu"][: obs["imu_count"], FZ] - 9.81).max()))
-        return best
-
-    slow, mid, fast = peak(2.0), peak(5.0), peak(8.0)
-    assert slow > 0.2, slow
-    assert mid > 1.2 * slow and fast > 1.2 * mid, (slow, mid, fast)
+        last = info["ground_truth"][-1]
+        np.testing.assert_array_equal(obs["state"], [last[column[n]] for n in names])
+    _, y, _, vx, vy, yaw_rate = obs["state"]
+    assert vx > 3.0 and abs(vy) < 0.5 * vx and yaw_rate > 0.1 and y > 1.0  # a left turn
 
 
 def test_a_steep_side_slope_rolls_the_car_over() -> None:
