@@ -35,7 +35,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -53,6 +53,9 @@ from safenav.sim.courses import (
     generate_course,
     held_out_courses,
 )
+
+if TYPE_CHECKING:
+    from safenav.workflows.cost_model import DatasetSplit
 
 __all__ = ["PROFILES", "PretrainProfile", "pretrain"]
 
@@ -139,6 +142,17 @@ def _pillar_config(profile: PretrainProfile) -> Any:
     return PillarConfig(x_range_m=(x0, x1), y_range_m=(y0, y1))
 
 
+def _dataset_split(profile: PretrainProfile) -> DatasetSplit:
+    """The time-block split of the cost data (gap: the label horizon)."""
+    from safenav.workflows.cost_model import DatasetSplit
+
+    return DatasetSplit(
+        validation_fraction=profile.validation_fraction,
+        held_out_fraction=profile.held_out_fraction,
+        gap_secs=profile.horizon_secs,
+    )
+
+
 def _drive_dataset(
     jobs: Sequence[Any], path: Path, profile: PretrainProfile, *, desc: str, quiet: bool
 ) -> dict[str, Any]:
@@ -186,7 +200,7 @@ def _cost_stage(
     from safenav.perception.evaluation import nan_to_none
     from safenav.perception.network import CostNetworkConfig
     from safenav.perception.training import CostTrainingConfig
-    from safenav.workflows.cost_model import DatasetSplit, train_checkpoint
+    from safenav.workflows.cost_model import train_checkpoint
     from safenav.workflows.costmap_collection import training_drive_jobs
 
     info: dict[str, Any] = {}
@@ -226,11 +240,7 @@ def _cost_stage(
     trained = train_checkpoint(
         data,
         out / "costmodel.safetensors",
-        split=DatasetSplit(
-            validation_fraction=profile.validation_fraction,
-            held_out_fraction=profile.held_out_fraction,
-            gap_secs=profile.horizon_secs,
-        ),
+        split=_dataset_split(profile),
         training=training,
         made_by="safenav pretrain",
     )
@@ -265,7 +275,6 @@ def _evaluate_stage(
     from safenav.perception.dataset import load_cost_dataset
     from safenav.perception.evaluation import evaluate_predictor, nan_to_none, write_report
     from safenav.perception.predictor import CostmapPredictor
-    from safenav.perception.training import split_samples
     from safenav.workflows.costmap_collection import DriveJob
 
     data = out / "held_out_dataset.npz"
@@ -293,12 +302,7 @@ def _evaluate_stage(
     held, _ = load_cost_dataset(data)
     train_samples, _ = load_cost_dataset(out / "cost_dataset.npz")
     predictor = CostmapPredictor.from_checkpoint(out / "costmodel.safetensors")
-    split = split_samples(
-        train_samples,
-        validation_fraction=profile.validation_fraction,
-        held_out_fraction=profile.held_out_fraction,
-        gap_secs=profile.horizon_secs,
-    )
+    split = _dataset_split(profile).apply(train_samples)
     report = evaluate_predictor(
         predictor,
         held,
