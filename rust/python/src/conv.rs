@@ -4,7 +4,7 @@
 use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-use crate::errors::{shape_error, value_error};
+use crate::errors::{shape_error, IntoPyResult};
 
 /// A float32 C-contiguous array's data and shape (copied: arrays here are small or
 /// consumed immediately; the big per-cycle costmap copy goes straight into place).
@@ -51,14 +51,9 @@ pub fn f32_shaped(
     Ok((data, got))
 }
 
+/// The core's check (`safenav_core::error::ensure_finite`) as a `PyResult`.
 pub fn ensure_finite(data: &[f32], name: &str) -> PyResult<()> {
-    match data.iter().position(|v| !v.is_finite()) {
-        None => Ok(()),
-        Some(i) => Err(value_error(format!(
-            "{name}: must be finite, found {} at flat index {i}",
-            data[i]
-        ))),
-    }
+    safenav_core::error::ensure_finite(name, data).into_py_result()
 }
 
 fn describe(value: &Bound<'_, PyAny>) -> String {
