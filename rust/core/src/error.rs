@@ -18,9 +18,6 @@ pub enum Error {
     /// An inconsistent configuration (several values that disagree).
     #[error("{name}: {message}")]
     Config { name: String, message: String },
-    /// The simulator's physics produced a non-finite state; the episode cannot go on.
-    #[error("simulation: {message}")]
-    Simulation { message: String },
 }
 
 impl Error {
@@ -46,12 +43,6 @@ impl Error {
         }
     }
 
-    pub fn simulation(message: impl Into<String>) -> Self {
-        Error::Simulation {
-            message: message.into(),
-        }
-    }
-
     /// The same error with `prefix` before its name: where the named value sits
     /// (`terrain.`, `bumps[2]: `, a file's name).
     pub fn prefixed(self, prefix: &str) -> Self {
@@ -73,7 +64,6 @@ impl Error {
                 name: format!("{prefix}{name}"),
                 message,
             },
-            Error::Simulation { message } => Error::Simulation { message },
         }
     }
 }
@@ -143,9 +133,5 @@ mod tests {
         assert!(ensure_in_range("p", 0.5, 0.0, 1.0).is_ok());
         let err = ensure_finite("v", &[0.0, f32::INFINITY]).unwrap_err();
         assert!(err.to_string().contains("flat index 1"));
-        assert_eq!(
-            Error::simulation("NaN pose").to_string(),
-            "simulation: NaN pose"
-        );
     }
 }

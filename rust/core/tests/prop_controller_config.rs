@@ -235,7 +235,6 @@ fn bad_fields(c: &ControllerConfig) -> Vec<&'static str> {
 fn error_name(err: &Error) -> &str {
     match err {
         Error::Shape { name, .. } | Error::Value { name, .. } | Error::Config { name, .. } => name,
-        Error::Simulation { .. } => "",
     }
 }
 

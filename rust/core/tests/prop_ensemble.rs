@@ -195,7 +195,6 @@ fn is_argument_error(err: &Error) -> bool {
         Error::Shape { name, .. } | Error::Value { name, .. } | Error::Config { name, .. } => {
             !name.is_empty()
         }
-        Error::Simulation { .. } => false,
     }
 }
 

@@ -1,4 +1,5 @@
-//! The one mapping from core errors to the Python exception tree in `safenav.errors`.
+//! The one mapping from the core's and the simulator's errors to the Python exception
+//! tree in `safenav.errors`.
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -59,7 +60,15 @@ pub fn to_py(error: Error) -> PyErr {
         Error::Shape { .. } => shape_error(message),
         Error::Value { .. } => value_error(message),
         Error::Config { .. } => config_error(message),
-        Error::Simulation { .. } => simulation_error(message),
+    }
+}
+
+/// Converts a simulator error: the core's kinds as `to_py`, a blow-up as
+/// `SimulationError`.
+pub fn sim_to_py(error: safenav_sim::Error) -> PyErr {
+    match error {
+        safenav_sim::Error::Core(error) => to_py(error),
+        safenav_sim::Error::Simulation { .. } => simulation_error(error.to_string()),
     }
 }
 
@@ -70,5 +79,11 @@ pub trait IntoPyResult<T> {
 impl<T> IntoPyResult<T> for safenav_core::Result<T> {
     fn into_py_result(self) -> PyResult<T> {
         self.map_err(to_py)
+    }
+}
+
+impl<T> IntoPyResult<T> for safenav_sim::Result<T> {
+    fn into_py_result(self) -> PyResult<T> {
+        self.map_err(sim_to_py)
     }
 }

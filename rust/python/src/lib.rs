@@ -658,7 +658,7 @@ impl PyController {
                 let info = s.inner.command(&state)?;
                 let command = info.command;
                 s.last = Some(info);
-                Ok(command)
+                Ok::<_, safenav_core::Error>(command)
             })
             .into_py_result()?;
         Ok(command.to_pyarray(py))

@@ -46,7 +46,7 @@ fn from_py<T: DeserializeOwned>(value: &Bound<'_, PyAny>, what: &str) -> PyResul
             p => format!("{what}.{p}"),
         };
         let message = error.into_inner().to_string();
-        crate::errors::to_py(safenav_sim::Error::config(&name, message))
+        crate::errors::sim_to_py(safenav_sim::Error::config(&name, message))
     })
 }
 

@@ -356,6 +356,7 @@ pub fn march_ray(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::CoreError;
     use crate::terrain::TerrainSpec;
     use rapier3d::math::Rotation;
 
@@ -591,7 +592,10 @@ mod tests {
             min_range_m: 200.0,
             ..LidarConfig::default()
         };
-        assert!(matches!(bad.validate(), Err(Error::Config { .. })));
+        assert!(matches!(
+            bad.validate(),
+            Err(Error::Core(CoreError::Config { .. }))
+        ));
         let bad = LidarConfig {
             dropout_probability: 1.5,
             ..LidarConfig::default()

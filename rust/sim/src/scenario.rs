@@ -762,6 +762,7 @@ impl Scenario {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::CoreError;
     use crate::terrain::Terrain;
     use crate::world::{SimConfig, SimWorld, Termination};
     use std::sync::Arc;
@@ -775,7 +776,10 @@ mod tests {
             s.course.validate().unwrap();
             assert_eq!(s.course_banks().is_some(), s.terrain.corridor.is_some());
         }
-        assert!(matches!(builtin("q9"), Err(Error::Config { .. })));
+        assert!(matches!(
+            builtin("q9"),
+            Err(Error::Core(CoreError::Config { .. }))
+        ));
     }
 
     #[test]

@@ -306,6 +306,7 @@ impl Simulator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::CoreError;
     use crate::imu::ImuConfig;
     use crate::terrain::TerrainSpec;
 
@@ -366,7 +367,7 @@ mod tests {
         assert_eq!(out.applied_action, [0.6, 25.0]);
         assert!(matches!(
             sim.step([f32::NAN, 0.0]),
-            Err(Error::Value { .. })
+            Err(Error::Core(CoreError::Value { .. }))
         ));
     }
 
@@ -390,7 +391,7 @@ mod tests {
         cfg.control_period_secs = 0.015;
         assert!(matches!(
             Simulator::new(flat(), None, start(), cfg, 0),
-            Err(Error::Config { name, .. }) if name == "control_period_secs"
+            Err(Error::Core(CoreError::Config { name, .. })) if name == "control_period_secs"
         ));
     }
 
@@ -409,7 +410,7 @@ mod tests {
         cfg.lidar.as_mut().unwrap().rate_hz = 7.0;
         assert!(matches!(
             Simulator::new(flat(), None, start(), cfg, 0),
-            Err(Error::Config { .. })
+            Err(Error::Core(CoreError::Config { .. }))
         ));
         let bad = SimulatorConfig {
             control_period_secs: 0.0123,
@@ -417,7 +418,7 @@ mod tests {
         };
         assert!(matches!(
             Simulator::new(flat(), None, start(), bad, 0),
-            Err(Error::Config { .. })
+            Err(Error::Core(CoreError::Config { .. }))
         ));
     }
 

@@ -262,6 +262,7 @@ impl SpeedController {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::CoreError;
 
     #[test]
     fn default_params_are_valid_and_consistent() {
@@ -302,17 +303,26 @@ mod tests {
             mass_kg: -1.0,
             ..VehicleParams::default()
         };
-        assert!(matches!(bad.validate(), Err(Error::Value { .. })));
+        assert!(matches!(
+            bad.validate(),
+            Err(Error::Core(CoreError::Value { .. }))
+        ));
         let bad = VehicleParams {
             cg_to_front_axle_m: 3.0,
             ..VehicleParams::default()
         };
-        assert!(matches!(bad.validate(), Err(Error::Config { .. })));
+        assert!(matches!(
+            bad.validate(),
+            Err(Error::Core(CoreError::Config { .. }))
+        ));
         let soft = VehicleParams {
             suspension_frequency_hz: 0.5,
             ..VehicleParams::default()
         };
-        assert!(matches!(soft.validate(), Err(Error::Config { .. })));
+        assert!(matches!(
+            soft.validate(),
+            Err(Error::Core(CoreError::Config { .. }))
+        ));
     }
 
     #[test]

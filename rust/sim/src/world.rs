@@ -853,6 +853,7 @@ impl SimWorld {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::CoreError;
     use crate::terrain::{
         Bump, BumpShape, ClassProperties, EnvironmentFamily, RoughPatchSpec, TerrainSpec,
     };
@@ -1133,7 +1134,8 @@ mod tests {
                 ..SimConfig::default()
             };
             match config.validate() {
-                Err(Error::Value { name, .. }) | Err(Error::Config { name, .. }) => {
+                Err(Error::Core(CoreError::Value { name, .. }))
+                | Err(Error::Core(CoreError::Config { name, .. })) => {
                     assert_eq!(name, "imu_rate_hz")
                 }
                 other => panic!("{rate} Hz: {other:?}"),
@@ -1335,7 +1337,7 @@ mod tests {
         };
         assert!(matches!(
             SimWorld::new(terrain.clone(), None, start(0.0, 0.0), bad_rate, 0),
-            Err(Error::Value { .. })
+            Err(Error::Core(CoreError::Value { .. }))
         ));
         assert!(SimWorld::new(
             terrain.clone(),
@@ -1362,7 +1364,10 @@ mod tests {
         .is_err());
 
         let mut w = SimWorld::new(terrain, None, start(0.0, 0.0), SimConfig::default(), 0).unwrap();
-        assert!(matches!(w.step([f32::NAN, 1.0]), Err(Error::Value { .. })));
+        assert!(matches!(
+            w.step([f32::NAN, 1.0]),
+            Err(Error::Core(CoreError::Value { .. }))
+        ));
         // Out-of-range actions are clamped, not rejected.
         w.step([10.0, 1000.0]).unwrap();
         w.inject_non_finite_velocity_for_tests();

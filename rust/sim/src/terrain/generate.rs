@@ -310,6 +310,7 @@ fn class_regions(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::CoreError;
     use crate::terrain::{BankSpec, EnvironmentFamily, RoughPatchSpec};
 
     /// Regression (found by `props::generate_gives_finite_terrain_or_an_error`): a
@@ -322,7 +323,7 @@ mod tests {
         assert!(spec.validate().is_ok());
         let err = Terrain::generate(&spec, 0).unwrap_err();
         assert!(
-            matches!(err, Error::Config { ref name, .. } if name == "terrain"),
+            matches!(err, Error::Core(CoreError::Config { ref name, .. }) if name == "terrain"),
             "{err:?}"
         );
         spec.slope_xy = [0.05, -0.1];

@@ -49,12 +49,16 @@ pub struct Terrain {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::CoreError;
     use crate::error::Error;
 
     #[test]
     fn invalid_specs_are_rejected() {
         let mut s = TerrainSpec::flat([10.0, 10.0], 0.0);
-        assert!(matches!(s.validate(), Err(Error::Value { .. })));
+        assert!(matches!(
+            s.validate(),
+            Err(Error::Core(CoreError::Value { .. }))
+        ));
         s.resolution_m = 0.1;
         s.size_xy_m = [f32::NAN, 10.0];
         assert!(s.validate().is_err());
@@ -72,7 +76,10 @@ mod tests {
         });
         assert!(Terrain::generate(&s, 0).is_err());
         let huge = TerrainSpec::flat([1.0e5, 1.0e5], 0.01);
-        assert!(matches!(huge.validate(), Err(Error::Config { .. })));
+        assert!(matches!(
+            huge.validate(),
+            Err(Error::Core(CoreError::Config { .. }))
+        ));
         let bad = Terrain::from_grid(
             vec![0.0; 3],
             vec![0; 4],
@@ -82,7 +89,7 @@ mod tests {
             [0.0; 2],
             0,
         );
-        assert!(matches!(bad, Err(Error::Shape { .. })));
+        assert!(matches!(bad, Err(Error::Core(CoreError::Shape { .. }))));
     }
 }
 
@@ -93,6 +100,7 @@ mod tests {
 mod props {
     use super::shapes::MAX_STEPS;
     use super::*;
+    use crate::error::CoreError;
     use crate::error::Error;
     use proptest::prelude::*;
 
@@ -151,7 +159,7 @@ mod props {
         loop {
             match BumpShape::from_named(shape, &params) {
                 Ok(built) => return built.named().1.into_iter().map(|(k, _)| k).collect(),
-                Err(Error::Config { message, .. }) => {
+                Err(Error::Core(CoreError::Config { message, .. })) => {
                     let i = params
                         .iter()
                         .position(|(k, _)| message.contains(&format!("{k:?}")))

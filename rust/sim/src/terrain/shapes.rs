@@ -375,6 +375,7 @@ fn whole_count(name: &str, value: f32, max: u32) -> Result<u32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::CoreError;
     use crate::rng::Stream;
     use crate::terrain::{Bump, Terrain, TerrainSpec};
 
@@ -728,7 +729,9 @@ mod tests {
         ];
         for (shape, params, field) in cases {
             match BumpShape::from_named(shape, &params) {
-                Err(Error::Value { name, .. }) => assert_eq!(name, format!("bump.{field}")),
+                Err(Error::Core(CoreError::Value { name, .. })) => {
+                    assert_eq!(name, format!("bump.{field}"))
+                }
                 other => panic!("{shape} {field}: {other:?}"),
             }
         }
@@ -736,7 +739,7 @@ mod tests {
         // whole number (the wrong type); a whole count out of range is a value error.
         assert!(matches!(
             BumpShape::from_named("log", &named(&[("radius_m", 0.1)])),
-            Err(Error::Config { .. })
+            Err(Error::Core(CoreError::Config { .. }))
         ));
         let ledges = |n: f32| {
             named(&[
@@ -748,7 +751,7 @@ mod tests {
         };
         assert!(matches!(
             BumpShape::from_named("ledges", &ledges(2.5)),
-            Err(Error::Config { ref name, .. }) if name == "bump.num_steps"
+            Err(Error::Core(CoreError::Config { ref name, .. })) if name == "bump.num_steps"
         ));
         let literal = BumpShape::Ledges {
             num_steps: 0,
@@ -756,6 +759,9 @@ mod tests {
             step_length_m: 1.0,
             width_m: 8.0,
         };
-        assert!(matches!(literal.validate(), Err(Error::Value { .. })));
+        assert!(matches!(
+            literal.validate(),
+            Err(Error::Core(CoreError::Value { .. }))
+        ));
     }
 }

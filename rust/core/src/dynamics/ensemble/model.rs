@@ -416,7 +416,6 @@ mod tests {
             Error::Shape { name, .. } | Error::Value { name, .. } | Error::Config { name, .. } => {
                 name
             }
-            other => panic!("expected an argument error, got {other:?}"),
         }
     }
 
