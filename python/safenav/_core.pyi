@@ -119,10 +119,71 @@ class Costmap:
     def layer(self, name: str) -> _F32: ...
     def sample(self, points_xy: _F32) -> _F32: ...
 
+# The controller's config and its last command's report in their dict form (the Rust
+# `ControllerConfig` and `CommandInfo`; `safenav.control` wraps them in dataclasses).
+_Pair2 = tuple[float, float]
+
+class _CostWeights(TypedDict):
+    track: float
+    track_lethal: float | None
+    stable: float
+    stable_std: float
+    speed: float
+    target_speed_mps: float
+    control: _Pair2
+    noise: float
+    disagreement: float
+    disagreement_reject: float | None
+    path: float
+    progress: float
+    terminal: float
+
+class _ControllerConfig(TypedDict):
+    num_samples: int
+    horizon_steps: int
+    dt_secs: float
+    seed: int
+    temperature: float
+    noise_std: _Pair2
+    action_min: _Pair2
+    action_max: _Pair2
+    action_rate_max: _Pair2
+    pure_noise_fraction: float
+    smoothing: bool
+    num_threads: int | None
+    mode: Literal["deploy", "explore"]
+    footprint_m: list[_Pair2]
+    max_costmap_age_secs: float | None
+    weights: _CostWeights
+
+class _Timings(TypedDict):
+    sampling_secs: float
+    rollout_secs: float
+    cost_secs: float
+    update_secs: float
+    total_secs: float
+
+class _CommandInfo(TypedDict):
+    iteration: int
+    command: _F32
+    feasible: bool
+    fallback: str | None
+    path_remaining_m: float | None
+    num_feasible: int
+    optimal_controls: _F32
+    optimal_trajectory: _F32
+    optimal_disagreement: _F32
+    effective_sample_size: float
+    min_cost: float
+    mean_cost: float
+    free_energy: float
+    term_costs: dict[str, float]  # keyed by TERM_NAMES
+    timings: _Timings
+
 @final
 class Controller:
     def __new__(
-        cls, dynamics: KinematicBicycle | EnsembleDynamics, config: dict[str, Any]
+        cls, dynamics: KinematicBicycle | EnsembleDynamics, config: Mapping[str, Any]
     ) -> Self: ...
     @property
     def num_threads(self) -> int: ...
@@ -135,12 +196,12 @@ class Controller:
     def set_reference_path(self, waypoints_xy: _F32 | None) -> None: ...
     def reset(self) -> None: ...
     def command(self, state: _F32) -> _F32: ...
-    def last_info(self) -> dict[str, Any] | None: ...
+    def last_info(self) -> _CommandInfo | None: ...
     def weights_and_costs(self) -> tuple[_F32, _F32]: ...
     def sampled_rollouts(self, max_samples: int) -> tuple[_F32, _F32]: ...
 
 def jensen_renyi_divergence(means: _F32, variances: _F32) -> _F32: ...
-def default_config() -> dict[str, Any]: ...
+def default_config() -> _ControllerConfig: ...
 def simd_path() -> str: ...
 
 _Sweep = tuple[_F32, _F32, int, int]  # (padded points, pose, index, count)
@@ -310,6 +371,17 @@ class Terrain:
     def classes(self) -> list[dict[str, float]]: ...
     def height_at(self, points_xy: _F32) -> _F32: ...
 
+class _StepOutcome(TypedDict):
+    state: _F32  # (6,) [x_m, y_m, yaw_rad, vx_mps, vy_mps, yaw_rate_radps]
+    imu: _F32  # (imu samples, len(IMU_COLUMNS))
+    truth: _F32  # (physics steps, len(TRUTH_COLUMNS))
+    sweeps: list[_Sweep]
+    termination: str | None
+    applied_action: _F32
+    clamped: bool
+    time_secs: float
+    travel_m: float
+
 @final
 class Simulator:
     def __new__(
@@ -318,11 +390,11 @@ class Simulator:
         *,
         course: Mapping[str, Any] | None,
         start: Mapping[str, Any],
-        config: dict[str, Any],
+        config: Mapping[str, Any],  # `_SimulatorConfig`; keys left out keep the defaults
         seed: int,
     ) -> Self: ...
     def reset(self, seed: int) -> None: ...
-    def step(self, action: _F32) -> dict[str, Any]: ...
+    def step(self, action: _F32) -> _StepOutcome: ...
     def sweep_now(self) -> _Sweep | None: ...
     def state(self) -> _F32: ...
     def truth(self) -> _F32: ...
@@ -350,7 +422,8 @@ class Simulator:
 
 @final
 class Lidar:
-    def __new__(cls, config: dict[str, Any], *, seed: int) -> Self: ...
+    # `config`: a `_LidarConfig`; keys left out keep the defaults.
+    def __new__(cls, config: Mapping[str, Any], *, seed: int) -> Self: ...
     @property
     def shape(self) -> tuple[int, int]: ...
     @property
@@ -369,6 +442,18 @@ def bump_half_extents_m(bump: Mapping[str, Any]) -> tuple[float, float]: ...
 # Perception (safenav.perception.pillars wraps these).
 PILLAR_FEATURE_NAMES: list[str]
 
+class _Pillars(TypedDict):
+    point_features: _F32  # (kept points, len(PILLAR_FEATURE_NAMES))
+    point_pillar: npt.NDArray[np.uint32]
+    point_index: npt.NDArray[np.uint32]
+    pillar_coords: npt.NDArray[np.uint32]
+    pillar_num_points: npt.NDArray[np.uint32]
+    grid_shape: tuple[int, int]
+    num_points: int
+    num_non_finite: int
+    num_outside: int
+    num_capped: int
+
 def pillarize(
     points: _F32,
     *,
@@ -377,4 +462,4 @@ def pillarize(
     z_range_m: tuple[float, float],
     resolution_m: float,
     max_points_per_pillar: int | None = None,
-) -> dict[str, Any]: ...
+) -> _Pillars: ...

@@ -11,8 +11,8 @@ from safenav.vehicle import WHEEL_FOOTPRINT_M as WHEEL_FOOTPRINT_M  # its home; 
 Mode = Literal["deploy", "explore"]
 
 # The defaults live in the Rust core (`ControllerConfig::default()`); read them once.
-_DEFAULTS: dict[str, Any] = _core.default_config()
-_WEIGHTS: dict[str, Any] = _DEFAULTS["weights"]
+_DEFAULTS = _core.default_config()
+_WEIGHTS = _DEFAULTS["weights"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -55,7 +55,9 @@ CENTRE_FOOTPRINT_M: tuple[tuple[float, float], ...] = ((1.35, 0.0),)
 """The middle of a 2.7 m wheelbase: one costmap lookup per step, blind to the body's
 width (a wall 0.8 m to the side goes unseen). The default before 0.2."""
 
-BODY_FOOTPRINT_M: tuple[tuple[float, float], ...] = tuple(map(tuple, _DEFAULTS["footprint_m"]))
+BODY_FOOTPRINT_M: tuple[tuple[float, float], ...] = tuple(
+    (x, y) for x, y in _DEFAULTS["footprint_m"]
+)
 """The default: 16 points on the outline of the 2.7 m x 1.6 m body about the rear
 axle (x in [0, 2.7] m, y in [-0.8, 0.8] m), its four corners (the wheels) and points
 between them, at most 0.54 m apart: on the issue-13 wall course no point of the body

@@ -159,8 +159,23 @@ class Controller:
         raw = self._inner.last_info()
         if raw is None:
             return None
-        raw["timings"] = Timings(**raw["timings"])
-        return CommandInfo(**raw)
+        return CommandInfo(
+            iteration=raw["iteration"],
+            command=raw["command"],
+            feasible=raw["feasible"],
+            fallback=raw["fallback"],
+            path_remaining_m=raw["path_remaining_m"],
+            num_feasible=raw["num_feasible"],
+            optimal_controls=raw["optimal_controls"],
+            optimal_trajectory=raw["optimal_trajectory"],
+            optimal_disagreement=raw["optimal_disagreement"],
+            effective_sample_size=raw["effective_sample_size"],
+            min_cost=raw["min_cost"],
+            mean_cost=raw["mean_cost"],
+            free_energy=raw["free_energy"],
+            term_costs=raw["term_costs"],
+            timings=Timings(**raw["timings"]),
+        )
 
     def weights_and_costs(self) -> tuple[FloatArray, FloatArray]:
         """MPPI weights and total costs of the last command, each `(num_samples,)`;
