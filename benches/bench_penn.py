@@ -54,11 +54,17 @@ def mlp_flops(model: PENN, *, num_samples: int, horizon_steps: int) -> float:
     return float(per_member * model.num_members * num_samples * horizon_steps)
 
 
-def sgemm_peak_gflops(size: int = 2048) -> float:
-    """The machine's float32 matmul throughput with all threads (torch / its BLAS)."""
-    a = torch.randn(size, size)
-    b = torch.randn(size, size)
-    seconds = median_ms(lambda: torch.mm(a, b), repeats=10, warmup=3) / 1e3
+def sgemm_peak_gflops(threads: int, size: int = 2048) -> float:
+    """The machine's float32 matmul throughput on `threads` threads (torch / its BLAS):
+    the peak a kernel on as many threads is measured against."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        a = torch.randn(size, size)
+        b = torch.randn(size, size)
+        seconds = median_ms(lambda: torch.mm(a, b), repeats=10, warmup=3) / 1e3
+    finally:
+        torch.set_num_threads(previous)
     return 2.0 * size**3 / seconds / 1e9
 
 
@@ -174,9 +180,11 @@ def main() -> None:
 
     flops = mlp_flops(model, num_samples=num_samples, horizon_steps=horizon_steps)
     baseline_ms = timings[0].median_ms
-    peak = sgemm_peak_gflops()
+    peak_one = sgemm_peak_gflops(1)
+    peak_all = sgemm_peak_gflops(os.cpu_count() or 1)
     print(
-        f"MLP work per rollout: {flops / 1e9:.3f} GFLOP; torch SGEMM peak here {peak:.0f} GFLOP/s"
+        f"MLP work per rollout: {flops / 1e9:.3f} GFLOP; torch SGEMM peak here "
+        f"{peak_one:.0f} GFLOP/s on 1 thread, {peak_all:.0f} on {os.cpu_count()}"
     )
     print(f"{'case':<56} {'median ms':>10} {'speed-up':>9} {'GFLOP/s':>8}")
     for timing in timings:
@@ -184,6 +192,12 @@ def main() -> None:
             f"{timing.name:<56} {timing.median_ms:>10.2f} "
             f"{baseline_ms / timing.median_ms:>8.2f}x {flops / timing.median_ms / 1e6:>8.1f}"
         )
+    one_thread, all_threads = timings[1].median_ms, timings[2].median_ms
+    print(
+        f"Controller.command on 1 thread: {flops / one_thread / 1e6 / peak_one:.0%} of the "
+        f"1-thread SGEMM peak; 1 -> {controller.num_threads} threads: "
+        f"{one_thread / all_threads:.2f}x"
+    )
     if arguments.checkpoint is not None:
         compare_trained(arguments, model, start_state)
 
