@@ -548,8 +548,23 @@ def test_experiment_table1_cli_writes_the_table_and_resumes(tmp_path: Path) -> N
     # A second run evaluates nothing again and writes the same table.
     before = (tmp_path / "t1" / "table1.csv").read_text()
     stamp = (tmp_path / "t1" / "seeds" / "seed0.json").stat().st_mtime_ns
+    sweep0 = tmp_path / "t1" / "seeds" / "sweep0.json"
+    sweep_stamp = sweep0.stat().st_mtime_ns
     assert main(argv) == 0
     assert (tmp_path / "t1" / "seeds" / "seed0.json").stat().st_mtime_ns == stamp
+    assert sweep0.stat().st_mtime_ns == sweep_stamp
+    assert (tmp_path / "t1" / "table1.csv").read_text() == before
+    # Another sweep is computed anew, from the kept models and evaluations.
+    model = tmp_path / "t1" / "models" / "meta-seed0.safetensors"
+    model_stamp = model.stat().st_mtime_ns
+    assert main([*argv[:-2], "1"]) == 0
+    assert sweep0.stat().st_mtime_ns != sweep_stamp
+    assert model.stat().st_mtime_ns == model_stamp
+    assert (tmp_path / "t1" / "seeds" / "seed0.json").stat().st_mtime_ns == stamp
+    sweep = list(
+        csv.DictReader((tmp_path / "t1" / "adaptation_sweep.csv").read_text().splitlines())
+    )
+    assert {r["steps"] for r in sweep} == {"1"}
     assert (tmp_path / "t1" / "table1.csv").read_text() == before
     # Killed after seed 1's models were saved but before its evaluation: the rerun
     # evaluates the kept models (training nothing again) and writes the same table.

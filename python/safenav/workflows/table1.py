@@ -537,14 +537,25 @@ def _recorded_settings(
     """The settings a seed's models and evaluation are recorded with: one is reused only
     when its record holds the same. The keys are those the command's parsed arguments
     gave before this function (`experiment` is the subcommand's name among them), so
-    earlier results still match."""
+    earlier results still match. The adaptation sweep's options are recorded empty:
+    they decide only the sweep (`_sweep_settings`), not the models or their
+    evaluation."""
     record = {
         **dataclasses.asdict(settings),
+        "sweep_steps": (),
+        "sweep_support": (),
         "data": str(data),
         "held_out_data": None if held_out_data is None else str(held_out_data),
         "experiment": "table1",
     }
     return dict(sorted(record.items()))
+
+
+def _sweep_settings(settings: Table1RunSettings, recorded: dict[str, Any]) -> dict[str, Any]:
+    """The settings a seed's adaptation sweep is recorded with: its models' and the
+    sweep's own."""
+    sweep = {"sweep_steps": settings.sweep_steps, "sweep_support": settings.sweep_support}
+    return {**recorded, **sweep}
 
 
 def _same_settings(record: Mapping[str, Any], settings: dict[str, Any]) -> bool:
@@ -780,6 +791,7 @@ def run_table1(
             pillar_config=pillar_config,
             horizon_secs=horizon,
             command=command,
+            recorded=recorded,
         )
     return out / "table1.md"
 
@@ -793,13 +805,18 @@ def _write_adaptation_sweep(
     pillar_config: PillarConfig,
     horizon_secs: float,
     command: str,
+    recorded: dict[str, Any],
 ) -> None:
     """`adaptation_sweep.csv/md` over `seeds`, each seed's rows kept in
-    `seeds/sweep<N>.json` once computed."""
+    `seeds/sweep<N>.json` with the settings they were computed with (the models'
+    `recorded` ones and the sweep's): reused only when those match."""
+    recorded = _sweep_settings(settings, recorded)
     per_seed = []
     for seed in seeds:
         path = out / "seeds" / f"sweep{seed}.json"
-        if not path.exists():
+        if _evaluated(path, recorded):
+            per_seed.append(json.loads(path.read_text())["rows"])
+        else:
             networks = {
                 name: CostmapPredictor.from_checkpoint(
                     out / "models" / f"{name}-seed{seed}.safetensors"
@@ -815,8 +832,9 @@ def _write_adaptation_sweep(
                 steps=settings.sweep_steps,
                 support_sweeps=settings.sweep_support or [settings.support_sweeps],
             )
-            atomic_write_text(path, json.dumps(rows, indent=1) + "\n")
+            record = {"settings": recorded, "rows": rows}
+            atomic_write_text(path, json.dumps(record, indent=1, default=str) + "\n")
             print(f"seed {seed}: adaptation sweep written to {path}")
-        per_seed.append(json.loads(path.read_text()))
+            per_seed.append(rows)
     write_sweep(summarise_sweep(per_seed), out, command=command)
     print((out / "adaptation_sweep.md").read_text())
