@@ -6,6 +6,8 @@ window.
     python benches/native_ratio.py --rounds 5 controller ensemble
     # An AVX2 machine's native build, on an AVX-512 one: both on the AVX2 path
     SAFENAV_SIMD=avx2 python benches/native_ratio.py --target-cpu x86-64-v3
+    # This tree against another checkout (an earlier commit), both shipped builds
+    python benches/native_ratio.py --before-tree ../before
 
 The shipped build compiles for baseline x86-64 and picks its kernels at run time
 (`SAFENAV_SIMD`); a native build lets the compiler use every extension of this CPU
@@ -15,6 +17,10 @@ everywhere. Both are built into their own target folders (`target/`,
 the other's history. A bench's figure is its best median over the rounds (these
 hosts are noisy; the minimum is the least disturbed); the ratio is shipped / native
 (above 1: the native build is faster). The target is every ratio <= 1.10.
+
+`--before-tree PATH` compares against the benches of another checkout instead (built
+from it into its own `target/`, the same flags): a change's before and after, run the
+same way; the ratio is this tree / that one.
 """
 
 from __future__ import annotations
@@ -34,8 +40,10 @@ from machine import cpu_name  # noqa: E402
 BENCHES = ("controller", "ensemble", "pillars", "sim")
 
 
-def build(target_dir: Path, rustflags: str | None, benches: list[str]) -> dict[str, Path]:
-    """Builds the bench binaries; returns {bench name: executable}."""
+def build(
+    target_dir: Path, rustflags: str | None, benches: list[str], tree: Path = ROOT
+) -> dict[str, Path]:
+    """Builds the bench binaries of the checkout `tree`; returns {bench name: executable}."""
     env = dict(os.environ, CARGO_TARGET_DIR=str(target_dir))
     if rustflags is not None:
         env["RUSTFLAGS"] = rustflags
@@ -44,7 +52,7 @@ def build(target_dir: Path, rustflags: str | None, benches: list[str]) -> dict[s
     cmd = ["cargo", "bench", "--no-run", "--message-format=json"]
     for name in benches:
         cmd += ["--bench", name]
-    out = subprocess.run(cmd, cwd=ROOT, env=env, check=True, capture_output=True, text=True)
+    out = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
     binaries: dict[str, Path] = {}
     for line in out.stdout.splitlines():
         message = json.loads(line)
@@ -89,32 +97,42 @@ def main() -> int:
     parser.add_argument(
         "--target-cpu", default="native", help="the other build's -C target-cpu (default: native)"
     )
+    parser.add_argument(
+        "--before-tree",
+        type=Path,
+        default=None,
+        help="compare against this checkout's shipped build instead of a native one",
+    )
     args = parser.parse_args()
     benches = list(args.benches) or list(BENCHES)
     unknown = sorted(set(benches) - set(BENCHES))
     if unknown:
         parser.error(f"unknown benches {unknown}; expected some of {list(BENCHES)}")
-    cpu = args.target_cpu
+    if args.before_tree is None:
+        other = args.target_cpu
+        against = f"-C target-cpu={other}"
+        other_build = build(ROOT / "target" / other, against, benches)
+    else:
+        tree = args.before_tree.resolve()
+        other, against = "before", f"the shipped build of {tree}"
+        other_build = build(tree / "target", None, benches, tree)
     print(
         f"CPU: {cpu_name()}; SAFENAV_SIMD={os.environ.get('SAFENAV_SIMD', 'auto')}; "
-        f"shipped build against -C target-cpu={cpu}",
+        f"shipped build against {against}",
         flush=True,
     )
-    builds = {
-        "shipped": build(ROOT / "target", None, benches),
-        "native": build(ROOT / "target" / cpu, f"-C target-cpu={cpu}", benches),
-    }
+    builds = {"shipped": build(ROOT / "target", None, benches), other: other_build}
     criterion_args = ["--warm-up-time", "1", "--measurement-time", str(args.measurement_time)]
-    best: dict[str, dict[str, float]] = {"shipped": {}, "native": {}}
+    best: dict[str, dict[str, float]] = {"shipped": {}, other: {}}
     for bench in benches:
         for _ in range(args.rounds):
             for name, binaries in builds.items():
                 for bench_id, ns in run(binaries[bench], criterion_args).items():
                     best[name][bench_id] = min(ns, best[name].get(bench_id, float("inf")))
-    print(f"{'bench':<44} {'shipped ms':>11} {cpu + ' ms':>10} {'ratio':>6}")
+    print(f"{'bench':<44} {'shipped ms':>11} {other + ' ms':>10} {'ratio':>6}")
     worst = 0.0
     for bench_id in sorted(best["shipped"]):
-        shipped, native = best["shipped"][bench_id], best["native"].get(bench_id)
+        shipped, native = best["shipped"][bench_id], best[other].get(bench_id)
         if native is None:
             continue
         ratio = shipped / native
