@@ -929,7 +929,8 @@ mod props {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(256))]
+        // proptest's default: 256 cases, or `PROPTEST_CASES` for the long run.
+        #![proptest_config(ProptestConfig::default())]
 
         /// Inside points match the f64 reference within an f32 error bound, outside
         /// (and NaN) points read `outside_value` (0 for absent layers), every CPU

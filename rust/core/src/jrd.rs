@@ -608,7 +608,8 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(256))]
+        // proptest's default: 256 cases, or `PROPTEST_CASES` for the long run.
+        #![proptest_config(ProptestConfig::default())]
 
         #[test]
         fn non_negative_and_permutation_symmetric(

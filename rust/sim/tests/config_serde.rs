@@ -146,7 +146,8 @@ impl Default for Class {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    // proptest's default: 256 cases, or `PROPTEST_CASES` for the long run.
+    #![proptest_config(ProptestConfig::default())]
 
     #[test]
     fn deserializing_any_field_never_panics(

@@ -190,7 +190,8 @@ mod props {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(256))]
+        // proptest's default: 256 cases, or `PROPTEST_CASES` for the long run.
+        #![proptest_config(ProptestConfig::default())]
 
         /// `from_named` is `Ok` exactly for a known shape with exactly its keys and
         /// valid values; an `Ok` shape round-trips through `named` and has finite
