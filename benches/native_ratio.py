@@ -132,13 +132,13 @@ def main() -> int:
     print(f"{'bench':<44} {'shipped ms':>11} {other + ' ms':>10} {'ratio':>6}")
     worst = 0.0
     for bench_id in sorted(best["shipped"]):
-        shipped, native = best["shipped"][bench_id], best[other].get(bench_id)
-        if native is None:
+        shipped, other_ns = best["shipped"][bench_id], best[other].get(bench_id)
+        if other_ns is None:
             continue
-        ratio = shipped / native
+        ratio = shipped / other_ns
         worst = max(worst, ratio)
         flag = "" if ratio <= 1.10 else "  > 1.10"
-        print(f"{bench_id:<44} {shipped / 1e6:>11.3f} {native / 1e6:>10.3f} {ratio:>6.2f}{flag}")
+        print(f"{bench_id:<44} {shipped / 1e6:>11.3f} {other_ns / 1e6:>10.3f} {ratio:>6.2f}{flag}")
     print(f"worst ratio {worst:.2f} (target <= 1.10), best of {args.rounds} alternating rounds")
     return 0
 
