@@ -191,6 +191,59 @@ def test_make_executor_names_what_is_wrong() -> None:
         make_executor("local", address="1.2.3.4:6379")
 
 
+class _FakeRay:
+    """Ray's task API as `RayExecutor.map` uses it: each task finishes when its result
+    is fetched, or at once when listed in `finished`."""
+
+    def __init__(self, finished: frozenset[int] = frozenset()) -> None:
+        self.fetched: set[int] = set()
+        self.finished = set(finished)
+        self.cancelled: list[int] = []
+
+    def is_initialized(self) -> bool:
+        return True
+
+    def remote(self, **_: Any) -> Any:
+        def wrap(fn: Any) -> Any:
+            class Remote:
+                @staticmethod
+                def remote(job: int) -> int:
+                    return job
+
+            return Remote
+
+        return wrap
+
+    def get(self, ref: int) -> int:
+        self.fetched.add(ref)
+        return ref * 10
+
+    def wait(self, refs: list[int], *, num_returns: int, timeout: float) -> Any:
+        ready = [r for r in refs if r in self.fetched or r in self.finished]
+        return ready, [r for r in refs if r not in ready]
+
+    def cancel(self, ref: int) -> None:
+        self.cancelled.append(ref)
+
+
+def test_ray_map_cancels_only_the_tasks_still_running() -> None:
+    """Cancelling a task that has finished races with its completion inside Ray's core
+    worker and can abort the driver (ray-project/ray#54846): a whole map cancels
+    nothing, and one stopped early cancels only its unfinished tasks."""
+    pytest.importorskip("ray")
+    executor = RayExecutor("127.0.0.1:1")
+    fake = _FakeRay(finished=frozenset({3}))
+    executor._ray = fake
+    assert list(executor.map(lambda job: job, [0, 1, 2, 3, 4])) == [0, 10, 20, 30, 40]
+    assert fake.cancelled == []
+    fake = _FakeRay(finished=frozenset({3}))
+    executor._ray = fake
+    results = executor.map(lambda job: job, [0, 1, 2, 3, 4])
+    assert next(results) == 0
+    results.close()
+    assert fake.cancelled == [1, 2, 4]
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

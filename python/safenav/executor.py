@@ -16,6 +16,7 @@ count: callers fix torch's intra-op threads inside each job.
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Protocol, TypeVar
 
@@ -127,13 +128,21 @@ class RayExecutor:
         self._connect()
         ray = self._ray
         remote = ray.remote(num_cpus=self.num_cpus_per_job, max_retries=0)(fn)
-        refs = [remote.remote(job) for job in jobs]
+        pending = collections.deque(remote.remote(job) for job in jobs)
         try:
-            for ref in refs:
-                yield ray.get(ref)
+            while pending:
+                result = ray.get(pending[0])
+                pending.popleft()
+                yield result
         finally:
-            for ref in refs:
-                ray.cancel(ref)
+            # After an error or an early stop, cancel only the tasks still running:
+            # cancelling finished ones races with their completion in Ray's core
+            # worker, which can abort this process ("Check failed: it !=
+            # submissible_tasks_.end()", ray-project/ray#54846).
+            if pending:
+                _, running = ray.wait(list(pending), num_returns=len(pending), timeout=0)
+                for ref in running:
+                    ray.cancel(ref)
 
     def close(self) -> None:
         if self._started_here and self._ray.is_initialized():
