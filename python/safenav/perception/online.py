@@ -133,6 +133,18 @@ class OnlineAdaptationConfig:
                 f"{self.imu_window_secs} < {self.horizon_secs + 2 * self.settle_secs}"
             )
 
+    def with_overrides(self, overrides: Mapping[str, Any]) -> OnlineAdaptationConfig:
+        """This config with the fields named in `overrides` replaced (and checked).
+
+        Raises:
+            ConfigError: a name that is no field, or a value out of range.
+        """
+        known = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise ConfigError(f"adaptation: unknown settings {unknown}; known: {sorted(known)}")
+        return dataclasses.replace(self, **overrides)
+
 
 @dataclass
 class _KeptSweep:
@@ -213,11 +225,7 @@ class AdaptiveCostmapPredictor:
             meta = (json.loads(metadata.get("extra", "null")) or {}).get("meta") or {}
             config = OnlineAdaptationConfig(horizon_secs=float(meta.get("horizon_secs", 3.0)))
         if overrides:
-            known = {f.name for f in dataclasses.fields(OnlineAdaptationConfig)}
-            unknown = sorted(set(overrides) - known)
-            if unknown:
-                raise ConfigError(f"adaptation: unknown settings {unknown}; known: {sorted(known)}")
-            config = dataclasses.replace(config, **overrides)
+            config = config.with_overrides(overrides)
         return cls(CostmapPredictor.from_checkpoint(path), inner=inner, config=config)
 
     # What the navigator reads of a predictor.

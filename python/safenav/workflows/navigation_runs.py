@@ -92,11 +92,7 @@ class RunSettings:
             # Deferred: the adapter's module imports torch.
             from safenav.perception.online import OnlineAdaptationConfig
 
-            known = {f.name for f in dataclasses.fields(OnlineAdaptationConfig)}
-            unknown = sorted(name for name, _ in self.adaptation if name not in known)
-            if unknown:
-                raise ConfigError(f"adaptation: unknown settings {unknown}; known: {sorted(known)}")
-            OnlineAdaptationConfig(**dict(self.adaptation))  # the values checked
+            OnlineAdaptationConfig().with_overrides(dict(self.adaptation))  # names and values
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError(f"max_steps: must be >= 1 or None, got {self.max_steps}")
         if self.torch_threads < 1:
